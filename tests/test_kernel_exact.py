@@ -1,0 +1,112 @@
+"""The compiled kernels give exactly the reference's episodes (positions, judgment, crashes,
+tokens perceived) on 1000 random genomes, in every condition, with zero and noisy inputs."""
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+
+import reference as ref
+from common.evaluate import run_episodes, trace_episode
+from common.genome import random_genomes
+
+N_GENOMES = 1000
+CONDITIONS = ("none", "task1", "task2", "task3")
+
+
+def _workload(seed=20261214):
+    """1000 genomes: half at the spec's initial scale, half with large weights and learning
+    rates (saturation, strong plasticity, many arm ends reached); per genome every condition
+    with random Positions, once with x0 = 0.5 and once with noise 0.5 +- U(0, 0.5)."""
+    rng = np.random.default_rng(seed)
+    g = random_genomes(rng, N_GENOMES)
+    wide = rng.uniform(-4.0, 4.0, size=(N_GENOMES // 2, 360))
+    wide[:, 351:] = rng.uniform(-1.0, 1.0, size=(N_GENOMES // 2, 9))
+    g[N_GENOMES // 2:] = wide
+    eps = []
+    for gi in range(N_GENOMES):
+        for cond in CONDITIONS:
+            for noisy in (False, True):
+                left = int(rng.integers(1, 31)) if cond in ("task1", "task3") else 0
+                right = int(rng.integers(1, 31)) if cond in ("task2", "task3") else 0
+                x0 = 0.5 + rng.uniform(-0.5, 0.5, 12) if noisy else np.full(12, 0.5)
+                eps.append((gi, left, right, x0))
+    return g, eps
+
+
+def _reference_chunk(args):
+    genomes, chunk = args
+    out = []
+    for gi, left, right, x0 in chunk:
+        r = ref.run_episode(genomes[gi], left or None, right or None, x0=x0)
+        out.append((r["judgment"], r["steps"], r["crashes"], r["perceived"]["L"], r["perceived"]["R"],
+                    [tuple(p) for p in r["positions"]]))
+    return out
+
+
+@pytest.fixture(scope="module")
+def workload():
+    g, eps = _workload()
+    chunks = [eps[i::8] for i in range(8)]
+    with ProcessPoolExecutor(2) as pool:
+        parts = list(pool.map(_reference_chunk, [(g, c) for c in chunks]))
+    expected = [None] * len(eps)
+    for i, part in enumerate(parts):
+        for k, row in enumerate(part):
+            expected[i + 8 * k] = row
+    return g, eps, expected
+
+
+def test_workload_exercises_every_outcome(workload):
+    """Guard against a weak test: the reference episodes include all judgments and perceptions."""
+    _, eps, expected = workload
+    judgments = {e[0] for e in expected}
+    assert judgments == {"left", "right", "none"}
+    assert sum(e[3] for e in expected) > 500 and sum(e[4] for e in expected) > 500
+    assert len(eps) >= 8 * N_GENOMES
+
+
+def test_batch_kernel_matches_reference_on_every_episode(workload):
+    g, eps, expected = workload
+    gi = np.array([e[0] for e in eps])
+    left = np.array([e[1] for e in eps])
+    right = np.array([e[2] for e in eps])
+    x0 = np.array([e[3] for e in eps])
+    res = run_episodes(g, gi, left, right, x0)
+    names = ("none", "left", "right")
+    mismatches = []
+    for k, exp in enumerate(expected):
+        got = (names[res.judgment[k]], int(res.steps[k]), int(res.crashes[k]),
+               bool(res.perceived[k] & 1), bool(res.perceived[k] & 2))
+        if got != exp[:5]:
+            mismatches.append((k, eps[k][:3], got, exp[:5]))
+    assert not mismatches, f"{len(mismatches)} episodes differ, first: {mismatches[:3]}"
+    assert res.agent_steps == sum(e[1] for e in expected)
+
+
+def test_traced_kernel_matches_reference_positions(workload):
+    g, eps, expected = workload
+    bad = []
+    for k, (gi, left, right, x0) in enumerate(eps):
+        t = trace_episode(g[gi], left, right, x0)
+        got = (t["judgment"], t["steps"], t["crashes"], t["perceived"]["L"], t["perceived"]["R"],
+               [tuple(p) for p in t["positions"]])
+        if got != expected[k]:
+            bad.append(k)
+    assert not bad, f"{len(bad)} traced episodes differ from the reference, first {bad[:5]}"
+
+
+def test_batch_results_do_not_depend_on_batch_composition(workload):
+    """An episode's outcome is the same alone or among others (lanes never leak state)."""
+    g, eps, _ = workload
+    sel = list(range(0, len(eps), 37))[:120]
+    gi = np.array([eps[k][0] for k in sel])
+    left = np.array([eps[k][1] for k in sel])
+    right = np.array([eps[k][2] for k in sel])
+    x0 = np.array([eps[k][3] for k in sel])
+    together = run_episodes(g, gi, left, right, x0)
+    rev = run_episodes(g, gi[::-1], left[::-1], right[::-1], x0[::-1])
+    assert (together.steps == rev.steps[::-1]).all()
+    assert (together.judgment == rev.judgment[::-1]).all()
+    for k in range(0, len(sel), 15):
+        alone = run_episodes(g, gi[k:k + 1], left[k:k + 1], right[k:k + 1], x0[k:k + 1])
+        assert alone.steps[0] == together.steps[k] and alone.crashes[0] == together.crashes[k]
