@@ -81,10 +81,13 @@ def join(arrays: dict) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def save_genome(path: str | Path, genome: np.ndarray, **meta) -> None:
+def save_genome(path, genome: np.ndarray, **meta) -> None:
     """Write one genome as `.npz` with the five named arrays (plus scalar metadata)."""
     g = check_genomes(genome)[0]
     extra = {k: np.asarray(v) for k, v in meta.items()}
+    if hasattr(path, "write"):
+        np.savez(path, **split(g), **extra)
+        return
     with open(path, "wb") as fh:
         np.savez(fh, **split(g), **extra)
 

@@ -158,7 +158,7 @@ def validate(maze: Maze) -> None:
         raise MazeError("there must be at least one token Position")
     ends = set(maze.left_end) | set(maze.right_end)
     for name in ("L", "R"):
-        for p in (1, maze.positions):
+        for p in range(1, maze.positions + 1):
             for cell in maze.token_cells(name, p):
                 r, c = cell
                 if not (0 <= r < h and 0 <= c < w) or g[r, c]:

@@ -1,0 +1,63 @@
+"""Every Zenoh key expression of the system, in one place (docs/PROTOCOL.md lists them).
+
+    {ns}/job/{job}/work     queryable of one job (a GA run or a sweep); workers query it for
+                            the next item, sending the previous item's result with the query
+    {ns}/job/*/work         what an idle worker queries: every job with work can answer
+    {ns}/worker/{worker}    a worker's liveliness token, watched by every job
+"""
+from __future__ import annotations
+
+import re
+
+DEFAULT_NS = "tmaze"
+_CHUNK = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+def check_chunk(value: str, what: str) -> str:
+    """A single key chunk: letters, digits, '_', '.', '-' (no '/', '*', '$', '?', '#')."""
+    if not isinstance(value, str) or not _CHUNK.match(value):
+        raise ValueError(f"{what} {value!r} must be letters, digits, '_', '.' or '-' only")
+    return value
+
+
+def check_ns(ns: str) -> str:
+    parts = ns.split("/")
+    for p in parts:
+        check_chunk(p, "namespace part")
+    return ns
+
+
+def job_work(ns: str, job: str) -> str:
+    return f"{ns}/job/{job}/work"
+
+
+def any_work(ns: str) -> str:
+    return f"{ns}/job/*/work"
+
+
+def worker_token(ns: str, worker: str) -> str:
+    return f"{ns}/worker/{worker}"
+
+
+def workers(ns: str) -> str:
+    return f"{ns}/worker/*"
+
+
+def worker_of(ns: str, key: str) -> str | None:
+    """The worker id of a liveliness key, or None if the key is not a worker token."""
+    prefix = f"{ns}/worker/"
+    key = str(key)
+    if not key.startswith(prefix):
+        return None
+    rest = key[len(prefix):]
+    return rest if rest and "/" not in rest else None
+
+
+def job_of(ns: str, key: str) -> str | None:
+    """The job id of a work key, or None."""
+    prefix, suffix = f"{ns}/job/", "/work"
+    key = str(key)
+    if key.startswith(prefix) and key.endswith(suffix):
+        job = key[len(prefix):-len(suffix)]
+        return job if job and "/" not in job else None
+    return None

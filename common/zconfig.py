@@ -1,0 +1,95 @@
+"""The one place that builds a Zenoh configuration from a user's file and command-line flags.
+
+Order (later wins): zenoh's defaults, then the user's JSON5 file (`--zenoh-config`), then the
+command's own flags (`--mode`, `--listen`, `--connect`).  Multicast scouting and shared memory
+are switched off unless the user's file sets them: every endpoint is explicit, and shared
+memory has been seen to drop queries when all cores are busy.  Clients keep retrying to reach
+their router instead of failing at start-up, so workers may be started before the coordinator
+and survive a router restart.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import zenoh
+
+MODES = ("peer", "client", "router")
+
+
+class ZenohConfigError(ValueError):
+    pass
+
+
+def _file_sets(cfg: zenoh.Config, key: str) -> bool:
+    try:
+        return json.loads(cfg.get_json(key)) is not None
+    except Exception:
+        return False
+
+
+def make_config(mode: str | None = None, listen=(), connect=(), config_file: str | Path | None = None) -> zenoh.Config:
+    """A zenoh.Config: the file's settings overridden by the given flags."""
+    if config_file:
+        p = Path(config_file)
+        if not p.is_file():
+            raise ZenohConfigError(f"Zenoh config file {p} does not exist")
+        try:
+            cfg = zenoh.Config.from_file(str(p))
+        except Exception as exc:
+            raise ZenohConfigError(f"cannot read Zenoh config {p}: {exc}") from None
+    else:
+        cfg = zenoh.Config()
+    try:
+        if mode:
+            if mode not in MODES:
+                raise ZenohConfigError(f"unknown Zenoh mode {mode!r} (choose {', '.join(MODES)})")
+            cfg.insert_json5("mode", json.dumps(mode))
+        if listen:
+            cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        if connect:
+            cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        if not _file_sets(cfg, "scouting/multicast/enabled"):
+            cfg.insert_json5("scouting/multicast/enabled", "false")
+        if not config_file:
+            cfg.insert_json5("transport/shared_memory/enabled", "false")
+        if not _file_sets(cfg, "connect/exit_on_failure"):
+            cfg.insert_json5("connect/exit_on_failure", "false")
+        if not _file_sets(cfg, "connect/timeout_ms"):
+            cfg.insert_json5("connect/timeout_ms", "-1")
+    except ZenohConfigError:
+        raise
+    except Exception as exc:
+        raise ZenohConfigError(f"invalid Zenoh setting: {exc}") from None
+    return cfg
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser, default_mode: str | None = None) -> None:
+    """The connection flags every command shares."""
+    g = parser.add_argument_group("Zenoh connection")
+    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--mode", choices=MODES, default=default_mode,
+                   help="Zenoh session mode (default: decided by the command)")
+    g.add_argument("--zenoh-config", metavar="FILE", default=None,
+                   help="Zenoh JSON5 configuration (TLS, authentication, access control, ...); "
+                        "the flags above override its endpoints and mode")
+    g.add_argument("--namespace", default="tmaze", metavar="NS",
+                   help="key prefix shared by a coordinator and its workers (default: tmaze)")
+
+
+def config_from_args(args, mode: str | None = None) -> zenoh.Config:
+    return make_config(mode=args.mode or mode, listen=args.listen, connect=args.connect,
+                       config_file=args.zenoh_config)
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on `host` right now."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]

@@ -1,0 +1,74 @@
+"""`coordinator bench`: agent-steps per second of the kernel on a fixed, seeded workload."""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import platform
+import time
+
+import numpy as np
+
+WORKLOAD = "200 genomes (spec initial ranges, seed 7) x tasks 1-3 x 10 trials, gate applied"
+
+
+def _workload():
+    from common.genome import random_genomes
+
+    rng = np.random.default_rng(7)
+    g = random_genomes(rng, 200)
+    arr = {"task1": rng.integers(1, 31, 10), "task2": rng.integers(1, 31, 10),
+           "task3": rng.integers(1, 31, (10, 2))}
+    return g, arr
+
+
+def _measure(seconds: float) -> tuple[int, float]:
+    """(agent-steps, seconds) of repeated evaluations for at least `seconds`."""
+    from common.evaluate import evaluate_population
+    from common.warmup import warm_kernel
+
+    warm_kernel()
+    g, arr = _workload()
+    evaluate_population(g[:10], arr)
+    best = None
+    t_end = time.perf_counter() + seconds
+    while True:
+        t0 = time.perf_counter()
+        _, steps = evaluate_population(g, arr)
+        dt = time.perf_counter() - t0
+        rate = steps / dt
+        best = rate if best is None else max(best, rate)
+        if time.perf_counter() > t_end:
+            return steps, best
+
+
+def _child(seconds, q):
+    q.put(_measure(seconds)[1])
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.system()}"
+
+
+def bench_kernel(seconds: float = 3.0, cores: int | None = None) -> dict:
+    """Best-of-repeats agent-steps/s on one core, then summed over `cores` processes at once."""
+    cores = cores or os.cpu_count() or 1
+    one = _measure(seconds)[1]
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    procs = [ctx.Process(target=_child, args=(seconds, q)) for _ in range(cores)]
+    for p in procs:
+        p.start()
+    rates = [q.get() for _ in procs]
+    for p in procs:
+        p.join()
+    return {"agent_steps_per_s_1core": round(one), "agent_steps_per_s_all": round(sum(rates)),
+            "cores": cores, "machine": machine(), "workload": WORKLOAD}

@@ -1,0 +1,78 @@
+"""The genetic algorithm of spec section 7 as one ask/tell object (evosax style).
+
+Static settings live in `GA`; what changes lives in `GAState`.  Every random draw comes from a
+generator seeded by (seed, generation, purpose): the run is a function of its seed alone,
+whoever evaluates the genomes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.genome import GENOME_LEN, random_genomes
+
+# purposes of the per-generation generators
+_INIT, _ARRANGE, _SELECT, _MUTATE = 0, 1, 2, 3
+
+
+def rng_for(seed: int, generation: int, purpose: int) -> np.random.Generator:
+    """The generator of one purpose in one generation."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), int(generation), purpose]))
+
+
+@dataclass
+class GAState:
+    generation: int  # the generation `population` belongs to (1 is the initial one)
+    population: np.ndarray  # (N, 360) float64
+
+
+def rank(rng: np.random.Generator, fitness: np.ndarray) -> np.ndarray:
+    """Indices from best to worst; equal fitness in a seeded random order."""
+    tiebreak = rng.random(len(fitness))
+    return np.lexsort((tiebreak, -np.asarray(fitness)))
+
+
+def mutate(rng: np.random.Generator, parents: np.ndarray, n: int, scale: float) -> np.ndarray:
+    """Offspring i = parents[i mod len(parents)] + U(-scale, scale) on every gene."""
+    idx = np.arange(n) % len(parents)
+    return parents[idx] + rng.uniform(-scale, scale, size=(n, parents.shape[1]))
+
+
+class GA:
+    def __init__(self, seed: int, population: int = 1000, elites: int = 10, mutation: float = 0.01,
+                 init_weight: float = 0.3, init_eta: float = 0.03, trials: int = 10, positions: int = 30):
+        if not 1 <= elites <= population:
+            raise ValueError("need 1 <= elites <= population")
+        if mutation < 0 or init_weight < 0 or init_eta < 0:
+            raise ValueError("mutation and initial ranges must be non-negative")
+        self.seed, self.population, self.elites = int(seed), int(population), int(elites)
+        self.mutation, self.init_weight, self.init_eta = float(mutation), float(init_weight), float(init_eta)
+        self.trials, self.positions = int(trials), int(positions)
+
+    def init(self) -> GAState:
+        pop = random_genomes(rng_for(self.seed, 0, _INIT), self.population, self.init_weight, self.init_eta)
+        return GAState(1, pop)
+
+    def arrangements(self, generation: int) -> dict:
+        """The token arrangements every genome of `generation` is evaluated on."""
+        rng = rng_for(self.seed, generation, _ARRANGE)
+        k, p = self.trials, self.positions
+        return {"task1": rng.integers(1, p + 1, k), "task2": rng.integers(1, p + 1, k),
+                "task3": rng.integers(1, p + 1, (k, 2))}
+
+    def ask(self, state: GAState) -> tuple[np.ndarray, dict]:
+        return state.population, self.arrangements(state.generation)
+
+    def tell(self, state: GAState, fitness: np.ndarray) -> tuple[GAState, np.ndarray]:
+        """The next generation from this one's fitness; also returns the ranking (best first)."""
+        fitness = np.asarray(fitness)
+        if fitness.shape != (self.population,) or not np.isfinite(fitness).all():
+            raise ValueError(f"fitness must be {self.population} finite values")
+        order = rank(rng_for(self.seed, state.generation, _SELECT), fitness)
+        elites = state.population[order[: self.elites]]
+        children = mutate(rng_for(self.seed, state.generation, _MUTATE), elites,
+                          self.population - self.elites, self.mutation)
+        nxt = np.ascontiguousarray(np.vstack([elites, children]))
+        assert nxt.shape == (self.population, GENOME_LEN)
+        return GAState(state.generation + 1, nxt), order

@@ -1,0 +1,43 @@
+"""Local worker processes for a coordinator that runs on its own (`coordinator run`)."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+
+def start_workers(n: int, connect: list[str], ns: str, zenoh_config: str | None = None,
+                  log_path: Path | None = None) -> subprocess.Popen | None:
+    """`worker --jobs n` connected to `connect`, in its own process group; None if n == 0."""
+    if n <= 0:
+        return None
+    cmd = [sys.executable, "-m", "worker", "--jobs", str(n), "--namespace", ns, "--log-level", "WARNING"]
+    for ep in connect:
+        cmd += ["--connect", ep]
+    if zenoh_config:
+        cmd += ["--zenoh-config", str(zenoh_config)]
+    out = open(log_path, "ab") if log_path else subprocess.DEVNULL
+    try:
+        return subprocess.Popen(cmd, stdout=out, stderr=out, stdin=subprocess.DEVNULL, start_new_session=True,
+                                cwd=str(Path(__file__).resolve().parent.parent))
+    finally:
+        if log_path:
+            out.close()
+
+
+def stop_workers(proc: subprocess.Popen | None, timeout: float = 10.0) -> None:
+    """Stop the worker group: SIGTERM, then SIGKILL."""
+    if proc is None or proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout)
+    except (ProcessLookupError, subprocess.TimeoutExpired):
+        pass
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait()

@@ -1,0 +1,195 @@
+"""Hand out a batch of work in leased items, balanced by demand (no transport in here).
+
+A batch is `n` units (genomes of a generation, or episodes of a sweep) cut into items when a
+worker asks, sized so each item takes about `target_s` and the end of the batch is split
+finely (guided self-scheduling: never more than remaining / (2 x workers)).  Every item is
+leased to one worker; the lease returns to the queue when the worker's liveliness token
+disappears or the lease times out.  When nothing is left to hand out, an item that has been
+out far longer than usual is handed out a second time (a straggler), and the first result
+wins.  A result for an unknown item, a finished range or another batch is ignored.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass
+class Lease:
+    item: int
+    start: int
+    count: int
+    worker: str
+    issued: float
+    deadline: float
+    copies: int = 1
+
+
+@dataclass
+class ChunkPolicy:
+    target_s: float = 0.25  # wanted compute time of one item
+    min_units: int = 1
+    max_units: int = 100_000
+    lease_min_s: float = 30.0  # a lease lasts at least this long...
+    lease_factor: float = 20.0  # ...or this many times the expected item time
+    straggler_factor: float = 3.0  # duplicate an item out this many times longer than expected
+    straggler_min_s: float = 1.0
+
+
+@dataclass
+class BatchStats:
+    items: int = 0
+    requeued: int = 0
+    duplicates: int = 0
+    ignored: int = 0
+    agent_steps: int = 0
+
+
+class Batch:
+    """One batch of `n` units.  `make(item_id, start, count) -> bytes` encodes an item;
+    `absorb(start, count, result)` stores a result (called once per range)."""
+
+    def __init__(self, batch_id, n: int, make: Callable, absorb: Callable, check: Callable | None = None):
+        self.id = batch_id
+        self.n = n
+        self.make = make
+        self.absorb = absorb
+        self.check = check  # check(result, start, count) -> error text or None
+        self.next_start = 0
+        self.retry: list[tuple[int, int]] = []
+        self.done = np.zeros(n, dtype=bool)
+        self.n_done = 0
+
+    @property
+    def finished(self) -> bool:
+        return self.n_done == self.n
+
+
+class WorkQueue:
+    def __init__(self, policy: ChunkPolicy | None = None):
+        self.policy = policy or ChunkPolicy()
+        self.batch: Batch | None = None
+        self.leases: dict[int, Lease] = {}
+        self.next_item = 1
+        self.unit_s: float | None = None  # measured seconds per unit (moving average)
+        self.stats = BatchStats()
+        self.workers: set[str] = set()  # alive (liveliness)
+
+    # ----------------------------------------------------------------- batches
+    def start(self, batch: Batch) -> None:
+        self.batch = batch
+        self.leases.clear()
+
+    def _chunk(self) -> int:
+        b, p = self.batch, self.policy
+        remaining = b.n - b.next_start
+        size = p.max_units if self.unit_s is None else max(1, int(p.target_s / self.unit_s))
+        if self.unit_s is None:
+            size = max(p.min_units, math.ceil(remaining / (4 * max(1, len(self.workers)))))
+        share = math.ceil(remaining / (2 * max(1, len(self.workers))))
+        return max(p.min_units, min(size, share, p.max_units, remaining))
+
+    def _expected_s(self, count: int) -> float:
+        return (self.unit_s or 0.0) * count
+
+    def request(self, worker: str, now: float) -> bytes | None:
+        """The next item for `worker`, or None when there is nothing to hand out."""
+        b = self.batch
+        if b is None or b.finished:
+            return None
+        self.workers.add(worker)
+        if b.retry:
+            start, count = b.retry.pop(0)
+        elif b.next_start < b.n:
+            count = self._chunk()
+            start = b.next_start
+            b.next_start += count
+        else:
+            lease = self._straggler(now)
+            if lease is None:
+                return None
+            start, count = lease.start, lease.count
+            lease.copies += 1
+            self.stats.duplicates += 1
+        item = self.next_item
+        self.next_item += 1
+        p = self.policy
+        self.leases[item] = Lease(item, start, count, worker, now,
+                                  now + max(p.lease_min_s, p.lease_factor * self._expected_s(count)))
+        self.stats.items += 1
+        return b.make(item, start, count)
+
+    def _straggler(self, now: float) -> Lease | None:
+        p = self.policy
+        best = None
+        for lease in self.leases.values():
+            if lease.copies > 1 or self.batch.done[lease.start]:
+                continue
+            late = max(p.straggler_min_s, p.straggler_factor * self._expected_s(lease.count))
+            if now - lease.issued > late and (best is None or lease.issued < best.issued):
+                best = lease
+        return best
+
+    def result(self, item: int, batch_id, result, now: float) -> bool:
+        """Store a result; False (ignored) if it is unknown, stale, a duplicate or invalid."""
+        b = self.batch
+        lease = self.leases.get(item)
+        if b is None or lease is None or batch_id != b.id:
+            self.stats.ignored += 1
+            return False
+        if b.check is not None:
+            err = b.check(result, lease.start, lease.count)
+            if err:
+                self.stats.ignored += 1
+                self._drop_lease(item, requeue=True)
+                return False
+        del self.leases[item]
+        rng = slice(lease.start, lease.start + lease.count)
+        if b.done[rng].all():
+            self.stats.ignored += 1
+            return False
+        b.absorb(lease.start, lease.count, result)
+        b.done[rng] = True
+        b.n_done += lease.count
+        self.stats.agent_steps += int(getattr(result, "agent_steps", 0))
+        elapsed = float(getattr(result, "elapsed_s", 0.0))
+        if elapsed > 0 and lease.count:
+            per = elapsed / lease.count
+            self.unit_s = per if self.unit_s is None else 0.7 * self.unit_s + 0.3 * per
+        # copies of the same range still out are now pointless
+        for other in [k for k, v in self.leases.items() if v.start == lease.start]:
+            del self.leases[other]
+        return True
+
+    def _drop_lease(self, item: int, requeue: bool) -> None:
+        lease = self.leases.pop(item, None)
+        if lease is None or self.batch is None:
+            return
+        others = any(v.start == lease.start for v in self.leases.values())
+        if requeue and not others and not self.batch.done[lease.start]:
+            self.batch.retry.append((lease.start, lease.count))
+            self.stats.requeued += 1
+
+    # ----------------------------------------------------------------- faults
+    def worker_gone(self, worker: str) -> int:
+        """Requeue every item leased to `worker`; returns how many."""
+        self.workers.discard(worker)
+        mine = [k for k, v in self.leases.items() if v.worker == worker]
+        before = self.stats.requeued
+        for k in mine:
+            self._drop_lease(k, requeue=True)
+        return self.stats.requeued - before
+
+    def expire(self, now: float) -> int:
+        """Requeue leases past their deadline; returns how many."""
+        late = [k for k, v in self.leases.items() if v.deadline < now]
+        before = self.stats.requeued
+        for k in late:
+            self._drop_lease(k, requeue=True)
+        return self.stats.requeued - before
+
+    def outstanding(self) -> int:
+        return len(self.leases)

@@ -1,0 +1,200 @@
+"""Figures and report: every figure writes non-empty PNG + SVG, choice_curve is exact, and the
+report is one self-contained HTML page."""
+from __future__ import annotations
+
+import base64
+import re
+
+import numpy as np
+import pytest
+
+from coordinator import figures as F
+from coordinator.report import write_report
+
+LEVELS = np.array([0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
+AGENTS = ("Agent 1", "Agent 2")
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _probs(rng, *shape):
+    a = rng.random(shape + (3,)) + 1e-3
+    return a / a.sum(axis=-1, keepdims=True)
+
+
+def _check_written(paths, stem):
+    names = sorted(p.name for p in paths)
+    assert names == sorted([f"{stem}.png", f"{stem}.svg"])
+    for p in paths:
+        assert p.is_file() and p.stat().st_size > 1000, p
+    png = next(p for p in paths if p.suffix == ".png")
+    assert png.read_bytes()[:8] == PNG_MAGIC
+    svg = next(p for p in paths if p.suffix == ".svg")
+    assert "<svg" in svg.read_text(encoding="utf-8")[:2000]
+
+
+def _grid():
+    """A small T-maze: arms on rows 1..2, stem columns 4..6."""
+    g = np.ones((16, 11), dtype=np.uint8)
+    g[1:3, 1:10] = 0
+    g[3:15, 4:7] = 0
+    return g
+
+
+def _trace(n_steps, side, tokens):
+    pos = [[14, 5]]
+    for _ in range(12):
+        pos.append([pos[-1][0] - 1, 5])
+    for _ in range(4):
+        pos.append([pos[-1][0], pos[-1][1] + (1 if side == "right" else -1)])
+    t = np.linspace(0, 1, n_steps)
+    motor = np.stack([0.6 + 0.3 * np.sin(8 * t), 0.2 + 0.1 * t, t], axis=1)
+    return {"positions": pos, "motor": motor.tolist(), "judgment": side,
+            "token_cells": tokens}
+
+
+@pytest.fixture(scope="module")
+def rng():
+    return np.random.default_rng(1234)
+
+
+# ----------------------------------------------------------------------------- every figure
+
+def test_fig3_history(tmp_path, rng):
+    g = np.arange(1, 51)
+    h = {"generation": g, "best_task1": np.minimum(g * 30, 1500.0),
+         "best_task2": np.minimum(g * 20, 1500.0), "best_task3": g * 10.0 - 100,
+         "mean_total": g * 15.0 - 300}
+    h["best_total"] = h["best_task1"] + h["best_task2"] + h["best_task3"]
+    _check_written(F.fig3_history(h, tmp_path, agents={"Agent 1": 10, "Agent 2": 50}),
+                   "fig3_history")
+    # without the optional series and agent marks, into a directory that does not exist yet
+    h2 = {k: v for k, v in h.items() if k != "mean_total"}
+    _check_written(F.fig3_history(h2, tmp_path / "new" / "dir", stem="h2"), "h2")
+
+
+def test_fig4_traces(tmp_path):
+    tok_l = {"L": [[8, 4], [8, 5]], "R": []}
+    tok_r = {"L": [], "R": [[6, 5], [6, 6]]}
+    both = {"L": [[9, 4], [9, 5]], "R": [[9, 5], [9, 6]]}
+    conds = {"default": _trace(17, "right", {"L": [], "R": []}),
+             "task 1 (L@P)": _trace(17, "left", tok_l),
+             "task 2 (R@P)": _trace(17, "right", tok_r),
+             "task 3 (L@P, R@Q)": _trace(17, "none", both)}
+    traces = {"Agent 1": conds, "Agent 2": dict(list(conds.items())[:2])}  # a missing condition
+    _check_written(F.fig4_traces(traces, _grid(), tmp_path), "fig4_traces")
+    _check_written(F.fig4_traces({"Agent 1": conds}, _grid(), tmp_path, stem="one"), "one")
+
+
+def test_fig5_default(tmp_path, rng):
+    p = {a: _probs(rng, len(LEVELS)) for a in AGENTS}
+    _check_written(F.fig5_default(p, LEVELS, tmp_path), "fig5_default")
+    _check_written(F.fig5_default({"Agent 1": p["Agent 1"]}, LEVELS, tmp_path, stem="s"), "s")
+
+
+def test_fig6_single(tmp_path, rng):
+    p = {a: _probs(rng, 2, len(LEVELS), 30) for a in AGENTS}
+    _check_written(F.fig6_single(p, LEVELS, tmp_path), "fig6_single")
+    one = {"Agent 1": p["Agent 1"][:, :1]}  # noise 0 only
+    _check_written(F.fig6_single(one, LEVELS[:1], tmp_path, stem="noiseless"), "noiseless")
+
+
+def test_fig7_task3(tmp_path, rng):
+    p = {a: _probs(rng, len(LEVELS), 30, 30) for a in AGENTS}
+    p["Agent 2"][2, 3, 3] = np.nan  # a missing cell is drawn, not an error
+    _check_written(F.fig7_task3(p, LEVELS, tmp_path), "fig7_task3")
+    _check_written(F.fig7_task3({"Agent 1": p["Agent 1"]}, LEVELS, tmp_path, stem="lvl2",
+                                noisy_level_index=2), "lvl2")
+
+
+def test_fig9_choice(tmp_path, rng):
+    p = {a: _probs(rng, len(LEVELS), 30, 30) for a in AGENTS}
+    _check_written(F.fig9_choice(p, LEVELS, tmp_path), "fig9_choice")
+    _check_written(F.fig9_choice({"A": p["Agent 1"]}, LEVELS, tmp_path, stem="one"), "one")
+
+
+def test_fig8_basins(tmp_path, rng):
+    e = np.linspace(-0.5, 0.5, 21)
+    e2 = np.linspace(-0.5, 0.5, 11)
+    basins = [{"title": f"Agent 1, task {k}", "e1": e, "e2": e2,
+               "judgment": rng.integers(0, 3, size=(len(e2), len(e))), "inputs": (k, k + 1)}
+              for k in range(1, 6)]
+    _check_written(F.fig8_basins(basins, tmp_path), "fig8_basins")
+    _check_written(F.fig8_basins(basins[:1], tmp_path, stem="single"), "single")
+    with pytest.raises(ValueError):
+        F.fig8_basins([dict(basins[0], judgment=np.zeros((3, 3), int))], tmp_path, stem="bad")
+
+
+# ----------------------------------------------------------------------------- choice_curve
+
+def test_choice_curve_step():
+    n = 30
+    iL, iR = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    p = np.zeros((2, n, n, 3))
+    right = iR > iL  # P(right) = 1 iff Position(R) > Position(L)
+    p[0, ..., 2] = right
+    p[0, ..., 1] = ~right
+    p[1, ..., 2] = 0.25  # a constant level
+    p[1, ..., 0] = 0.75
+    d, pr = F.choice_curve(p)
+    assert d.shape == (59,) and pr.shape == (2, 59)
+    np.testing.assert_array_equal(d, np.arange(-29, 30))
+    np.testing.assert_array_equal(pr[0], (d > 0).astype(float))
+    np.testing.assert_allclose(pr[1], 0.25)
+
+
+def test_choice_curve_weighting():
+    # 3 Positions: d = iR - iL; pairs per d: -2:1, -1:2, 0:3, 1:2, 2:1
+    pr_in = np.array([[0.1, 0.2, 0.3],
+                      [0.4, 0.5, 0.6],
+                      [0.7, 0.8, 0.9]])  # [iL, iR]
+    p = np.zeros((1, 3, 3, 3))
+    p[0, ..., 2] = pr_in
+    p[0, ..., 0] = 1 - pr_in
+    d, pr = F.choice_curve(p)
+    np.testing.assert_array_equal(d, [-2, -1, 0, 1, 2])
+    expected = [0.7,                      # (iL=2, iR=0)
+                (0.4 + 0.8) / 2,          # (1,0), (2,1)
+                (0.1 + 0.5 + 0.9) / 3,    # diagonal
+                (0.2 + 0.6) / 2,          # (0,1), (1,2)
+                0.3]                      # (0,2)
+    np.testing.assert_allclose(pr[0], expected)
+    # position index [iL, iR] is not symmetric: transposing swaps the sign of d
+    _, prt = F.choice_curve(np.swapaxes(p, 1, 2))
+    np.testing.assert_allclose(prt[0], expected[::-1])
+    # NaN entries are skipped, an all-NaN d gives NaN
+    p[0, 2, 0, 2] = np.nan
+    p[0, 1, 0, 2] = np.nan
+    _, prn = F.choice_curve(p)
+    assert np.isnan(prn[0, 0])
+    np.testing.assert_allclose(prn[0, 1:], [0.8] + expected[2:])
+
+
+# ----------------------------------------------------------------------------- report
+
+def test_write_report(tmp_path, rng):
+    figdir = tmp_path / "figs"
+    paths = F.fig5_default({a: _probs(rng, len(LEVELS)) for a in AGENTS}, LEVELS, figdir)
+    paths += F.fig9_choice({"Agent 1": _probs(rng, len(LEVELS), 30, 30)}, LEVELS, figdir)
+    pngs = [p for p in paths if p.suffix == ".png"]
+    svg9 = next(p for p in paths if p.name == "fig9_choice.svg")
+    figures = [("Fig. 5 <default> & noise", pngs[0]), ("Fig. 9 choice curve", svg9)]
+    numbers = [("P(right), Agent 1, ε = 0", "1.000"), ("best total score <gen 1500>", "4321 & more")]
+    out = write_report(tmp_path / "report", figures, numbers, title="T-maze <reproduction>",
+                       notes="First paragraph.\n\nSecond & last.")
+    assert out == tmp_path / "report" / "report.html"
+    page = out.read_text(encoding="utf-8")
+    assert page.lstrip().lower().startswith("<!doctype html>")
+    imgs = re.findall(r'<img src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
+    assert len(imgs) == len(figures) == page.count("<img ")
+    # the page decodes back to the same PNG bytes (the SVG entry embeds its PNG sibling)
+    assert base64.b64decode(imgs[0]) == pngs[0].read_bytes()
+    assert base64.b64decode(imgs[1]) == (figdir / "fig9_choice.png").read_bytes()
+    # numbers and text, escaped
+    assert "P(right), Agent 1, ε = 0" in page and "1.000" in page
+    assert "4321 &amp; more" in page and "&lt;gen 1500&gt;" in page
+    assert "<h1>T-maze &lt;reproduction&gt;</h1>" in page
+    assert "Fig. 5 &lt;default&gt; &amp; noise" in page and "Second &amp; last." in page
+    # self-contained: no external references, no scripts
+    assert "http://" not in page and "https://" not in page
+    assert not re.search(r'(src|href)\s*=\s*"(?!data:)', page)
+    assert "<script" not in page.lower() and "<link" not in page.lower()

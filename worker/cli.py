@@ -1,0 +1,106 @@
+"""`worker`: N single-threaded evaluation processes serving every job on the Zenoh network."""
+from __future__ import annotations
+
+import argparse
+import logging
+import multiprocessing as mp
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+import uuid
+
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+def parser() -> argparse.ArgumentParser:
+    from common.zconfig import add_zenoh_args
+
+    p = argparse.ArgumentParser(prog="worker", description=__doc__)
+    p.add_argument("--jobs", "-j", type=int, default=os.cpu_count() or 1,
+                   help="evaluation processes to run (default: all cores)")
+    p.add_argument("--max-items", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    add_zenoh_args(p, default_mode="client")
+    return p
+
+
+def _child(args: argparse.Namespace, index: int) -> None:
+    logging.basicConfig(level=args.log_level, format=f"%(asctime)s worker[{index}] %(levelname)s %(message)s")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us with SIGTERM
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    import zenoh
+
+    from common.warmup import warm_kernel
+    from common.zconfig import config_from_args
+
+    from .loop import serve
+
+    warm_kernel()
+    worker_id = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+    with zenoh.open(config_from_args(args)) as session:
+        logging.getLogger("worker").info("worker %s serving namespace %s", worker_id, args.namespace)
+        serve(session, args.namespace, worker_id, stop, args.max_items)
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    if args.jobs < 1:
+        print("worker: --jobs must be at least 1", file=sys.stderr)
+        return 2
+    if not args.connect and not args.listen and not args.zenoh_config:
+        args.connect = [DEFAULT_CONNECT]
+    from common.keys import check_ns
+    from common.zconfig import ZenohConfigError, config_from_args
+
+    try:
+        check_ns(args.namespace)
+        config_from_args(args)  # fail early on a bad configuration
+    except (ValueError, ZenohConfigError) as exc:
+        print(f"worker: {exc}", file=sys.stderr)
+        return 2
+    if args.jobs == 1:
+        _child(args, 0)
+        return 0
+    ctx = mp.get_context("spawn")
+    stopping = threading.Event()
+
+    def stop(*_):
+        stopping.set()
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    procs = {}
+    for i in range(args.jobs):
+        procs[i] = ctx.Process(target=_child, args=(args, i), daemon=False)
+        procs[i].start()
+    try:
+        while not stopping.is_set():
+            for i, p in list(procs.items()):
+                if not p.is_alive() and not stopping.is_set():
+                    if args.max_items is not None and p.exitcode == 0:
+                        del procs[i]
+                        continue
+                    print(f"worker: process {i} exited ({p.exitcode}); restarting", file=sys.stderr)
+                    procs[i] = ctx.Process(target=_child, args=(args, i))
+                    procs[i].start()
+            if not procs:
+                break
+            stopping.wait(0.5)
+    finally:
+        for p in procs.values():
+            if p.is_alive():
+                p.terminate()
+        deadline = time.time() + 5
+        for p in procs.values():
+            p.join(max(0.1, deadline - time.time()))
+            if p.is_alive():
+                p.kill()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
