@@ -1,0 +1,141 @@
+"""Processes on loopback for end-to-end tests: coordinators and workers, always stopped."""
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Proc:
+    """A child process in its own process group, its stdout lines in a queue, stderr in a file."""
+
+    def __init__(self, args: list[str], log: Path, env=None):
+        self.args = args
+        self.log_path = log
+        self.err = open(log, "ab")
+        self.p = subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE, stderr=self.err,
+                                  stdin=subprocess.DEVNULL, cwd=ROOT, start_new_session=True,
+                                  env={**os.environ, **(env or {})})
+        self.lines: queue.Queue = queue.Queue()
+        self.all_lines: list[str] = []
+        threading.Thread(target=self._pump, daemon=True).start()
+
+    def _pump(self):
+        for raw in self.p.stdout:
+            line = raw.decode(errors="replace").rstrip("\n")
+            self.all_lines.append(line)
+            self.lines.put(line)
+
+    def wait_line(self, pred, timeout=120.0) -> str:
+        end = time.time() + timeout
+        while time.time() < end:
+            try:
+                line = self.lines.get(timeout=0.2)
+            except queue.Empty:
+                if self.p.poll() is not None and self.lines.empty():
+                    raise AssertionError(f"process ended ({self.p.returncode}) before the line; log:\n{self.stderr()}")
+                continue
+            if pred(line):
+                return line
+        raise AssertionError(f"timed out waiting for a line; log:\n{self.stderr()}")
+
+    def stderr(self) -> str:
+        try:
+            return Path(self.log_path).read_text()[-4000:]
+        except OSError:
+            return ""
+
+    def wait(self, timeout=300.0) -> int:
+        try:
+            return self.p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"process did not finish in {timeout} s; log:\n{self.stderr()}") from None
+
+    def kill(self, sig=signal.SIGKILL):
+        try:
+            os.killpg(self.p.pid, sig)
+        except ProcessLookupError:
+            pass
+
+    def stop(self):
+        if self.p.poll() is None:
+            self.kill(signal.SIGTERM)
+            try:
+                self.p.wait(5)
+            except subprocess.TimeoutExpired:
+                pass
+        self.kill(signal.SIGKILL)
+        try:
+            self.p.wait(5)
+        except subprocess.TimeoutExpired:
+            pass
+        self.err.close()
+
+
+class Procs:
+    """Every process a test starts; `close()` stops them all."""
+
+    def __init__(self, tmp: Path):
+        self.tmp = Path(tmp)
+        self.procs: list[Proc] = []
+
+    def start(self, args, name, env=None) -> Proc:
+        p = Proc(args, self.tmp / f"{name}-{len(self.procs)}.log", env)
+        self.procs.append(p)
+        return p
+
+    def coordinator(self, out: Path, *args) -> Proc:
+        return self.start(["-m", "coordinator", "run", "--out", str(out), "--quiet", "--jsonl", *args], "coordinator")
+
+    def worker(self, port: int, jobs: int = 1, *args) -> Proc:
+        return self.start(["-m", "worker", "--connect", f"tcp/127.0.0.1:{port}", "--jobs", str(jobs), *args], "worker")
+
+    def close(self):
+        for p in self.procs:
+            p.stop()
+
+
+def generation_of(line: str) -> int | None:
+    try:
+        obj = json.loads(line)
+    except ValueError:
+        return None
+    return obj.get("generation") if isinstance(obj, dict) else None
+
+
+def run_outcome(run_dir: Path) -> tuple[str, dict]:
+    """history.csv text and the arrays of every best genome (what must be identical)."""
+    run_dir = Path(run_dir)
+    hist = (run_dir / "history.csv").read_text()
+    best = {}
+    for f in sorted((run_dir / "best").glob("gen_*.npz")):
+        with np.load(f) as z:
+            best[f.name] = {k: z[k].copy() for k in z.files}
+    return hist, best
+
+
+def assert_same_run(a: Path, b: Path):
+    ha, ba = run_outcome(a)
+    hb, bb = run_outcome(b)
+    assert ha == hb, f"history differs:\n{ha}\n---\n{hb}"
+    assert ba.keys() == bb.keys()
+    for name in ba:
+        for k in ba[name]:
+            assert np.array_equal(ba[name][k], bb[name][k]), f"{name}:{k} differs"

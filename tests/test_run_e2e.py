@@ -1,0 +1,239 @@
+"""`coordinator run` with real worker processes on loopback: same seed, same run, whatever
+the number of workers and whatever happens to them or to the coordinator."""
+import json
+import os
+import time
+
+import numpy as np
+import pytest
+
+from helpers import Procs, assert_same_run, free_port, generation_of, run_outcome
+
+RUN = ["--name", "t", "--seed", "11", "--population", "120", "--generations", "10"]
+
+
+@pytest.fixture
+def procs(tmp_path):
+    ps = Procs(tmp_path)
+    yield ps
+    ps.close()
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The undisturbed run, with one local worker."""
+    tmp = tmp_path_factory.mktemp("ref")
+    ps = Procs(tmp)
+    try:
+        c = ps.coordinator(tmp / "runs", *RUN, "--workers", "1")
+        assert c.wait() == 0, c.stderr()
+        summary = json.loads(c.all_lines[-1])["summary"]
+    finally:
+        ps.close()
+    return tmp / "runs" / "t-11", summary
+
+
+def test_reference_run_is_complete(reference):
+    run_dir, summary = reference
+    hist, best = run_outcome(run_dir)
+    rows = hist.strip().splitlines()
+    assert len(rows) == 11 and rows[0].startswith("generation,best_task1")
+    assert len(best) == 10 and summary["generations"] == 10 and summary["agent_steps"] > 0
+    # elitism: the best total never decreases... on the same arrangements it cannot be
+    # guaranteed, but the best genome of a generation is an elite copy or a child: check
+    # the saved scores agree with history
+    first = best["gen_00001.npz"]
+    assert int(first["total"]) == int(rows[1].split(",")[4])
+
+
+@pytest.mark.parametrize("workers", [2, 4])
+def test_same_seed_same_run_with_more_workers(reference, procs, tmp_path, workers):
+    c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", str(workers))
+    assert c.wait() == 0, c.stderr()
+    assert_same_run(reference[0], tmp_path / "runs" / "t-11")
+    assert json.loads(c.all_lines[-1])["summary"]["workers"] == workers
+
+
+def test_external_workers_and_a_worker_killed_mid_run(reference, procs, tmp_path):
+    port = free_port()
+    c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    w1 = procs.worker(port)
+    w2 = procs.worker(port)
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 2)
+    w1.kill()  # SIGKILL, in the middle of a generation
+    assert c.wait() == 0, c.stderr()
+    assert_same_run(reference[0], tmp_path / "runs" / "t-11")
+    events = [json.loads(l) for l in (tmp_path / "runs" / "t-11" / "events.jsonl").read_text().splitlines()]
+    assert any(e["event"] == "worker_left" for e in events)
+
+
+def test_worker_joining_mid_run_gets_work(procs, tmp_path):
+    port = free_port()
+    run = ["--name", "late", "--seed", "5", "--population", "120", "--generations", "400"]
+    c = procs.coordinator(tmp_path / "runs", *run, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    procs.worker(port)
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 2)
+    procs.worker(port)
+    line = c.wait_line(lambda l: '"workers": 2' in l, timeout=60)
+    joined_at = generation_of(line)
+    assert c.wait() == 0, c.stderr()
+    assert joined_at < 400, "the late worker joined only at the very end"
+    timing = (tmp_path / "runs" / "late-5" / "timing.csv").read_text().splitlines()[1:]
+    # once there, the second worker shares the work: generations get faster
+    before = [float(r.split(",")[1]) for r in timing[: max(1, joined_at - 1)]]
+    after = [float(r.split(",")[1]) for r in timing[joined_at + 5:]]
+    assert after and np.median(after) < np.median(before[1:] or before)
+
+
+def test_coordinator_killed_then_resumed(reference, procs, tmp_path):
+    port = free_port()
+    workers = procs.worker(port, 2)
+    c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 4)
+    c.kill()
+    c.wait()
+    run_dir = tmp_path / "runs" / "t-11"
+    c2 = procs.start(["-m", "coordinator", "run", "--resume", str(run_dir), "--quiet", "--jsonl", "--workers", "0",
+                      "--listen", f"tcp/127.0.0.1:{port}"], "resumed")
+    assert c2.wait() == 0, c2.stderr()
+    assert_same_run(reference[0], run_dir)
+    assert workers.p.poll() is None  # the workers lived through it
+
+
+def test_no_worker_is_reported_and_the_run_waits(reference, procs, tmp_path):
+    port = free_port()
+    c = procs.start(["-m", "coordinator", "--log-level", "WARNING", "run", "--out", str(tmp_path / "runs"), *RUN,
+                     "--quiet", "--jsonl", "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}"], "lonely")
+    end = time.time() + 30
+    while "no worker connected" not in c.stderr() and time.time() < end:
+        time.sleep(0.3)
+    assert "no worker connected" in c.stderr()
+    assert c.p.poll() is None  # still waiting
+    procs.worker(port)
+    assert c.wait() == 0, c.stderr()
+    assert_same_run(reference[0], tmp_path / "runs" / "t-11")
+
+
+def test_existing_run_dir_and_corrupt_or_foreign_checkpoint_are_refused(reference, procs, tmp_path):
+    import shutil
+
+    run_dir = tmp_path / "copy-11"
+    shutil.copytree(reference[0], run_dir)
+    c = procs.start(["-m", "coordinator", "run", "--out", str(tmp_path), "--name", "copy", "--seed", "11",
+                     "--workers", "0"], "exists")
+    assert c.wait(60) == 2 and "already holds a run" in c.stderr()
+    (run_dir / "checkpoint.npz").write_bytes(b"not a zip file")
+    c = procs.start(["-m", "coordinator", "run", "--resume", str(run_dir), "--workers", "0"], "corrupt")
+    assert c.wait(60) == 2
+    assert "corrupt" in c.stderr() and "Traceback" not in c.stderr()
+    # a checkpoint of another run (other seed) is refused too
+    other = tmp_path / "other-12"
+    shutil.copytree(reference[0], other)
+    settings = json.loads((other / "settings.json").read_text())
+    settings["config"]["seed"] = 12
+    from coordinator.rundir import RunConfig, config_hash
+
+    settings["config_hash"] = config_hash(RunConfig.from_dict(settings["config"]), settings["maze_text"])
+    (other / "settings.json").write_text(json.dumps(settings))
+    c = procs.start(["-m", "coordinator", "run", "--resume", str(other), "--workers", "0"], "foreign")
+    assert c.wait(60) == 2 and "another run" in c.stderr() and "Traceback" not in c.stderr()
+
+
+def _garbage_requests():
+    import msgpack
+
+    from common.messages import WorkRequest, WorkResult
+
+    good_result = WorkResult(job="x", item=1, kind="ga", agent_steps=1, elapsed_s=0.1, generation=1,
+                             scores=np.array([[1, 2, 3, 6]])).to_obj()
+    yield b"\x00\xffgarbage"
+    yield WorkRequest("w-evil").encode()[:-3]  # truncated msgpack
+    yield msgpack.packb({"v": 2, "t": "req", "worker": "w-evil"})  # wrong version
+    yield msgpack.packb({"v": 1, "t": "req", "worker": "w-evil",
+                         "result": dict(good_result, scores=b"\x00" * 7)})  # wrong length
+    yield msgpack.packb({"v": 1, "t": "req", "worker": "w-evil",
+                         "result": dict(good_result, elapsed_s=float("nan"))})  # NaN
+    yield msgpack.packb({"v": 1, "t": "req", "worker": "w-evil",
+                         "result": dict(good_result, scores=np.array([[9, 9, 9, 27]] * 1).tobytes())})  # foreign job
+
+
+def _garbage_items():
+    import msgpack
+
+    from common.messages import WorkItem
+
+    item = WorkItem(job="evil", item=1, kind="ga", genomes=np.zeros((2, 360)), generation=1,
+                    arrangements={"task1": np.arange(1, 11), "task2": np.arange(1, 11),
+                                  "task3": np.ones((10, 2), int)}).encode()
+    obj = msgpack.unpackb(item, raw=False)
+    nan = np.zeros((2, 360))
+    nan[0, 3] = np.nan
+    return [b"junk", item[:-5], msgpack.packb(dict(obj, v=7), use_bin_type=True),
+            msgpack.packb(dict(obj, genomes=b"\x00" * 100), use_bin_type=True),
+            msgpack.packb(dict(obj, genomes=nan.tobytes()), use_bin_type=True)]
+
+
+def test_bad_messages_to_coordinator_and_workers_are_dropped(reference, procs, tmp_path):
+    import zenoh
+
+    from common.zconfig import make_config
+
+    port = free_port()
+    c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    w = procs.worker(port)
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 1)
+    cfg = make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"])
+    replies_err = 0
+    with zenoh.open(cfg) as s:
+        for payload in list(_garbage_requests()) * 3:
+            for reply in s.get("tmaze/job/*/work", payload=payload, timeout=5):
+                replies_err += reply.ok is None
+        # then pose as a job and answer the workers' polls with garbage items
+        evil = s.declare_queryable("tmaze/job/evil/work")
+        bad_items = _garbage_items()
+        served = 0
+        end = time.time() + 3
+        while time.time() < end:
+            q = evil.try_recv()
+            if q is None:
+                time.sleep(0.005)
+                continue
+            with q:
+                q.reply("tmaze/job/evil/work", bad_items[served % len(bad_items)])
+            served += 1
+        evil.undeclare()
+    assert c.wait() == 0, c.stderr()
+    assert w.p.poll() is None, "the worker died of a bad message"
+    assert replies_err >= 5  # the coordinator answered garbage with an error reply
+    assert served >= 1 and "malformed reply" in w.stderr()
+    assert_same_run(reference[0], tmp_path / "runs" / "t-11")
+    summary = json.loads(c.all_lines[-1])["summary"]
+    assert summary["bad_messages"] >= 5
+
+
+def test_items_held_by_a_vanished_worker_are_requeued(reference, procs, tmp_path):
+    import zenoh
+
+    from common.messages import WorkItem, WorkRequest, decode_reply
+    from common.zconfig import make_config
+
+    port = free_port()
+    c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    with zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
+        token = s.liveliness().declare_token("tmaze/worker/fake-1")
+        taken = []
+        end = time.time() + 60
+        while not taken and time.time() < end:
+            for reply in s.get("tmaze/job/*/work", payload=WorkRequest("fake-1").encode(), timeout=5):
+                if reply.ok is not None:
+                    msg = decode_reply(reply.ok.payload.to_bytes())
+                    if isinstance(msg, WorkItem):
+                        taken.append(msg)
+            time.sleep(0.05)
+        assert taken, "the coordinator never handed out an item"
+        token.undeclare()  # the fake worker vanishes holding its item
+    procs.worker(port)
+    assert c.wait() == 0, c.stderr()
+    summary = json.loads(c.all_lines[-1])["summary"]
+    assert summary["items_requeued"] >= 1
+    assert_same_run(reference[0], tmp_path / "runs" / "t-11")
