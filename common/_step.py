@@ -9,10 +9,10 @@ X0, GENOME0, W1_0, B1_0, W2_0, B2_0, ETA0, S0, O0 = 0, 12, 12, 156, 168, 348, 36
 
 
 @njit(inline="always", error_model="numpy")
-def lanes_step(st, beta, mu):
-    """Steps 2-5 and 7 of spec section 4 for every lane of the flat state `st`."""
+def lanes_step(st, nlanes, beta, mu):
+    """Steps 2-5 and 7 of spec section 4 for lanes 0..nlanes-1 of the flat state `st`."""
     omm = 1.0 - mu
-    for b in range(LANES):
+    for b in range(nlanes):
         x0 = st[0 * LANES + b]
         x1 = st[1 * LANES + b]
         x2 = st[2 * LANES + b]

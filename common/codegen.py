@@ -40,10 +40,10 @@ def generate() -> str:
         "",
         "",
         '@njit(inline="always", error_model="numpy")',
-        "def lanes_step(st, beta, mu):",
-        '    """Steps 2-5 and 7 of spec section 4 for every lane of the flat state `st`."""',
+        "def lanes_step(st, nlanes, beta, mu):",
+        '    """Steps 2-5 and 7 of spec section 4 for lanes 0..nlanes-1 of the flat state `st`."""',
         "    omm = 1.0 - mu",
-        "    for b in range(LANES):",
+        "    for b in range(nlanes):",
     ]
 
     def at(row: int) -> str:

@@ -99,10 +99,18 @@ def run_episodes(genomes, genome_index, left, right, x0=None, maze: Maze | MazeA
     steps = np.zeros(n, dtype=np.int64)
     crashes = np.zeros(n, dtype=np.int64)
     perc = np.zeros(n, dtype=np.int8)
-    total = kernel.run_batch(genomes, gi, lp, rp, x0, m.wallcode, m.endmap, m.start[0], m.start[1],
-                             m.tok_off, m.tok_cnt, m.anchor[0], m.anchor[1], params.t_max,
-                             float(params.beta), float(params.mu), judg, steps, crashes, perc)
+    total, _ = kernel.run_batch(genomes, gi, lp, rp, x0, n, m.wallcode, m.endmap, m.start[0], m.start[1],
+                                m.tok_off, m.tok_cnt, m.anchor[0], m.anchor[1], params.t_max,
+                                float(params.beta), float(params.mu), judg, steps, crashes, perc,
+                                0, 0, _NO_PAIRS, _NO_PAIRS, _points(params))
     return EpisodeResults(judg, steps, crashes, perc, int(total))
+
+
+_NO_PAIRS = np.zeros(0, dtype=np.int64)
+
+
+def _points(p: "ModelParams") -> np.ndarray:
+    return np.array([p.perceive_points, p.goal_points, p.crash_points], dtype=np.int64)
 
 
 def trace_episode(genome, left: int = NO_TOKEN, right: int = NO_TOKEN, x0=None,
@@ -179,29 +187,45 @@ def evaluate_population(genomes, arrangements: dict, maze: Maze | MazeArrays | N
     arr = check_arrangements(arrangements, m.positions)
     n = genomes.shape[0]
     t1, t2, t3 = arr["task1"], arr["task2"], arr["task3"]
-    k1, k2 = len(t1), len(t2)
-    # phase 1: tasks 1 and 2 of every genome in one batch
-    gi = np.repeat(np.arange(n), k1 + k2)
-    left = np.tile(np.concatenate([t1, np.zeros(k2, np.int64)]), n)
-    right = np.tile(np.concatenate([np.zeros(k1, np.int64), t2]), n)
-    res = run_episodes(genomes, gi, left, right, maze=m, params=params)
+    k1, k2, k3 = len(t1), len(t2), len(t3)
+    k12 = k1 + k2
     scores = np.zeros((n, 4), dtype=np.int64)
-    per = np.where(np.tile(np.r_[np.ones(k1, bool), np.zeros(k2, bool)], n),
-                   trial_scores(1, res, params), trial_scores(2, res, params)).reshape(n, k1 + k2)
+    if n == 0:
+        return scores, 0
+    # tasks 1 and 2 of every genome; the kernel appends task 3 for genomes through the gate
+    cap = n * (k12 + k3)
+    gi = np.zeros(cap, dtype=np.int64)
+    left = np.zeros(cap, dtype=np.int64)
+    right = np.zeros(cap, dtype=np.int64)
+    gi[: n * k12] = np.repeat(np.arange(n), k12)
+    left[: n * k12] = np.tile(np.concatenate([t1, np.zeros(k2, np.int64)]), n)
+    right[: n * k12] = np.tile(np.concatenate([np.zeros(k1, np.int64), t2]), n)
+    x0 = np.full((cap, 12), X_INIT)
+    judg = np.zeros(cap, dtype=np.int8)
+    steps = np.zeros(cap, dtype=np.int64)
+    crashes = np.zeros(cap, dtype=np.int64)
+    perc = np.zeros(cap, dtype=np.int8)
+    if k12 == 0:
+        raise ValueError("tasks 1 and 2 need at least one arrangement")
+    total, n_ep = kernel.run_batch(genomes, gi, left, right, x0, n * k12, m.wallcode, m.endmap, m.start[0],
+                                   m.start[1], m.tok_off, m.tok_cnt, m.anchor[0], m.anchor[1], params.t_max,
+                                   float(params.beta), float(params.mu), judg, steps, crashes, perc,
+                                   k1, k2, np.ascontiguousarray(t3[:, 0]), np.ascontiguousarray(t3[:, 1]),
+                                   _points(params))
+    res = EpisodeResults(judg[:n_ep], steps[:n_ep], crashes[:n_ep], perc[:n_ep], int(total))
+    first = n * k12
+    is_t1 = np.tile(np.r_[np.ones(k1, bool), np.zeros(k2, bool)], n)
+    head = EpisodeResults(res.judgment[:first], res.steps[:first], res.crashes[:first], res.perceived[:first], 0)
+    per = np.where(is_t1, trial_scores(1, head, params), trial_scores(2, head, params)).reshape(n, k12)
     scores[:, 0] = per[:, :k1].sum(axis=1)
     scores[:, 1] = per[:, k1:].sum(axis=1)
-    steps = res.agent_steps
-    # phase 2: task 3, only for genomes through the gate
-    gated = np.flatnonzero((scores[:, 0] > 0) & (scores[:, 1] > 0))
-    k3 = len(t3)
-    if gated.size and k3:
-        gi3 = np.repeat(gated, k3)
-        res3 = run_episodes(genomes, gi3, np.tile(t3[:, 0], gated.size), np.tile(t3[:, 1], gated.size),
-                            maze=m, params=params)
-        scores[gated, 2] = trial_scores(3, res3, params).reshape(gated.size, k3).sum(axis=1)
-        steps += res3.agent_steps
+    if n_ep > first:
+        tail = EpisodeResults(res.judgment[first:], res.steps[first:], res.crashes[first:], res.perceived[first:], 0)
+        np.add.at(scores[:, 2], gi[first:n_ep], trial_scores(3, tail, params))
+    gated = (scores[:, 0] > 0) & (scores[:, 1] > 0)
+    assert n_ep - first == gated.sum() * k3, "task 3 ran for exactly the gated genomes"
     scores[:, 3] = scores[:, :3].sum(axis=1)
-    return scores, steps
+    return scores, int(total)
 
 
 assert GENOME_LEN == 360

@@ -68,17 +68,28 @@ def _motor(o0, o1, o2):
 
 
 @njit(cache=True, error_model="numpy")
-def run_batch(genomes, ep_genome, ep_left, ep_right, ep_x0,
+def run_batch(genomes, ep_genome, ep_left, ep_right, ep_x0, n_ep,
               wallcode, endmap, start_r, start_c, tok_off, tok_cnt, anchor_r, anchor_c,
               t_max, beta, mu,
-              out_judgment, out_steps, out_crashes, out_perceived):
-    """Run every episode e: genome genomes[ep_genome[e]], token L at Position ep_left[e]
-    (0 = absent), token R at ep_right[e], initial input ep_x0[e].  Writes per episode the
-    judgment (0 none, 1 left, 2 right), steps, crashes and perceived flags (bit 0 L, bit 1 R).
-    Returns the number of agent-steps simulated."""
-    n_ep = ep_genome.shape[0]
+              out_judgment, out_steps, out_crashes, out_perceived,
+              gate_k1, gate_k2, gate_left, gate_right, points):
+    """Run episodes 0..n_ep-1: episode e uses genome genomes[ep_genome[e]], token L at
+    Position ep_left[e] (0 = absent), token R at ep_right[e], initial input ep_x0[e].  Writes
+    per episode the judgment (0 none, 1 left, 2 right), steps, crashes and perceived flags
+    (bit 0 L, bit 1 R).
+
+    With gate_k1 + gate_k2 > 0 (population mode), episodes g*(k1+k2) .. are genome g's
+    k1 task-1 then k2 task-2 trials; as soon as a genome has finished them with both task
+    scores > 0 (points = perceive, goal, crash), its task-3 trials (gate_left[k],
+    gate_right[k]) are appended to the episode arrays and run in the same batch, so the batch
+    has one tail, not two.  Returns (agent-steps simulated, episodes run)."""
     if n_ep == 0:
-        return 0
+        return 0, 0
+    k12 = gate_k1 + gate_k2
+    n_gen = ep_genome.shape[0] if k12 == 0 else n_ep // k12
+    left_todo = np.full(n_gen, k12, dtype=np.int64)
+    score1 = np.zeros(n_gen, dtype=np.int64)
+    score2 = np.zeros(n_gen, dtype=np.int64)
     L = LANES
     st = np.zeros(ROWS * L)
     ntok_max = 2 * tok_off.shape[1]
@@ -96,14 +107,16 @@ def run_batch(genomes, ep_genome, ep_left, ep_right, ep_x0,
     total_steps = 0
     next_ep = 0
     n = 0  # live lanes are 0..n-1
-    while n < L and next_ep < n_ep:
-        _load(n, next_ep, st, genomes, ep_genome, ep_left, ep_right, ep_x0, start_r, start_c,
-              tok_off, tok_cnt, anchor_r, anchor_c, pos_r, pos_c, steps, crashes, seen,
-              episode, ntok, tok_r, tok_c, tok_t)
-        n += 1
-        next_ep += 1
-
-    while n > 0:
+    while True:
+        # fill idle lanes (at the start, and when task-3 trials were added after lanes idled)
+        while n < L and next_ep < n_ep:
+            _load(n, next_ep, st, genomes, ep_genome, ep_left, ep_right, ep_x0, start_r, start_c,
+                  tok_off, tok_cnt, anchor_r, anchor_c, pos_r, pos_c, steps, crashes, seen,
+                  episode, ntok, tok_r, tok_c, tok_t)
+            n += 1
+            next_ep += 1
+        if n == 0:
+            break
         # 1. sensors at the current cell; tokens in the window are perceived
         for lane in range(n):
             cd, sn = _sensor_code(pos_r[lane], pos_c[lane], wallcode, tok_r, tok_c, tok_t,
@@ -113,7 +126,7 @@ def run_batch(genomes, ep_genome, ep_left, ep_right, ep_x0,
             for k in range(9):
                 st[(S0 + k) * L + lane] = float((cd >> k) & 1)
         # 2-5, 7: the network, all lanes at once
-        lanes_step(st, beta, mu)
+        lanes_step(st, (n + 3) & ~3, beta, mu)  # live lanes are packed: skip the idle tail
         total_steps += n
         # 6, 8: move (a move into an occupied cell is a crash), end of episode
         lane = 0
@@ -137,6 +150,28 @@ def run_batch(genomes, ep_genome, ep_left, ep_right, ep_x0,
             out_steps[e] = steps[lane]
             out_crashes[e] = crashes[lane]
             out_perceived[e] = seen[lane]
+            if k12 > 0 and e < n_gen * k12:
+                g = e // k12
+                task1 = e % k12 < gate_k1
+                need = 1 if task1 else 2
+                sc = points[2] * crashes[lane]
+                if seen[lane] & need:
+                    sc += points[0]
+                if judg == need:  # task 1: left (1), task 2: right (2)
+                    sc += points[1]
+                if task1:
+                    score1[g] += sc
+                else:
+                    score2[g] += sc
+                left_todo[g] -= 1
+                if left_todo[g] == 0 and score1[g] > 0 and score2[g] > 0:
+                    for k in range(gate_left.shape[0]):
+                        ep_genome[n_ep] = ep_genome[e]
+                        ep_left[n_ep] = gate_left[k]
+                        ep_right[n_ep] = gate_right[k]
+                        for j in range(12):
+                            ep_x0[n_ep, j] = ep_x0[e, j]
+                        n_ep += 1
             if next_ep < n_ep:
                 _load(lane, next_ep, st, genomes, ep_genome, ep_left, ep_right, ep_x0, start_r,
                       start_c, tok_off, tok_cnt, anchor_r, anchor_c, pos_r, pos_c, steps,
@@ -161,7 +196,7 @@ def run_batch(genomes, ep_genome, ep_left, ep_right, ep_x0,
                 code[lane] = code[n]
                 episode[lane] = episode[n]
                 ntok[lane] = ntok[n]
-    return total_steps
+    return total_steps, n_ep
 
 
 @njit(inline="always")

@@ -233,13 +233,16 @@ class WorkResult:
 
 @dataclass
 class WorkRequest:
-    """Worker -> job: "give me the next item", carrying the previous item's result if any."""
+    """Worker -> job: "give me the next item", carrying the previous item's result if any.
+    `wait`: the job may hold the request until it has work (an idle worker's long poll);
+    otherwise it answers at once, with an item or NoWork."""
 
     worker: str
     result: WorkResult | None = None
+    wait: bool = False
 
     def encode(self) -> bytes:
-        return _pack({"v": VERSION, "t": "req", "worker": self.worker,
+        return _pack({"v": VERSION, "t": "req", "worker": self.worker, "wait": bool(self.wait),
                       "result": None if self.result is None else self.result.to_obj()})
 
     @classmethod
@@ -249,7 +252,10 @@ class WorkRequest:
         if not worker or len(worker) > 200:
             raise ProtocolError("worker id must be 1..200 characters")
         raw = obj.get("result")
-        return cls(worker=worker, result=None if raw is None else WorkResult.from_obj(raw))
+        wait = obj.get("wait", False)
+        if not isinstance(wait, bool):
+            raise ProtocolError("field 'wait' must be a boolean")
+        return cls(worker=worker, result=None if raw is None else WorkResult.from_obj(raw), wait=wait)
 
 
 @dataclass

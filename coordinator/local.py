@@ -27,7 +27,7 @@ def start_workers(n: int, connect: list[str], ns: str, zenoh_config: str | None 
             out.close()
 
 
-def stop_workers(proc: subprocess.Popen | None, timeout: float = 10.0) -> None:
+def stop_workers(proc: subprocess.Popen | None, timeout: float = 2.0) -> None:
     """Stop the worker group: SIGTERM, then SIGKILL."""
     if proc is None or proc.poll() is not None:
         return

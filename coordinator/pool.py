@@ -31,7 +31,7 @@ class Lease:
 @dataclass
 class ChunkPolicy:
     target_s: float = 0.25  # wanted compute time of one item
-    min_units: int = 1
+    min_units: int = 4  # (the last item of a batch may be smaller)
     max_units: int = 100_000
     lease_min_s: float = 30.0  # a lease lasts at least this long...
     lease_factor: float = 20.0  # ...or this many times the expected item time
@@ -46,6 +46,7 @@ class BatchStats:
     duplicates: int = 0
     ignored: int = 0
     agent_steps: int = 0
+    compute_s: float = 0.0  # worker-reported seconds spent computing accepted items
 
 
 class Batch:
@@ -84,13 +85,14 @@ class WorkQueue:
         self.leases.clear()
 
     def _chunk(self) -> int:
+        """Units for the next item: about `target_s` of work, but never more than
+        remaining / (4 x workers), so the end of a batch is cut finely (each worker holds up
+        to two items: the one it computes and the one it asked for meanwhile)."""
         b, p = self.batch, self.policy
         remaining = b.n - b.next_start
-        size = p.max_units if self.unit_s is None else max(1, int(p.target_s / self.unit_s))
-        if self.unit_s is None:
-            size = max(p.min_units, math.ceil(remaining / (4 * max(1, len(self.workers)))))
         share = math.ceil(remaining / (2 * max(1, len(self.workers))))
-        return max(p.min_units, min(size, share, p.max_units, remaining))
+        size = share if self.unit_s is None else max(1, int(p.target_s / self.unit_s))
+        return min(max(p.min_units, min(size, share, p.max_units)), remaining)
 
     def _expected_s(self, count: int) -> float:
         return (self.unit_s or 0.0) * count
@@ -156,6 +158,7 @@ class WorkQueue:
         b.n_done += lease.count
         self.stats.agent_steps += int(getattr(result, "agent_steps", 0))
         elapsed = float(getattr(result, "elapsed_s", 0.0))
+        self.stats.compute_s += elapsed
         if elapsed > 0 and lease.count:
             per = elapsed / lease.count
             self.unit_s = per if self.unit_s is None else 0.7 * self.unit_s + 0.3 * per

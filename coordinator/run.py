@@ -26,6 +26,48 @@ from .server import PoolServer
 log = logging.getLogger("coordinator")
 
 
+class Writer:
+    """Run-directory writes in order on one background thread, so the pool keeps serving the
+    next generation while this one's files are written.  `flush()` waits for them."""
+
+    def __init__(self):
+        import queue
+        import threading
+
+        self.q: "queue.Queue" = queue.Queue()
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._loop, daemon=True, name="rundir-writer")
+        self.thread.start()
+
+    def _loop(self):
+        while True:
+            job = self.q.get()
+            if job is None:
+                self.q.task_done()
+                return
+            try:
+                if self.error is None:
+                    job()
+            except BaseException as exc:  # reported by flush()
+                self.error = exc
+            finally:
+                self.q.task_done()
+
+    def submit(self, fn, *args, **kw):
+        if self.error is not None:
+            raise self.error
+        self.q.put(lambda: fn(*args, **kw))
+
+    def flush(self):
+        self.q.join()
+        if self.error is not None:
+            raise self.error
+
+    def close(self):
+        self.q.put(None)
+        self.thread.join()
+
+
 @dataclass
 class Transport:
     """How the coordinator reaches its workers (does not change results)."""
@@ -146,9 +188,11 @@ def run(cfg: RunConfig, transport: Transport, out: Path = Path("runs"), resume: 
     display = Display(quiet, jsonl, cfg.generations)
     t_run = time.monotonic()
     total_steps = 0
+    eval_wall = 0.0
     gens_done = 0
     max_workers = 0
     procs = None
+    writer = Writer()
     with zenoh.open(zcfg) as session:
         queue = WorkQueue(ChunkPolicy(target_s=transport.target_item_s))
         server = PoolServer(session, transport.namespace, job, queue,
@@ -164,41 +208,53 @@ def run(cfg: RunConfig, transport: Transport, out: Path = Path("runs"), resume: 
                 pop, arr = ga.ask(state)
                 scores = evaluate_generation(server, job, g, pop, arr, params, rd.maze_text)
                 wall = time.monotonic() - t0
+                eval_wall += wall
                 nxt, order = ga.tell(state, scores[:, 3])
                 best = order[0]
                 steps = queue.stats.agent_steps - steps0
                 total_steps += steps
-                rd.save_best(g, pop[best], scores[best])
                 rec = {"generation": g, "best_task1": int(scores[best, 0]), "best_task2": int(scores[best, 1]),
                        "best_task3": int(scores[best, 2]), "best_total": int(scores[best, 3]),
                        "mean_total": float(np.mean(scores[:, 3])), "median_total": float(np.median(scores[:, 3])),
                        "agent_steps": int(steps)}
-                rd.append("history.csv", [rec["generation"], rec["best_task1"], rec["best_task2"],
-                                          rec["best_task3"], rec["best_total"], f"{rec['mean_total']:.4f}",
-                                          f"{rec['median_total']:.1f}", rec["agent_steps"]])
                 workers = len(server.alive)
                 max_workers = max(max_workers, workers)
-                rd.append("timing.csv", [g, f"{wall:.4f}", f"{steps / wall:.0f}" if wall > 0 else "0", workers,
-                                         queue.stats.items, queue.stats.requeued - req0])
+                # files of generation g, in order, in the background: best, history, timing, checkpoint
+                writer.submit(rd.save_best, g, pop[best].copy(), scores[best].copy())
+                writer.submit(rd.append, "history.csv", [rec["generation"], rec["best_task1"], rec["best_task2"],
+                                                         rec["best_task3"], rec["best_total"], f"{rec['mean_total']:.4f}",
+                                                         f"{rec['median_total']:.1f}", rec["agent_steps"]])
+                writer.submit(rd.append, "timing.csv", [g, f"{wall:.4f}", f"{steps / wall:.0f}" if wall > 0 else "0",
+                                                        workers, queue.stats.items, queue.stats.requeued - req0])
                 state = nxt
-                rd.save_checkpoint(state.generation, state.population)
+                writer.submit(rd.save_checkpoint, state.generation, state.population)
                 gens_done += 1
                 display.generation({**rec, "wall_s": round(wall, 4), "workers": workers})
                 if stop_after is not None and gens_done >= stop_after:
                     break
         finally:
             display.close()
+            server.close()  # parked requests get "no work" first, so workers stop at once
             stop_workers(procs)
-            server.close()
+            writer.flush()
+            writer.close()
     wall = time.monotonic() - t_run
     summary = {"run_dir": str(rd.path), "generations": gens_done, "last_generation": state.generation - 1,
                "agent_steps": int(total_steps), "wall_s": round(wall, 3),
                "agent_steps_per_s": round(total_steps / wall) if wall > 0 else 0,
                "workers": max_workers, "items": queue.stats.items, "items_requeued": queue.stats.requeued,
                "duplicates": queue.stats.duplicates, "ignored_results": queue.stats.ignored,
-               "bad_messages": server.bad_messages}
+               "bad_messages": server.bad_messages, "coordinator_cpu_s": round(_cpu_s(), 3),
+               "worker_compute_s": round(queue.stats.compute_s, 3), "eval_wall_s": round(eval_wall, 3)}
     rd.event("finished" if state.generation > cfg.generations else "stopped", **summary)
     return summary
+
+
+def _cpu_s() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def _positions(maze_text: str) -> int:

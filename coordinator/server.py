@@ -7,6 +7,8 @@ reply, logged (rate-limited) and dropped: a bad message never stops the job.
 from __future__ import annotations
 
 import logging
+import queue as queue_mod
+import threading
 import time
 
 import zenoh
@@ -29,12 +31,28 @@ class PoolServer:
         self.key = keys.job_work(ns, job)
         self.queryable = session.declare_queryable(self.key)
         self.live = session.liveliness().declare_subscriber(keys.workers(ns), history=True)
+        # a thread blocks on the queryable's channel (no busy polling); queries are handled here
+        self.inbox: queue_mod.Queue = queue_mod.Queue()
+        self.parked: list = []  # (query, worker, since, accepted): requests waiting for work
+        self.hold_s = 1.0  # how long a request may wait for work before "no work, ask again"
+        self._closed = False
+        threading.Thread(target=self._receive, daemon=True, name="pool-receiver").start()
         self.alive: set[str] = set()
         self.bad_messages = 0
         self.last_request = time.monotonic()
         self._last_bad_log = 0.0
 
+    def _receive(self) -> None:
+        while not self._closed:
+            try:
+                q = self.queryable.recv()
+            except Exception:  # the queryable was undeclared
+                return
+            self.inbox.put(q)
+
     def close(self) -> None:
+        self._closed = True
+        self.release_parked()
         for h in (self.queryable, self.live):
             try:
                 h.undeclare()
@@ -42,29 +60,60 @@ class PoolServer:
                 pass
 
     # ------------------------------------------------------------------ loop
-    def poll(self, timeout: float = 0.0005) -> int:
-        """Handle every waiting query and liveliness change; sleep `timeout` if there were none.
-        Returns the number of queries handled."""
+    def poll(self, timeout: float = 0.05) -> int:
+        """Handle every waiting query and liveliness change, waiting up to `timeout` for the
+        first query.  Returns the number of queries handled."""
         handled = 0
         while True:
             sample = self.live.try_recv()
             if sample is None:
                 break
             self._liveliness(sample)
-        now = time.monotonic()
-        n = self.queue.expire(now)
+        n = self.queue.expire(time.monotonic())
         if n:
             self.events("lease_expired", items=n)
-        while True:
-            query = self.queryable.try_recv()
-            if query is None:
-                break
+        self._serve_parked()
+        try:
+            query = self.inbox.get(timeout=timeout) if timeout > 0 else self.inbox.get_nowait()
+        except queue_mod.Empty:
+            return 0
+        while query is not None:
             handled += 1
-            with query:
-                self._handle(query)
-        if not handled and timeout > 0:
-            time.sleep(timeout)
+            self._handle(query)
+            try:
+                query = self.inbox.get_nowait()
+            except queue_mod.Empty:
+                query = None
         return handled
+
+    def _serve_parked(self) -> None:
+        """Give waiting requests the new work, or let them go after `hold_s`."""
+        if not self.parked:
+            return
+        now = time.monotonic()
+        keep = []
+        for query, worker, since, accepted in self.parked:
+            item = self.queue.request(worker, now)
+            if item is not None:
+                self._reply(query, item)
+            elif now - since > self.hold_s:
+                self._reply(query, NoWork(self.job, retry_ms=0, accepted=accepted).encode())
+            else:
+                keep.append((query, worker, since, accepted))
+        self.parked = keep
+
+    def release_parked(self) -> None:
+        for query, _, _, accepted in self.parked:
+            self._reply(query, NoWork(self.job, retry_ms=100, accepted=accepted).encode())
+        self.parked = []
+
+    def _reply(self, query, payload: bytes) -> None:
+        try:
+            query.reply(self.key, payload)
+        except Exception as exc:  # the asker may have given up
+            log.debug("reply failed: %s", exc)
+        finally:
+            query.drop()
 
     def _liveliness(self, sample) -> None:
         worker = keys.worker_of(self.ns, sample.key_expr)
@@ -93,14 +142,17 @@ class PoolServer:
             pass
 
     def _handle(self, query) -> None:
+        """Answer one request now, or park it until there is work (long poll)."""
         payload = query.payload
         if payload is None:
             self._bad(query, "empty payload")
+            query.drop()
             return
         try:
             req = WorkRequest.decode(payload.to_bytes())
         except ProtocolError as exc:
             self._bad(query, str(exc))
+            query.drop()
             return
         now = time.monotonic()
         self.last_request = now
@@ -113,12 +165,12 @@ class PoolServer:
             else:
                 accepted = self.queue.result(res.item, self._batch_id_of(res), res, now)
         item = self.queue.request(req.worker, now)
-        if item is None:
-            reply = NoWork(self.job, retry_ms=10 if self.queue.batch and not self.queue.batch.finished else 50,
-                           accepted=accepted).encode()
+        if item is not None:
+            self._reply(query, item)
+        elif req.wait and not self._closed:
+            self.parked.append((query, req.worker, now, accepted))
         else:
-            reply = item
-        query.reply(self.key, reply)
+            self._reply(query, NoWork(self.job, retry_ms=0 if req.wait else 5, accepted=accepted).encode())
 
     def _batch_id_of(self, res):
         b = self.queue.batch
