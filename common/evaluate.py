@@ -80,13 +80,12 @@ def run_episodes(genomes, genome_index, left, right, x0=None, maze: Maze | MazeA
     """Run a batch of episodes: episode e uses genome genomes[genome_index[e]], token L at
     Position left[e] and token R at right[e] (0 = absent), initial inputs x0[e] (default 0.5)."""
     genomes = check_genomes(genomes, "genomes")
-    gi = np.ascontiguousarray(genome_index, dtype=np.int64)
+    # fresh writable copies: the kernel may append episodes to these arrays
+    gi = np.array(genome_index, dtype=np.int64).reshape(-1)
     n = gi.shape[0]
-    lp = np.ascontiguousarray(np.broadcast_to(left, (n,)), dtype=np.int64)
-    rp = np.ascontiguousarray(np.broadcast_to(right, (n,)), dtype=np.int64)
-    if x0 is None:
-        x0 = np.full((n, 12), X_INIT)
-    x0 = np.ascontiguousarray(np.broadcast_to(x0, (n, 12)), dtype=np.float64)
+    lp = np.array(np.broadcast_to(left, (n,)), dtype=np.int64)
+    rp = np.array(np.broadcast_to(right, (n,)), dtype=np.int64)
+    x0 = np.full((n, 12), X_INIT) if x0 is None else np.array(np.broadcast_to(x0, (n, 12)), dtype=np.float64)
     m = maze if isinstance(maze, MazeArrays) else maze_arrays(maze)
     if n and (gi.min() < 0 or gi.max() >= genomes.shape[0]):
         raise ValueError("episode genome index out of range")

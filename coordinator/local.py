@@ -13,7 +13,8 @@ def start_workers(n: int, connect: list[str], ns: str, zenoh_config: str | None 
     """`worker --jobs n` connected to `connect`, in its own process group; None if n == 0."""
     if n <= 0:
         return None
-    cmd = [sys.executable, "-m", "worker", "--jobs", str(n), "--namespace", ns, "--log-level", "WARNING"]
+    cmd = [sys.executable, "-m", "worker", "--jobs", str(n), "--namespace", ns, "--log-level", "WARNING",
+           "--parent-pid", str(os.getpid())]
     for ep in connect:
         cmd += ["--connect", ep]
     if zenoh_config:

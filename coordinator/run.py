@@ -7,6 +7,7 @@ import os
 import sys
 import time
 import uuid
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -136,6 +137,28 @@ def _fmt(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
+@contextmanager
+def open_pool(transport: Transport, job: str, events=None, log_path: Path | None = None):
+    """A Zenoh session, a PoolServer for `job` and the local workers; all closed on exit."""
+    from common.warmup import warm_kernel
+
+    warm_kernel()  # compile once into the on-disk cache before the workers load it
+    zcfg, worker_eps = transport.session_config()
+    with zenoh.open(zcfg) as session:
+        server = PoolServer(session, transport.namespace, job, WorkQueue(ChunkPolicy(target_s=transport.target_item_s)),
+                            events=events)
+        procs = None
+        try:
+            procs = start_workers(transport.local_workers(), worker_eps, transport.namespace,
+                                  transport.zenoh_config, log_path=log_path)
+            if events:
+                events("pool", job=job, local_workers=transport.local_workers(), endpoints=worker_eps)
+            yield server
+        finally:
+            server.close()  # parked requests get "no work" first, so workers stop at once
+            stop_workers(procs)
+
+
 def evaluate_generation(server: PoolServer, job: str, gen: int, population: np.ndarray, arrangements: dict,
                         params: ModelParams, maze_text: str | None, progress=None) -> np.ndarray:
     """Scores (N, 4) of one generation, computed by the pool."""
@@ -180,10 +203,6 @@ def run(cfg: RunConfig, transport: Transport, out: Path = Path("runs"), resume: 
         rd.save_checkpoint(state.generation, state.population)
     params = ModelParams(beta=cfg.beta, mu=cfg.mu, t_max=cfg.t_max, trials=cfg.trials)
 
-    from common.warmup import warm_kernel
-
-    warm_kernel()  # compile once into the on-disk cache before the workers load it
-    zcfg, worker_eps = transport.session_config()
     job = f"{cfg.name}-{cfg.seed}-{uuid.uuid4().hex[:8]}"
     display = Display(quiet, jsonl, cfg.generations)
     t_run = time.monotonic()
@@ -191,16 +210,11 @@ def run(cfg: RunConfig, transport: Transport, out: Path = Path("runs"), resume: 
     eval_wall = 0.0
     gens_done = 0
     max_workers = 0
-    procs = None
     writer = Writer()
-    with zenoh.open(zcfg) as session:
-        queue = WorkQueue(ChunkPolicy(target_s=transport.target_item_s))
-        server = PoolServer(session, transport.namespace, job, queue,
-                            events=lambda kind, **kw: rd.event(kind, **kw))
+    with open_pool(transport, job, events=lambda kind, **kw: rd.event(kind, **kw),
+                   log_path=rd.path / "workers.log") as server:
+        queue = server.queue
         try:
-            procs = start_workers(transport.local_workers(), worker_eps, transport.namespace,
-                                  transport.zenoh_config, log_path=rd.path / "workers.log")
-            rd.event("pool", job=job, local_workers=transport.local_workers(), endpoints=worker_eps)
             while state.generation <= cfg.generations:
                 g = state.generation
                 t0 = time.monotonic()
@@ -234,8 +248,6 @@ def run(cfg: RunConfig, transport: Transport, out: Path = Path("runs"), resume: 
                     break
         finally:
             display.close()
-            server.close()  # parked requests get "no work" first, so workers stop at once
-            stop_workers(procs)
             writer.flush()
             writer.close()
     wall = time.monotonic() - t_run

@@ -22,7 +22,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", "-j", type=int, default=os.cpu_count() or 1,
                    help="evaluation processes to run (default: all cores)")
     p.add_argument("--max-items", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--parent-pid", type=int, default=None,
+                   help="stop when this process is gone (set by a coordinator for its local workers)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    p.add_argument("--warn-after", type=float, default=15.0, metavar="S",
+                   help="warn every S seconds while no job answers, e.g. when the router cannot be "
+                        "reached or refuses us (default: 15; 0: never)")
     add_zenoh_args(p, default_mode="client")
     return p
 
@@ -31,19 +36,49 @@ def _child(args: argparse.Namespace, index: int) -> None:
     logging.basicConfig(level=args.log_level, format=f"%(asctime)s worker[{index}] %(levelname)s %(message)s")
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us with SIGTERM
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    # until the session is open there is nothing to tidy: SIGTERM ends us at once, even while
+    # zenoh.open blocks waiting for a router (a Python handler would not run until it returns)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     import zenoh
 
     from common.warmup import warm_kernel
     from common.zconfig import config_from_args
 
-    from .loop import serve
+    from .loop import NoJobWatch, serve
 
     warm_kernel()
     worker_id = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
-    with zenoh.open(config_from_args(args)) as session:
-        logging.getLogger("worker").info("worker %s serving namespace %s", worker_id, args.namespace)
-        serve(session, args.namespace, worker_id, stop, args.max_items)
+    cfg = config_from_args(args)
+    # zenoh.open blocks until a router accepts us (it retries for ever): warn meanwhile
+    watch = NoJobWatch(_endpoints(cfg), args.warn_after, args.namespace).start()
+    try:
+        with zenoh.open(cfg) as session:
+            signal.signal(signal.SIGTERM, lambda *_: stop.set())
+            logging.getLogger("worker").info("worker %s serving namespace %s", worker_id, args.namespace)
+            serve(session, args.namespace, worker_id, stop, args.max_items, watch)
+    finally:
+        watch.stop()
+
+
+def _endpoints(cfg) -> list[str]:
+    """The endpoints the session will connect to (or listen on), for messages."""
+    import json
+
+    for key in ("connect/endpoints", "listen/endpoints"):
+        try:
+            v = json.loads(cfg.get_json(key))
+        except Exception:
+            continue
+        if isinstance(v, dict):  # per-mode values
+            v = v.get("client") or []
+        if v:
+            return [str(e) for e in v]
+    return []
+
+
+def _alive(pid: int) -> bool:
+    """Whether our parent is still `pid` (a dead parent leaves us to init or a subreaper)."""
+    return os.getppid() == pid
 
 
 def main(argv=None) -> int:
@@ -62,7 +97,7 @@ def main(argv=None) -> int:
     except (ValueError, ZenohConfigError) as exc:
         print(f"worker: {exc}", file=sys.stderr)
         return 2
-    if args.jobs == 1:
+    if args.jobs == 1 and not args.parent_pid:
         _child(args, 0)
         return 0
     ctx = mp.get_context("spawn")
@@ -88,6 +123,9 @@ def main(argv=None) -> int:
                     procs[i] = ctx.Process(target=_child, args=(args, i))
                     procs[i].start()
             if not procs:
+                break
+            if args.parent_pid and not _alive(args.parent_pid):
+                print("worker: the coordinator that started us is gone; stopping", file=sys.stderr)
                 break
             stopping.wait(0.5)
     finally:

@@ -21,12 +21,64 @@ POLL_TIMEOUT_S = 5.0
 DELIVER_TIMEOUT_S = 10.0
 DELIVER_TRIES = 3
 MAX_IDLE_SLEEP_S = 0.5
+NO_JOB_WARN_S = 15.0  # warn when no job has answered for this long
 
 
-def ask(session: zenoh.Session, key: str, payload: bytes, timeout: float) -> tuple[list[WorkItem], list[NoWork], int]:
+class NoJobWatch:
+    """Warns every `after_s` seconds while no job has answered: the sign of a worker that cannot
+    reach its router (wrong endpoint, TLS, credentials), which zenoh itself does not report, or
+    of a network with no coordinator running.  `answered()` is called on every job's answer."""
+
+    def __init__(self, endpoints=(), after_s: float = NO_JOB_WARN_S, ns: str = keys.DEFAULT_NS):
+        self.endpoints = list(endpoints)
+        self.after_s = after_s
+        self.ns = ns
+        self.session = None  # set once the session is open
+        self.last = self.warned = time.monotonic()
+        self._stop = threading.Event()
+        self._thread = None
+
+    def answered(self) -> None:
+        self.last = time.monotonic()
+
+    def start(self) -> "NoJobWatch":
+        if self.after_s > 0 and self._thread is None:
+            self._thread = threading.Thread(target=self._run, daemon=True, name="no-job-watch")
+            self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _run(self) -> None:
+        while not self._stop.wait(min(1.0, self.after_s)):
+            now = time.monotonic()
+            if now - self.last >= self.after_s and now - self.warned >= self.after_s:
+                self.warned = now
+                log.warning("%s", self.message(now - self.last))
+
+    def _connected(self) -> bool:
+        try:
+            info = self.session.info
+            return bool(list(info.routers_zid()) or list(info.peers_zid()))
+        except Exception:
+            return False
+
+    def message(self, silent_s: float) -> str:
+        head = f"no job answered for {silent_s:.0f} s: "
+        if self.session is None or not self._connected():
+            where = f" at {', '.join(self.endpoints)}" if self.endpoints else ""
+            return head + (f"not connected to a router{where} (check endpoints, TLS, credentials; "
+                           "zenoh keeps retrying)")
+        return head + (f"connected, but no coordinator is running (or access control hides "
+                       f"{keys.any_work(self.ns)} from this worker)")
+
+
+def ask(session: zenoh.Session, key: str, payload: bytes, timeout: float,
+        watch: NoJobWatch | None = None) -> tuple[list[WorkItem], list[NoWork], int]:
     """One query; returns (items, no-work answers, number of replies).  Malformed replies are
     logged and dropped."""
-    return _collect(session.get(key, payload=payload, timeout=timeout), key)
+    return _collect(session.get(key, payload=payload, timeout=timeout), key, watch)
 
 
 def _text(z) -> str:
@@ -36,7 +88,7 @@ def _text(z) -> str:
         return "<binary>"
 
 
-def _collect(handler, key: str) -> tuple[list[WorkItem], list[NoWork], int]:
+def _collect(handler, key: str, watch: NoJobWatch | None = None) -> tuple[list[WorkItem], list[NoWork], int]:
     """The replies of a query sent earlier (blocks until the query is finished)."""
     items, idle, n = [], [], 0
     ns = key.split("/job/")[0]
@@ -55,18 +107,25 @@ def _collect(handler, key: str) -> tuple[list[WorkItem], list[NoWork], int]:
             log.warning("dropped a reply from unexpected key %s", reply.ok.key_expr)
             continue
         (items if isinstance(msg, WorkItem) else idle).append(msg)
+    if watch is not None and (items or idle):
+        watch.answered()
     return items, idle, n
 
 
 def serve(session: zenoh.Session, ns: str, worker_id: str, stop: threading.Event | None = None,
-          max_items: int | None = None) -> int:
+          max_items: int | None = None, watch: NoJobWatch | None = None) -> int:
     """Serve until `stop` is set (or `max_items` items are done); returns the items done.
 
     Pipelined: while computing an item the worker has already asked for the next one, and
     each request carries the result before it, so neither the round trip nor the result
     delivery leaves the core idle.  Only an idle worker (nothing in hand, nothing to deliver)
-    sends a waiting request, which the job may hold until it has work."""
+    sends a waiting request, which the job may hold until it has work.  While no job answers,
+    `watch` (by default a NoJobWatch started here) warns."""
     stop = stop or threading.Event()
+    own_watch = watch is None
+    if own_watch:
+        watch = NoJobWatch(ns=ns).start()
+    watch.session = session
     token = session.liveliness().declare_token(keys.worker_token(ns, worker_id))  # keep alive
     queue: deque[WorkItem] = deque()
     done = 0
@@ -78,13 +137,13 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, stop: threading.Event
             if not queue:
                 if result is not None:
                     # deliver (answered at once) and take whatever comes back
-                    items, idle, n = _deliver(session, ns, worker_id, result, result_job, stop)
+                    items, idle, n = _deliver(session, ns, worker_id, result, result_job, stop, watch)
                     result = None
                     queue.extend(items)
                     if queue:
                         continue
                 items, idle, n = ask(session, keys.any_work(ns), WorkRequest(worker_id, wait=True).encode(),
-                                     POLL_TIMEOUT_S)
+                                     POLL_TIMEOUT_S, watch)
                 queue.extend(items)
                 if not items:
                     retry = min((w.retry_ms for w in idle), default=None)
@@ -97,36 +156,38 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, stop: threading.Event
             # ask for the next item (and hand in the previous result) before computing this one
             key = keys.job_work(ns, item.job)
             if result is not None and result_job != item.job:
-                queue.extend(_deliver(session, ns, worker_id, result, result_job, stop)[0])
+                queue.extend(_deliver(session, ns, worker_id, result, result_job, stop, watch)[0])
                 result = None
             pending = session.get(key, payload=WorkRequest(worker_id, result).encode(), timeout=DELIVER_TIMEOUT_S)
             delivered = result
             result = None
             try:
                 res = compute(item)
-            except (ValueError, IndexError) as exc:
+            except Exception as exc:  # a bad item must not kill the worker
                 log.error("item %s/%s cannot be computed: %s", item.job, item.item, exc)
                 res = None
-            items, idle, n = _collect(pending, key)
+            items, idle, n = _collect(pending, key, watch)
             queue.extend(items)
             if delivered is not None and not n:  # the job did not answer: send the result again
-                items, idle, n = _deliver(session, ns, worker_id, delivered, item.job, stop)
+                items, idle, n = _deliver(session, ns, worker_id, delivered, item.job, stop, watch)
                 queue.extend(items)
             if res is not None:
                 done += 1
                 result, result_job = res, item.job
         if result is not None and not stop.is_set():
-            _deliver(session, ns, worker_id, result, result_job, stop)
+            _deliver(session, ns, worker_id, result, result_job, stop, watch)
     finally:
         token.undeclare()
+        if own_watch:
+            watch.stop()
     return done
 
 
-def _deliver(session, ns, worker_id, result, job, stop):
+def _deliver(session, ns, worker_id, result, job, stop, watch=None):
     """Send a result with retries; returns the items the job answered with."""
     payload = WorkRequest(worker_id, result).encode()
     for attempt in range(DELIVER_TRIES):
-        items, idle, n = ask(session, keys.job_work(ns, job), payload, DELIVER_TIMEOUT_S)
+        items, idle, n = ask(session, keys.job_work(ns, job), payload, DELIVER_TIMEOUT_S, watch)
         if n:
             return items, idle, n
         log.warning("job %s did not answer (try %d of %d)", job, attempt + 1, DELIVER_TRIES)

@@ -1,0 +1,71 @@
+"""`python -m common.router`: a standalone Zenoh router for coordinators and workers on several
+machines.  It only routes (holds no job, serves no work) and stays up until SIGTERM or SIGINT.
+
+    python -m common.router --listen tcp/0.0.0.0:7447
+    python -m common.router --zenoh-config deploy/tls/router.json5
+
+The configuration is built like every other command's (common/zconfig.py): zenoh's defaults,
+then the `--zenoh-config` file, then `--listen`/`--connect`; the mode is always "router".
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+
+
+def parser() -> argparse.ArgumentParser:
+    from common.zconfig import add_zenoh_args
+
+    p = argparse.ArgumentParser(prog="python -m common.router", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_zenoh_args(p, default_mode="router")
+    return p
+
+
+def _endpoints(cfg, key: str) -> list[str]:
+    """The endpoints of `key` ("listen/endpoints") as configured, for a router."""
+    try:
+        v = json.loads(cfg.get_json(key))
+    except Exception:
+        return []
+    if isinstance(v, dict):  # per-mode defaults, e.g. {"router": [...], "peer": [...]}
+        v = v.get("router", [])
+    return [str(e) for e in v or []]
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    if args.mode != "router":
+        print(f"router: --mode must be router (got {args.mode})", file=sys.stderr)
+        return 2
+    from common.zconfig import ZenohConfigError, config_from_args
+
+    try:
+        cfg = config_from_args(args, mode="router")
+    except ZenohConfigError as exc:
+        print(f"router: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    import zenoh
+
+    listen = _endpoints(cfg, "listen/endpoints")
+    try:
+        session = zenoh.open(cfg)
+    except Exception as exc:
+        print(f"router: cannot start on {', '.join(listen) or 'the default endpoints'}: {exc}", file=sys.stderr)
+        return 1
+    with session:
+        print(f"router listening on {', '.join(listen) or 'the default endpoints'} (id {session.zid()})",
+              file=sys.stderr, flush=True)
+        while not stop.wait(1.0):
+            pass
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,224 @@
+"""The paper's analysis experiments (spec section 8) as sweeps of episodes run by the pool.
+
+A sweep is a list of *conditions* (genome, token L, token R, noise level, episodes); each
+condition's initial inputs are drawn from (seed, genome, condition) alone, so a sweep's numbers
+do not depend on which worker ran which episode.  Results are cached per condition under
+`<out>/.cache/`, so an interrupted sweep started again computes only what is missing.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import time
+import uuid
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from common.evaluate import ModelParams, run_episodes
+from common.genome import genome_key
+from common.messages import WorkItem
+
+log = logging.getLogger("coordinator.analysis")
+
+LEVELS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)  # noise levels [paper]
+
+
+@dataclass(frozen=True)
+class Condition:
+    genome: int  # index into the sweep's genomes
+    left: int  # Position of token L (0: absent)
+    right: int
+    level: float  # noise: initial inputs 0.5 + U(-level, level)
+    episodes: int
+    x0: tuple | None = None  # fixed initial inputs (basins), overrides the noise
+
+    def name(self) -> str:
+        base = f"L{self.left}-R{self.right}-e{self.level:g}-n{self.episodes}"
+        return base if self.x0 is None else base + "-x" + hashlib.sha256(np.asarray(self.x0).tobytes()).hexdigest()[:12]
+
+
+def initial_inputs(seed: int, gkey: int, cond: Condition) -> np.ndarray:
+    """(episodes, 12) initial inputs of one condition: 0.5 + U(-e, e), from (seed, genome,
+    condition) only; e = 0 is the single noiseless run."""
+    if cond.x0 is not None:
+        return np.tile(np.asarray(cond.x0, dtype=np.float64), (cond.episodes, 1))
+    if cond.level == 0:
+        return np.full((cond.episodes, 12), 0.5)
+    tag = zlib.crc32(f"{cond.left}/{cond.right}/{cond.level!r}".encode())
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), gkey & 0xFFFFFFFF, gkey >> 32, tag]))
+    return 0.5 + rng.uniform(-cond.level, cond.level, size=(cond.episodes, 12))
+
+
+class Cache:
+    """One small .npz per condition: its judgments."""
+
+    def __init__(self, root: Path | None, seed: int, params: ModelParams, maze_text: str | None):
+        self.root = None if root is None else Path(root)
+        blob = json.dumps({"seed": seed, "params": params.__dict__, "maze": maze_text}, sort_keys=True)
+        self.salt = hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+    def path(self, gkey: int, cond: Condition) -> Path | None:
+        if self.root is None:
+            return None
+        return self.root / f"{gkey:016x}" / f"{self.salt}-{cond.name()}.npz"
+
+    def get(self, gkey: int, cond: Condition) -> np.ndarray | None:
+        p = self.path(gkey, cond)
+        if p is None or not p.exists():
+            return None
+        try:
+            with np.load(p) as z:
+                j = z["judgment"]
+            return j if j.shape == (cond.episodes,) else None
+        except (OSError, ValueError, KeyError, EOFError):
+            return None  # a torn file from an interrupted write: compute again
+
+    def put(self, gkey: int, cond: Condition, judgment: np.ndarray) -> None:
+        p = self.path(gkey, cond)
+        if p is None:
+            return
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_name(p.name + f".tmp{os.getpid()}")
+        with open(tmp, "wb") as fh:
+            np.savez(fh, judgment=judgment.astype(np.int8))
+        os.replace(tmp, p)
+
+
+class Runner:
+    """Runs conditions: in-process (`server=None`) or through a PoolServer."""
+
+    def __init__(self, genomes: np.ndarray, seed: int = 0, params: ModelParams = ModelParams(),
+                 maze_text: str | None = None, cache_dir: Path | None = None, server=None, progress=None):
+        self.genomes = np.ascontiguousarray(genomes, dtype=np.float64)
+        self.keys = [genome_key(g) for g in self.genomes]
+        self.seed, self.params, self.maze_text = seed, params, maze_text
+        self.cache = Cache(cache_dir, seed, params, maze_text)
+        self.server = server
+        self.progress = progress
+        self.job = server.job if server is not None else f"sweep-{uuid.uuid4().hex[:8]}"
+        self.episodes_run = 0
+        self.agent_steps = 0
+        self._batch = 0
+
+    def judgments(self, conds: list[Condition], label: str = "sweep") -> list[np.ndarray]:
+        """The judgments (0 none, 1 left, 2 right) of every episode of every condition."""
+        out: list[np.ndarray | None] = [self.cache.get(self.keys[c.genome], c) for c in conds]
+        todo = [i for i, j in enumerate(out) if j is None]
+        if todo:
+            x0 = [initial_inputs(self.seed, self.keys[conds[i].genome], conds[i]) for i in todo]
+            gi = np.concatenate([np.full(conds[i].episodes, conds[i].genome) for i in todo])
+            left = np.concatenate([np.full(conds[i].episodes, conds[i].left) for i in todo])
+            right = np.concatenate([np.full(conds[i].episodes, conds[i].right) for i in todo])
+            x0 = np.concatenate(x0)
+            bounds = np.cumsum([0] + [conds[i].episodes for i in todo])
+            judg = np.full(len(gi), -1, dtype=np.int8)
+            left_over = {k: conds[i].episodes for k, i in enumerate(todo)}
+            owner = np.repeat(np.arange(len(todo)), [conds[i].episodes for i in todo])
+
+            def finished(k):
+                i = todo[k]
+                out[i] = judg[bounds[k]:bounds[k + 1]].copy()
+                self.cache.put(self.keys[conds[i].genome], conds[i], out[i])
+
+            if self.server is None:
+                res = run_episodes(self.genomes, gi, left, right, x0, self._maze(), self.params)
+                judg[:] = res.judgment
+                self.agent_steps += res.agent_steps
+                for k in range(len(todo)):
+                    finished(k)
+            else:
+                self._pool(gi, left, right, x0, judg, owner, left_over, finished, label)
+            self.episodes_run += len(gi)
+        return out  # type: ignore[return-value]
+
+    def _maze(self):
+        if self.maze_text is None:
+            return None
+        from common.maze import parse_maze
+
+        return parse_maze(self.maze_text)
+
+    def _pool(self, gi, left, right, x0, judg, owner, left_over, finished, label):
+        from .pool import Batch
+
+        self._batch += 1
+        genomes, params, maze, job = self.genomes, self.params, self.maze_text, self.job
+
+        def make(item, start, count):
+            sl = slice(start, start + count)
+            return WorkItem(job=job, item=item, kind="episodes", genomes=genomes, params=params, maze=maze,
+                            genome_index=gi[sl], left=left[sl], right=right[sl], x0=x0[sl]).encode()
+
+        def check(res, start, count):
+            if res.kind != "episodes" or len(res.judgment) != count:
+                return "result does not fit its item"
+            return None
+
+        def absorb(start, count, res):
+            judg[start:start + count] = res.judgment
+            self.agent_steps += res.agent_steps
+            for k in np.unique(owner[start:start + count]):
+                left_over[int(k)] -= int(np.sum(owner[start:start + count] == k))
+                if left_over[int(k)] == 0:
+                    finished(int(k))
+            if self.progress is not None:
+                self.progress(label, int((judg >= 0).sum()), len(judg))
+
+        self.server.queue.start(Batch(self._batch, len(gi), make, absorb, check))
+        self.server.wait_batch()
+
+
+def probabilities(judgments: list[np.ndarray]) -> np.ndarray:
+    """(len, 3) P(none), P(left), P(right) of each condition."""
+    return np.array([np.bincount(j, minlength=3)[:3] / max(1, len(j)) for j in judgments])
+
+
+# ------------------------------------------------------------------------------ sweeps
+
+def _episodes(level: float, n: int) -> int:
+    return 1 if level == 0 else n
+
+
+def sweep_default(r: Runner, g: int, levels=LEVELS, episodes: int = 100) -> np.ndarray:
+    """(levels, 3): judgment probabilities with no token (Fig. 5)."""
+    conds = [Condition(g, 0, 0, float(e), _episodes(e, episodes)) for e in levels]
+    return probabilities(r.judgments(conds, "default"))
+
+
+def sweep_single(r: Runner, g: int, levels=LEVELS, episodes: int = 100, positions: int = 30) -> np.ndarray:
+    """(2 tasks, levels, positions, 3): task 1 (token L) and task 2 (token R) at every
+    Position (Fig. 6)."""
+    conds = [Condition(g, p if t == 0 else 0, p if t == 1 else 0, float(e), _episodes(e, episodes))
+             for t in range(2) for e in levels for p in range(1, positions + 1)]
+    return probabilities(r.judgments(conds, "single")).reshape(2, len(levels), positions, 3)
+
+
+def sweep_task3(r: Runner, g: int, levels=LEVELS, episodes: int = 100, positions: int = 30) -> np.ndarray:
+    """(levels, positions L, positions R, 3): both tokens, every pair (Figs. 7 and 9)."""
+    conds = [Condition(g, pl, pr, float(e), _episodes(e, episodes))
+             for e in levels for pl in range(1, positions + 1) for pr in range(1, positions + 1)]
+    return probabilities(r.judgments(conds, "task3")).reshape(len(levels), positions, positions, 3)
+
+
+def sweep_basin(r: Runner, g: int, task: int, left: int, right: int, inputs=(0, 1), grid: int = 41) -> dict:
+    """Judgment over a grid of initial values 0.5 + e1, 0.5 + e2 of two inputs (Fig. 8)."""
+    i, j = inputs
+    if not (0 <= i < 12 and 0 <= j < 12 and i != j):
+        raise ValueError("--inputs needs two different input indices in 0..11")
+    e = np.linspace(-0.5, 0.5, grid)
+    left = left if task in (1, 3) else 0
+    right = right if task in (2, 3) else 0
+    conds = []
+    for e2 in e:
+        for e1 in e:
+            x = np.full(12, 0.5)
+            x[i] += e1
+            x[j] += e2
+            conds.append(Condition(g, left, right, 0.0, 1, tuple(x)))
+    judg = np.array([j_[0] for j_ in r.judgments(conds, "basin")]).reshape(grid, grid)
+    return {"e1": e, "e2": e, "judgment": judg, "inputs": (i, j), "task": task, "left": left, "right": right}
