@@ -1,0 +1,152 @@
+"""Analysis sweeps: the pool computes exactly the episodes computed in-process; noise is a
+function of (seed, genome, condition); interrupted sweeps reuse their cache; the report loads."""
+import json
+import re
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from common.evaluate import run_episodes
+from common.genome import genome_key, random_genomes
+from coordinator.analysis import (Condition, Runner, initial_inputs, probabilities, sweep_basin, sweep_default,
+                                  sweep_single, sweep_task3)
+from helpers import Procs
+
+
+@pytest.fixture(scope="module")
+def genomes():
+    g = random_genomes(np.random.default_rng(3), 2)
+    g[1] = np.random.default_rng(4).uniform(-3, 3, 360)  # more varied behaviour
+    return g
+
+
+def test_noise_depends_only_on_seed_genome_and_condition(genomes):
+    k = genome_key(genomes[0])
+    c = Condition(0, 5, 0, 0.3, 50)
+    a, b = initial_inputs(7, k, c), initial_inputs(7, k, c)
+    assert np.array_equal(a, b) and a.shape == (50, 12)
+    assert np.abs(a - 0.5).max() <= 0.3 and np.abs(a - 0.5).max() > 0.25
+    assert not np.array_equal(a, initial_inputs(8, k, c))
+    assert not np.array_equal(a, initial_inputs(7, genome_key(genomes[1]), c))
+    assert not np.array_equal(a, initial_inputs(7, k, Condition(0, 6, 0, 0.3, 50)))
+    assert (initial_inputs(7, k, Condition(0, 5, 0, 0.0, 1)) == 0.5).all()
+
+
+def test_sweep_probabilities_equal_the_kernel_episodes(genomes):
+    r = Runner(genomes, seed=1)
+    levels = (0.0, 0.2)
+    p = sweep_default(r, 1, levels, episodes=40)
+    x0 = initial_inputs(1, genome_key(genomes[1]), Condition(1, 0, 0, 0.2, 40))
+    res = run_episodes(genomes, np.full(40, 1), 0, 0, x0)
+    assert np.allclose(p[1], np.bincount(res.judgment, minlength=3) / 40)
+    assert np.allclose(p.sum(axis=1), 1.0)
+
+
+@pytest.fixture(scope="module")
+def pool_runner_factory(tmp_path_factory):
+    """Runners on a real pool: a PoolServer with N local worker processes."""
+    from coordinator.run import Transport, open_pool
+
+    opened = []
+
+    def make(genomes, workers, seed=1):
+        cm = open_pool(Transport(workers=workers), f"sweep-test-{workers}-{len(opened)}")
+        server = cm.__enter__()
+        opened.append(cm)
+        return Runner(genomes, seed=seed, server=server)
+
+    yield make
+    for cm in opened:
+        cm.__exit__(None, None, None)
+
+
+def test_pool_sweep_equals_in_process_whatever_the_workers(genomes, pool_runner_factory):
+    levels = (0.0, 0.3)
+    local = Runner(genomes, seed=1)
+    want_single = sweep_single(local, 1, levels, episodes=6, positions=30)
+    want_t3 = sweep_task3(local, 0, (0.0,), episodes=1, positions=30)
+    want_basin = sweep_basin(local, 1, 3, 20, 10, (2, 5), grid=9)["judgment"]
+    for workers in (1, 2):
+        pool = pool_runner_factory(genomes, workers)
+        assert np.array_equal(sweep_single(pool, 1, levels, episodes=6, positions=30), want_single)
+        assert np.array_equal(sweep_task3(pool, 0, (0.0,), episodes=1, positions=30), want_t3)
+        assert np.array_equal(sweep_basin(pool, 1, 3, 20, 10, (2, 5), grid=9)["judgment"], want_basin)
+        assert pool.server.queue.stats.items >= 3  # it really went through the pool
+
+
+def test_interrupted_sweep_reuses_what_was_computed(genomes, tmp_path, monkeypatch):
+    conds = [Condition(1, p, 0, 0.2, 20) for p in range(1, 11)]
+    first = Runner(genomes, seed=2, cache_dir=tmp_path)
+    want = first.judgments(conds)
+    assert first.episodes_run == 200
+    # lose two conditions (as if the sweep had stopped before them)
+    files = sorted(tmp_path.rglob("*.npz"))
+    assert len(files) == 10
+    for f in files[:2]:
+        f.unlink()
+    again = Runner(genomes, seed=2, cache_dir=tmp_path)
+    got = again.judgments(conds)
+    assert again.episodes_run == 40
+    assert all(np.array_equal(a, b) for a, b in zip(want, got))
+    # a cache of another seed is not used
+    other = Runner(genomes, seed=3, cache_dir=tmp_path)
+    other.judgments(conds[:1])
+    assert other.episodes_run == 20
+
+
+def test_probabilities_count_judgments():
+    p = probabilities([np.array([0, 1, 1, 2], np.int8), np.array([2], np.int8)])
+    assert np.allclose(p, [[0.25, 0.5, 0.25], [0, 0, 1]])
+
+
+@pytest.fixture(scope="module")
+def analyzed(tmp_path_factory):
+    """A short GA run, analysed through the pool (small sweeps)."""
+    tmp = tmp_path_factory.mktemp("an")
+    ps = Procs(tmp)
+    try:
+        c = ps.coordinator(tmp / "runs", "--name", "a", "--seed", "2", "--population", "60", "--generations", "12",
+                           "--workers", "2")
+        assert c.wait() == 0, c.stderr()
+        a = ps.start(["-m", "coordinator", "analyze", str(tmp / "runs" / "a-2"), "--episodes", "4",
+                      "--levels", "0,0.25,0.5", "--grid", "7", "--quiet", "--workers", "2"], "analyze")
+        assert a.wait(600) == 0, a.stderr()
+    finally:
+        ps.close()
+    return tmp / "runs" / "a-2" / "analysis"
+
+
+def test_analyze_writes_every_figure_and_table(analyzed):
+    for n in (3, 4, 5, 6, 7, 8, 9):
+        pngs = list(analyzed.glob(f"fig{n}_*.png"))
+        assert pngs and pngs[0].stat().st_size > 5000, f"figure {n} missing"
+        assert list(analyzed.glob(f"fig{n}_*.svg"))
+    rows = (analyzed / "default.csv").read_text().splitlines()
+    assert rows[0] == "agent,noise,p_none,p_left,p_right" and len(rows) == 1 + 2 * 3
+    for line in rows[1:]:
+        assert abs(sum(float(v) for v in line.split(",")[2:]) - 1.0) < 1e-9
+    z = np.load(analyzed / "task3.npz")
+    assert z["p_0"].shape == (3, 30, 30, 3)
+
+
+def test_report_loads_every_figure_in_headless_chromium(analyzed, tmp_path):
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    assert chromium, "chromium is needed for this test (.ci/run installs the Debian package)"
+    html = (analyzed / "report.html").read_text()
+    n_img = len(re.findall(r"<img ", html))
+    assert n_img == 7 and "http://" not in html and "https://" not in html
+    probe = tmp_path / "probe.html"
+    script = ("<script>window.addEventListener('load', function () {var ok = 0, imgs = document.images;"
+              "for (var i = 0; i < imgs.length; i++) { if (imgs[i].complete && imgs[i].naturalWidth > 100) ok++; }"
+              "document.title = 'loaded ' + ok + ' of ' + imgs.length;});</script>")
+    probe.write_text(html.replace("</body>", script + "</body>"))
+    out = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                          "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                          f"--user-data-dir={tmp_path / 'profile'}", "--virtual-time-budget=5000", "--dump-dom",
+                          probe.as_uri()], capture_output=True, text=True, timeout=120)
+    m = re.search(r"<title>loaded (\d+) of (\d+)</title>", out.stdout)
+    assert m, f"chromium did not run the probe: {out.stderr[-2000:]}"
+    assert m.group(1) == m.group(2) == str(n_img)
