@@ -1,0 +1,142 @@
+"""The model commands (maze, trace, evaluate, bench) and their errors, as a user runs them."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import reference as ref
+from common.genome import GenomeError, load_genome, save_genome, split
+from common.maze import MazeError, default_maze, format_maze, load_maze, parse_maze
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def cli(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "coordinator", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+
+
+@pytest.fixture(scope="module")
+def genome_file(tmp_path_factory):
+    g = np.random.default_rng(11).uniform(-2, 2, 360)
+    p = tmp_path_factory.mktemp("g") / "g.npz"
+    save_genome(p, g)
+    return p, g
+
+
+def test_maze_json_matches_the_spec_and_the_reference():
+    out = cli("maze", "--left", "3", "--right", "7", "--json")
+    assert out.returncode == 0, out.stderr
+    m = json.loads(out.stdout)
+    assert m["grid"] == ref.default_grid()
+    assert m["start"] == [54, 13] and m["left_end"] == [[1, 1], [2, 1], [3, 1]]
+    cells = ref.token_cells_by_name(3, 7)
+    assert sorted(map(tuple, m["token_cells"]["L"])) == sorted(cells["L"])
+    assert sorted(map(tuple, m["token_cells"]["R"])) == sorted(cells["R"])
+
+
+def test_trace_json_is_the_reference_episode(genome_file):
+    path, g = genome_file
+    out = cli("trace", "--genome", str(path), "--left", "12", "--json")
+    assert out.returncode == 0, out.stderr
+    t = json.loads(out.stdout)
+    r = ref.run_episode(g, 12, None)
+    assert t["judgment"] == r["judgment"] and t["steps"] == r["steps"] and t["crashes"] == r["crashes"]
+    assert [tuple(p) for p in t["positions"]] == [tuple(p) for p in r["positions"]]
+    assert np.allclose(t["motor"], r["motor"], atol=1e-12)
+    assert t["perceived"] == r["perceived"] and len(t["motor"]) == t["steps"]
+    drawn = cli("trace", "--genome", str(path), "--left", "12")
+    assert drawn.returncode == 0 and "judgment" in drawn.stdout and "*" in drawn.stdout
+
+
+def test_evaluate_equals_the_reference_scores(genome_file, tmp_path):
+    path, g = genome_file
+    arr = {"task1": [1, 5, 9, 13, 17, 21, 25, 29, 30, 2], "task2": [3, 6, 9, 12, 15, 18, 21, 24, 27, 30],
+           "task3": [[1, 30], [30, 1], [5, 5], [10, 20], [20, 10], [2, 3], [3, 2], [15, 16], [16, 15], [29, 28]]}
+    a = tmp_path / "a.json"
+    a.write_text(json.dumps(arr))
+    out = cli("evaluate", "--genome", str(path), "--arrangements", str(a), "--json")
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout) == ref.evaluate_genome(g, arr["task1"], arr["task2"], arr["task3"])
+
+
+def test_bad_genome_files_are_refused_naming_the_array(tmp_path):
+    good = np.zeros(360)
+    parts = {k: v.copy() for k, v in split(good).items()}
+    parts["W2"] = np.zeros((15, 11))
+    bad = tmp_path / "shape.npz"
+    np.savez(bad, **parts)
+    out = cli("trace", "--genome", str(bad))
+    assert out.returncode == 2 and "W2" in out.stderr and "Traceback" not in out.stderr
+    parts = {k: v.copy() for k, v in split(good).items()}
+    parts["eta"][3] = np.nan
+    nan = tmp_path / "nan.npz"
+    np.savez(nan, **parts)
+    with pytest.raises(GenomeError, match="eta"):
+        load_genome(nan)
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"definitely not a zip")
+    out = cli("trace", "--genome", str(junk))
+    assert out.returncode == 2 and "not a readable" in out.stderr
+    assert cli("trace", "--genome", str(tmp_path / "missing.npz")).returncode == 2
+
+
+def test_bad_arguments_and_files_get_clear_errors(tmp_path, genome_file):
+    assert cli("maze", "--left", "31").returncode == 2
+    out = cli("maze", "--bogus")
+    assert out.returncode == 2 and "unrecognized" in out.stderr
+    out = cli("trace", "--genome", str(genome_file[0]), "--init", "1,2,3")
+    assert out.returncode == 2 and "12" in out.stderr
+    bad = tmp_path / "a.json"
+    bad.write_text('{"task1": [0], "task2": [1], "task3": [[1, 2]]}')
+    out = cli("evaluate", "--genome", str(genome_file[0]), "--arrangements", str(bad))
+    assert out.returncode == 2 and "1..30" in out.stderr
+    bad.write_text("{not json")
+    assert cli("evaluate", "--genome", str(genome_file[0]), "--arrangements", str(bad)).returncode == 2
+
+
+def test_bench_json_reports_rates():
+    out = cli("bench", "--json", "--seconds", "0.2", timeout=300)
+    assert out.returncode == 0, out.stderr
+    b = json.loads(out.stdout)
+    assert set(b) == {"agent_steps_per_s_1core", "agent_steps_per_s_all", "cores"}
+    assert b["agent_steps_per_s_1core"] > 0 and b["agent_steps_per_s_all"] > 0 and b["cores"] >= 1
+
+
+def test_maze_file_round_trips_and_the_shipped_file_is_the_default():
+    m = default_maze()
+    assert np.array_equal(parse_maze(format_maze(m)).grid, m.grid)
+    shipped = load_maze(ROOT / "common" / "mazes" / "default.maze")
+    assert np.array_equal(shipped.grid, m.grid) and shipped.start == m.start
+    assert shipped.left_end == m.left_end and shipped.token_offsets == m.token_offsets
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda t: t.replace("###########################\n#<", "##########.################\n#<", 1), "not closed"),
+    (lambda t: t.replace("S", "."), "exactly one start"),
+    (lambda t: t.replace("#<.", "###", 1).replace("#<.", "###", 1).replace("#<.", "###", 1), "left end"),
+    (lambda t: t.replace("anchor: 5 13", "anchor: 5 1"), "token"),
+    (lambda t: t.replace("positions: 30", "positions: 60"), "token"),
+    (lambda t: t + "colour: blue\n", "unknown setting"),
+    (lambda t: t.replace("token L: 0,-1 0,0", "token L: a,b"), "dr,dc"),
+])
+def test_bad_maze_files_are_refused_with_a_reason(tmp_path, mutate, message):
+    text = mutate(format_maze(default_maze()))
+    with pytest.raises(MazeError, match=message):
+        parse_maze(text)
+    f = tmp_path / "bad.maze"
+    f.write_text(text)
+    out = cli("maze", "--maze", str(f))
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+
+
+def test_unreachable_end_is_refused():
+    m = default_maze()
+    g = m.grid.copy()
+    g[1:4, 10] = 1  # wall off the left arm
+    with pytest.raises(MazeError, match="left end"):
+        type(m)(grid=g, start=m.start, left_end=m.left_end, right_end=m.right_end,
+                token_offsets=m.token_offsets, anchor=m.anchor, positions=m.positions)
