@@ -13,6 +13,7 @@ import numpy as np
 
 from .evaluate import ModelParams
 from .genome import GENOME_LEN
+from .keys import check_chunk
 
 VERSION = 1
 MAX_GENOMES = 100_000
@@ -147,7 +148,12 @@ class WorkItem:
         maze = obj.get("maze")
         if maze is not None and not isinstance(maze, str):
             raise ProtocolError("field 'maze' must be text or nil")
-        item = cls(job=_get(obj, "job", str), item=_get(obj, "item", int), kind=kind, genomes=genomes,
+        job = _get(obj, "job", str)
+        try:
+            check_chunk(job, "job id")
+        except ValueError as exc:
+            raise ProtocolError(str(exc)) from None
+        item = cls(job=job, item=_get(obj, "item", int), kind=kind, genomes=genomes,
                    params=_params(obj), maze=maze)
         if kind == "ga":
             item.generation = _get(obj, "gen", int)
@@ -273,8 +279,13 @@ class NoWork:
     @classmethod
     def decode(cls, data: bytes) -> "NoWork":
         obj = _unpack(data, ("none",))
-        return cls(job=_get(obj, "job", str), retry_ms=max(0, min(_get(obj, "retry_ms", int), 60_000)),
-                   accepted=bool(obj.get("accepted", True)))
+        retry = _get(obj, "retry_ms", int)
+        if not 0 <= retry <= 60_000:
+            raise ProtocolError(f"retry_ms {retry} outside 0..60000")
+        accepted = obj.get("accepted", True)
+        if not isinstance(accepted, bool):
+            raise ProtocolError("field 'accepted' must be a boolean")
+        return cls(job=_get(obj, "job", str), retry_ms=retry, accepted=accepted)
 
 
 def decode_reply(data: bytes) -> WorkItem | NoWork:

@@ -1,9 +1,9 @@
 """The one place that builds a Zenoh configuration from a user's file and command-line flags.
 
 Order (later wins): zenoh's defaults, then the user's JSON5 file (`--zenoh-config`), then the
-command's own flags (`--mode`, `--listen`, `--connect`).  Multicast scouting and shared memory
-are switched off unless the user's file sets them: every endpoint is explicit, and shared
-memory has been seen to drop queries when all cores are busy.  Clients keep retrying to reach
+command's own flags (`--mode`, `--listen`, `--connect`).  Multicast scouting is switched off
+unless the user's file sets it (every endpoint is explicit); shared memory is switched off
+unless a file is given (it has been seen to drop queries when all cores are busy).  Clients keep retrying to reach
 their router instead of failing at start-up, so workers may be started before the coordinator
 and survive a router restart.
 """

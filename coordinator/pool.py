@@ -86,8 +86,7 @@ class WorkQueue:
 
     def _chunk(self) -> int:
         """Units for the next item: about `target_s` of work, but never more than
-        remaining / (4 x workers), so the end of a batch is cut finely (each worker holds up
-        to two items: the one it computes and the one it asked for meanwhile)."""
+        remaining / (2 x workers), so the end of a batch is cut finely."""
         b, p = self.batch, self.policy
         remaining = b.n - b.next_start
         share = math.ceil(remaining / (2 * max(1, len(self.workers))))
@@ -103,6 +102,7 @@ class WorkQueue:
         if b is None or b.finished:
             return None
         self.workers.add(worker)
+        copies = 1
         if b.retry:
             start, count = b.retry.pop(0)
         elif b.next_start < b.n:
@@ -110,25 +110,25 @@ class WorkQueue:
             start = b.next_start
             b.next_start += count
         else:
-            lease = self._straggler(now)
+            lease = self._straggler(now, worker)
             if lease is None:
                 return None
             start, count = lease.start, lease.count
-            lease.copies += 1
+            lease.copies = copies = 2  # neither the original nor the copy is copied again
             self.stats.duplicates += 1
         item = self.next_item
         self.next_item += 1
         p = self.policy
         self.leases[item] = Lease(item, start, count, worker, now,
-                                  now + max(p.lease_min_s, p.lease_factor * self._expected_s(count)))
+                                  now + max(p.lease_min_s, p.lease_factor * self._expected_s(count)), copies)
         self.stats.items += 1
         return b.make(item, start, count)
 
-    def _straggler(self, now: float) -> Lease | None:
+    def _straggler(self, now: float, worker: str) -> Lease | None:
         p = self.policy
         best = None
         for lease in self.leases.values():
-            if lease.copies > 1 or self.batch.done[lease.start]:
+            if lease.copies > 1 or lease.worker == worker or self.batch.done[lease.start]:
                 continue
             late = max(p.straggler_min_s, p.straggler_factor * self._expected_s(lease.count))
             if now - lease.issued > late and (best is None or lease.issued < best.issued):

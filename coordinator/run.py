@@ -91,8 +91,8 @@ class Transport:
         listen, connect, mode = list(self.listen), list(self.connect), self.mode
         if not listen and not connect and not self.zenoh_config:
             listen = [f"tcp/127.0.0.1:{free_port()}"]
-        if mode is None:
-            mode = "client" if connect and not listen else "router"
+        if mode is None and not (self.zenoh_config and not listen and not connect):
+            mode = "client" if connect and not listen else "router"  # else: the file decides
         cfg = make_config(mode=mode, listen=listen, connect=connect, config_file=self.zenoh_config)
         worker_eps = connect if connect else [ep.replace("0.0.0.0", "127.0.0.1") for ep in listen]
         return cfg, worker_eps

@@ -93,11 +93,12 @@ class PoolServer:
         now = time.monotonic()
         keep = []
         for query, worker, since, accepted in self.parked:
+            if now - since > self.hold_s:  # first: its asker may have stopped waiting
+                self._reply(query, NoWork(self.job, retry_ms=0, accepted=accepted).encode())
+                continue
             item = self.queue.request(worker, now)
             if item is not None:
                 self._reply(query, item)
-            elif now - since > self.hold_s:
-                self._reply(query, NoWork(self.job, retry_ms=0, accepted=accepted).encode())
             else:
                 keep.append((query, worker, since, accepted))
         self.parked = keep

@@ -35,7 +35,8 @@ class Proc:
                                   env={**os.environ, **(env or {})})
         self.lines: queue.Queue = queue.Queue()
         self.all_lines: list[str] = []
-        threading.Thread(target=self._pump, daemon=True).start()
+        self.pump = threading.Thread(target=self._pump, daemon=True)
+        self.pump.start()
 
     def _pump(self):
         for raw in self.p.stdout:
@@ -64,9 +65,11 @@ class Proc:
 
     def wait(self, timeout=300.0) -> int:
         try:
-            return self.p.wait(timeout)
+            code = self.p.wait(timeout)
         except subprocess.TimeoutExpired:
             raise AssertionError(f"process did not finish in {timeout} s; log:\n{self.stderr()}") from None
+        self.pump.join(10)  # every line of stdout read before anyone looks at all_lines
+        return code
 
     def kill(self, sig=signal.SIGKILL):
         try:

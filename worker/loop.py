@@ -89,11 +89,13 @@ def _text(z) -> str:
 
 
 def _collect(handler, key: str, watch: NoJobWatch | None = None) -> tuple[list[WorkItem], list[NoWork], int]:
-    """The replies of a query sent earlier (blocks until the query is finished)."""
-    items, idle, n = [], [], 0
-    ns = key.split("/job/")[0]
+    """The replies of a query sent earlier (blocks until the query is finished).  Returns
+    (items, no-work answers, number of valid answers): error replies, such as zenoh's own
+    "Timeout", and malformed ones do not count as answers."""
+    items, idle = [], []
+    prefix, job = key.rsplit("/job/", 1)
+    job = job[: -len("/work")]
     for reply in handler:
-        n += 1
         if reply.ok is None:
             text = _text(reply.err.payload)
             (log.debug if text == "Timeout" else log.warning)("error reply on %s: %r", key, text)
@@ -103,13 +105,14 @@ def _collect(handler, key: str, watch: NoJobWatch | None = None) -> tuple[list[W
         except ProtocolError as exc:
             log.warning("dropped a malformed reply from %s: %s", reply.ok.key_expr, exc)
             continue
-        if keys.job_of(ns, str(reply.ok.key_expr)) is None:
-            log.warning("dropped a reply from unexpected key %s", reply.ok.key_expr)
+        replier = keys.job_of(prefix, str(reply.ok.key_expr))
+        if replier is None or msg.job != replier or (job != "*" and replier != job):
+            log.warning("dropped a reply from unexpected key %s (job %r)", reply.ok.key_expr, msg.job)
             continue
         (items if isinstance(msg, WorkItem) else idle).append(msg)
     if watch is not None and (items or idle):
         watch.answered()
-    return items, idle, n
+    return items, idle, len(items) + len(idle)
 
 
 def serve(session: zenoh.Session, ns: str, worker_id: str, stop: threading.Event | None = None,
@@ -147,7 +150,7 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, stop: threading.Event
                 queue.extend(items)
                 if not items:
                     retry = min((w.retry_ms for w in idle), default=None)
-                    sleep = retry / 1000.0 if retry is not None else min(sleep * 2, MAX_IDLE_SLEEP_S)
+                    sleep = retry / 1000.0 if retry is not None else min(max(sleep, 0.005) * 2, MAX_IDLE_SLEEP_S)
                     stop.wait(sleep)
                 else:
                     sleep = 0.005
