@@ -237,3 +237,34 @@ def test_items_held_by_a_vanished_worker_are_requeued(reference, procs, tmp_path
     summary = json.loads(c.all_lines[-1])["summary"]
     assert summary["items_requeued"] >= 1
     assert_same_run(reference[0], tmp_path / "runs" / "t-11")
+
+
+def test_sweep_sharing_the_pool_with_a_run_mixes_nothing(reference, procs, tmp_path):
+    """A sweep joins a running GA's pool: the run's generations are still those of the
+    undisturbed reference (draws depend on seed and generation only), and the sweep's numbers
+    equal the same episodes computed in-process."""
+    from common.genome import load_genome
+    from coordinator.analysis import Runner, sweep_single
+
+    port = free_port()
+    run = ["--name", "t", "--seed", "11", "--population", "120", "--generations", "400"]
+    c = procs.coordinator(tmp_path / "runs", *run, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    procs.worker(port)
+    procs.worker(port)
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 1)
+    genome = reference[0] / "best" / "gen_00010.npz"
+    s = procs.start(["-m", "coordinator", "sweep", "single", "--genome", str(genome), "--episodes", "5",
+                     "--levels", "0,0.3", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "an"),
+                     "--quiet"], "sweep")
+    assert s.wait(300) == 0, s.stderr()
+    assert c.p.poll() is None, "the run ended before the sweep: no overlap was tested"
+    assert c.wait() == 0, c.stderr()
+    ref_hist, ref_best = run_outcome(reference[0])
+    hist, best = run_outcome(tmp_path / "runs" / "t-11")
+    assert hist.splitlines()[:11] == ref_hist.splitlines()
+    for name in ref_best:
+        assert all(np.array_equal(ref_best[name][k], best[name][k]) for k in ref_best[name])
+    local = sweep_single(Runner(load_genome(genome)[None, :], seed=0), 0, (0.0, 0.3), episodes=5)
+    rows = (tmp_path / "an" / "single.csv").read_text().splitlines()[1:]
+    got = np.array([[float(v) for v in r.split(",")[4:]] for r in rows]).reshape(2, 2, 30, 3)
+    assert np.array_equal(got, local)
