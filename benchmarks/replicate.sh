@@ -22,4 +22,7 @@ mkdir -p docs/img
 for f in fig3_history fig4_traces fig5_default fig6_single fig7_task3 fig8_basins fig9_choice; do
   cp "$OUT/tmaze-1/analysis/$f.png" docs/img/
 done
+
+cp "$OUT/tmaze-2/analysis/fig9_choice.png" docs/img/fig9_choice_seed2.png
+cp "$OUT/tmaze-2/analysis/fig7_task3.png" docs/img/fig7_task3_seed2.png
 echo "summaries: $OUT/*.summary.json; figures: docs/img/"

@@ -144,7 +144,18 @@ def open_pool(transport: Transport, job: str, events=None, log_path: Path | None
 
     warm_kernel()  # compile once into the on-disk cache before the workers load it
     zcfg, worker_eps = transport.session_config()
+    import threading
+
+    opened = threading.Event()
+
+    def warn_unopened():  # zenoh.open waits for ever for a router that refuses or is absent
+        while not opened.wait(10.0):
+            log.warning("still waiting to reach the Zenoh network at %s (check endpoints, TLS, credentials)",
+                        ", ".join(transport.connect) or "the configured endpoints")
+
+    threading.Thread(target=warn_unopened, daemon=True).start()
     with zenoh.open(zcfg) as session:
+        opened.set()
         server = PoolServer(session, transport.namespace, job, WorkQueue(ChunkPolicy(target_s=transport.target_item_s)),
                             events=events)
         procs = None

@@ -32,9 +32,10 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def _child(args: argparse.Namespace, index: int) -> None:
+def _child(args: argparse.Namespace, index: int, spawned: bool = True) -> None:
     logging.basicConfig(level=args.log_level, format=f"%(asctime)s worker[{index}] %(levelname)s %(message)s")
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us with SIGTERM
+    if spawned:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us with SIGTERM
     stop = threading.Event()
     # until the session is open there is nothing to tidy: SIGTERM ends us at once, even while
     # zenoh.open blocks waiting for a router (a Python handler would not run until it returns)
@@ -98,7 +99,10 @@ def main(argv=None) -> int:
         print(f"worker: {exc}", file=sys.stderr)
         return 2
     if args.jobs == 1 and not args.parent_pid:
-        _child(args, 0)
+        try:
+            _child(args, 0, spawned=False)
+        except KeyboardInterrupt:
+            pass
         return 0
     ctx = mp.get_context("spawn")
     stopping = threading.Event()
