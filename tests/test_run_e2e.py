@@ -39,11 +39,10 @@ def test_reference_run_is_complete(reference):
     rows = hist.strip().splitlines()
     assert len(rows) == 11 and rows[0].startswith("generation,best_task1")
     assert len(best) == 10 and summary["generations"] == 10 and summary["agent_steps"] > 0
-    # elitism: the best total never decreases... on the same arrangements it cannot be
-    # guaranteed, but the best genome of a generation is an elite copy or a child: check
-    # the saved scores agree with history
-    first = best["gen_00001.npz"]
-    assert int(first["total"]) == int(rows[1].split(",")[4])
+    # the scores saved with each best genome are the ones in history.csv
+    for k in (1, 10):
+        saved = best[f"gen_{k:05d}.npz"]
+        assert int(saved["total"]) == int(rows[k].split(",")[4]) and int(saved["generation"]) == k
 
 
 @pytest.mark.parametrize("workers", [2, 4])
