@@ -164,14 +164,21 @@ def fig3_history(history: Mapping[str, np.ndarray], out_dir: Path, stem: str = "
                 ax.plot(gen, y, color=color, ls=ls, lw=lw, label=label,
                         alpha=0.85 if key.startswith("mean") or key.startswith("median") else 1.0)
         if agents:
-            ymax = ax.get_ylim()[1]
             for i, (label, g) in enumerate(agents.items()):
                 ax.axvline(g, color="#555555", lw=0.9, ls=(0, (4, 3)), zorder=0)
                 ax.annotate(f"{label}\n(gen. {g})", xy=(g, 1.0), xycoords=("data", "axes fraction"),
                             xytext=(3, -3), textcoords="offset points", ha="left", va="top",
                             fontsize=8, color="#333333")
-            ax.set_ylim(top=ymax)
         ax.axhline(0, color="#bbbbbb", lw=0.6, zorder=0)
+        # scale to the best individual's scores: the population mean of the first
+        # generations (mostly crashing agents, tens of thousands below zero) would squash them
+        best = [np.asarray(history[k], dtype=float) for k in ("best_task1", "best_task2", "best_task3", "best_total")
+                if k in history and history[k] is not None and len(history[k])]
+        if best:
+            lo = min(0.0, min(float(b.min()) for b in best))
+            hi = max(float(b.max()) for b in best)
+            pad = 0.06 * max(hi - lo, 1.0)
+            ax.set_ylim(lo - pad, hi + 2.5 * pad)
         if gen.size:
             ax.set_xlim(gen.min(), max(gen.max(), gen.min() + 1))
         ax.set_xlabel("generation")
