@@ -177,6 +177,13 @@ def cmd_run(args) -> int:
     from .rundir import RunDirError
     from .run import run
 
+    if args.resume:
+        from .rundir import RunConfig
+
+        given = [f.name for f in dataclasses.fields(RunConfig) if getattr(args, f.name, None) is not None]
+        if given or args.config:
+            raise CLIError("--resume takes the run's settings from RUN_DIR/settings.json; drop "
+                           + ", ".join(["--" + g.replace("_", "-") for g in given] + (["--config"] if args.config else [])))
     cfg, tr = _run_config(args)
     try:
         check_ns(tr.namespace)

@@ -96,6 +96,14 @@ def test_bad_arguments_and_files_get_clear_errors(tmp_path, genome_file):
     assert out.returncode == 2 and "1..30" in out.stderr
     bad.write_text("{not json")
     assert cli("evaluate", "--genome", str(genome_file[0]), "--arrangements", str(bad)).returncode == 2
+    out = cli("run", "--resume", str(tmp_path), "--seed", "3")
+    assert out.returncode == 2 and "drop --seed" in out.stderr
+    out = cli("run", "--resume", str(tmp_path), "--workers", "0")
+    assert out.returncode == 2 and "not a run directory" in out.stderr
+    toml = tmp_path / "run.toml"
+    toml.write_text("seed = 3\ncolour = 'blue'\n")
+    out = cli("run", "--config", str(toml), "--workers", "0", "--out", str(tmp_path / "r"))
+    assert out.returncode == 2 and "colour" in out.stderr
 
 
 def test_bench_json_reports_rates():
