@@ -179,7 +179,8 @@ class WorkItem:
 
 @dataclass
 class WorkResult:
-    """The answer to a WorkItem: per-genome scores (ga) or per-episode outcomes (episodes)."""
+    """The answer to a WorkItem: per-genome scores (ga), per-episode outcomes (episodes), or
+    why the item could not be computed (error)."""
 
     job: str
     item: int
@@ -192,12 +193,15 @@ class WorkResult:
     steps: np.ndarray | None = None
     crashes: np.ndarray | None = None
     perceived: np.ndarray | None = None  # bit 0 token L, bit 1 token R
+    error: str | None = None  # error: what went wrong
 
     def to_obj(self) -> dict:
         msg = {"job": self.job, "item": int(self.item), "kind": self.kind,
                "agent_steps": int(self.agent_steps), "elapsed_s": float(self.elapsed_s)}
         if self.kind == "ga":
             msg.update(gen=int(self.generation), n=int(len(self.scores)), scores=_bytes(self.scores, np.int64))
+        elif self.kind == "error":
+            msg.update(error=str(self.error)[:2000])
         else:
             msg.update(e=int(len(self.judgment)), judgment=_bytes(self.judgment, np.int8),
                        steps=_bytes(self.steps, np.int32), crashes=_bytes(self.crashes, np.int32),
@@ -209,7 +213,7 @@ class WorkResult:
         if not isinstance(obj, dict):
             raise ProtocolError("result is not a map")
         kind = _get(obj, "kind", str, "result")
-        if kind not in ("ga", "episodes"):
+        if kind not in ("ga", "episodes", "error"):
             raise ProtocolError(f"unknown result kind {kind!r}")
         steps = _get(obj, "agent_steps", int, "result")
         elapsed = _get(obj, "elapsed_s", float, "result")
@@ -217,7 +221,9 @@ class WorkResult:
             raise ProtocolError("result has negative or non-finite counters")
         res = cls(job=_get(obj, "job", str, "result"), item=_get(obj, "item", int, "result"), kind=kind,
                   agent_steps=steps, elapsed_s=elapsed)
-        if kind == "ga":
+        if kind == "error":
+            res.error = _get(obj, "error", str, "result")[:2000]
+        elif kind == "ga":
             res.generation = _get(obj, "gen", int, "result")
             n = _count(obj, "n", MAX_GENOMES)
             res.scores = _array(obj, "scores", np.int64, (n, 4))

@@ -191,6 +191,7 @@ def run_basins(r: Runner, specs: list[tuple[int, str, int, int, int]], inputs, g
 
 def cmd_sweep(args) -> int:
     from .cli import CLIError
+    from .server import PoolError
 
     genomes, run_dir = _genomes(args)
     out = Path(args.out) if args.out else (run_dir / "analysis" if run_dir else Path("analysis"))
@@ -209,7 +210,7 @@ def cmd_sweep(args) -> int:
                     raise CLIError("sweep basin needs --task 1, 2 or 3")
                 specs = [(k, f"{n}: task {args.task}", args.task, args.left, args.right) for k, n in enumerate(names)]
                 run_basins(r, specs, args.inputs, args.grid, out)
-    except ValueError as exc:
+    except (ValueError, PoolError) as exc:
         raise CLIError(str(exc)) from None
     print(f"wrote {out}", file=sys.stderr)
     return 0
@@ -249,6 +250,25 @@ def cmd_analyze(args) -> int:
     (out / "traces.json").write_text(json.dumps(traces))
     figs.append(("Fig. 4: trajectories and the three motor outputs, default condition and one arrangement of each task.",
                  fig4_traces(traces, maze.grid, out)[0]))
+    from .server import PoolError
+
+    try:
+        pd, ps, p3, episodes, steps = _analyze_sweeps(args, genomes, names, levels, out, figs)
+    except PoolError as exc:
+        raise CLIError(str(exc)) from None
+    numbers = []
+    hi = len(levels) - 1
+    _report_numbers(numbers, names, levels, hi, pd, ps, p3)
+    wall = time.monotonic() - t0
+    numbers.append(("episodes simulated for this report", f"{episodes:,} ({steps:,} agent-steps) in {wall:.0f} s"))
+    page = write_report(out, figs, numbers, title=f"T-maze analysis of {run_dir.name}",
+                        notes=f"Run directory {run_dir}. Agents: {', '.join(names)}. Noise levels {levels}, "
+                              f"{args.episodes} episodes per noisy setting, seed {args.seed}.")
+    print(f"wrote {page}", file=sys.stderr)
+    return 0
+
+
+def _analyze_sweeps(args, genomes, names, levels, out, figs):
     with _runner(args, genomes, out) as r:
         pd = run_default(r, names, levels, args.episodes, out)
         figs.append(("Fig. 5: judgment probabilities in the default condition (no token) against noise.",
@@ -272,9 +292,12 @@ def cmd_analyze(args) -> int:
                      out / "fig8_basins.png"))
         figs.append(("Fig. 9: choice response curves: P(right) in task 3 against d = Position(R) - Position(L).",
                      out / "fig9_choice.png"))
-        episodes, steps = r.episodes_run, r.agent_steps
-    numbers = []
-    hi = len(levels) - 1
+        return pd, ps, p3, r.episodes_run, r.agent_steps
+
+
+def _report_numbers(numbers, names, levels, hi, pd, ps, p3):
+    from .figures import choice_curve
+
     for n in names:
         numbers.append((f"{n}: P(right), default condition, noise 0 / {levels[hi]:g}",
                         f"{pd[n][0, 2]:.2f} / {pd[n][hi, 2]:.2f}"))
@@ -283,17 +306,10 @@ def cmd_analyze(args) -> int:
                         f"{ps[n][0, 0, :, 1].mean():.2f}, {ps[n][1, 0, :, 2].mean():.2f} (mean {correct:.2f})"))
         d, pr = choice_curve(p3[n])
         cross = d[np.flatnonzero(np.diff(np.sign(pr[0] - 0.5)) != 0)]
-        numbers.append((f"{n}: task 3 choice switches (P(right) crosses 0.5) at d =",
+        numbers.append((f"{n}: task 3 choice switches (P(right) crosses 0.5) between d and d + 1, d =",
                         ", ".join(str(int(x)) for x in cross[:8]) or "never"))
         numbers.append((f"{n}: task 3 P(left), P(right), P(none) without noise",
                         ", ".join(f"{v:.2f}" for v in p3[n][0].reshape(-1, 3).mean(axis=0)[[1, 2, 0]])))
-    wall = time.monotonic() - t0
-    numbers.append(("episodes simulated for this report", f"{episodes:,} ({steps:,} agent-steps) in {wall:.0f} s"))
-    page = write_report(out, figs, numbers, title=f"T-maze analysis of {run_dir.name}",
-                        notes=f"Run directory {run_dir}. Agents: {', '.join(names)}. Noise levels {levels}, "
-                              f"{args.episodes} episodes per noisy setting, seed {args.seed}.")
-    print(f"wrote {page}", file=sys.stderr)
-    return 0
 
 
 def add_analysis_commands(sub) -> None:

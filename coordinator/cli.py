@@ -176,6 +176,7 @@ def cmd_run(args) -> int:
 
     from .rundir import RunDirError
     from .run import run
+    from .server import PoolError
 
     if args.resume:
         from .rundir import RunConfig
@@ -194,7 +195,7 @@ def cmd_run(args) -> int:
     try:
         summary = run(cfg, tr, out=Path(args.out), resume=Path(args.resume) if args.resume else None,
                       quiet=args.quiet, jsonl=args.jsonl, stop_after=args.stop_after)
-    except (RunDirError, ZenohConfigError) as exc:
+    except (RunDirError, ZenohConfigError, PoolError) as exc:
         raise CLIError(str(exc)) from None
     if args.jsonl:
         print(json.dumps({"summary": summary}), flush=True)

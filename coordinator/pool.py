@@ -61,12 +61,17 @@ class Batch:
         self.check = check  # check(result, start, count) -> error text or None
         self.next_start = 0
         self.retry: list[tuple[int, int]] = []
+        self.failures: dict[int, int] = {}  # range start -> times a worker could not compute it
+        self.error: str | None = None  # set when a range failed MAX_FAILURES times
         self.done = np.zeros(n, dtype=bool)
         self.n_done = 0
 
     @property
     def finished(self) -> bool:
         return self.n_done == self.n
+
+
+MAX_FAILURES = 3
 
 
 class WorkQueue:
@@ -165,6 +170,21 @@ class WorkQueue:
         # copies of the same range still out are now pointless
         for other in [k for k, v in self.leases.items() if v.start == lease.start]:
             del self.leases[other]
+        return True
+
+    def fail(self, item: int, error: str) -> bool:
+        """A worker could not compute `item`: requeue it, and give the batch up after
+        MAX_FAILURES failures of the same range.  False if the item is unknown."""
+        lease = self.leases.get(item)
+        if lease is None or self.batch is None:
+            self.stats.ignored += 1
+            return False
+        b = self.batch
+        b.failures[lease.start] = b.failures.get(lease.start, 0) + 1
+        if b.failures[lease.start] >= MAX_FAILURES and b.error is None:
+            b.error = (f"units {lease.start}..{lease.start + lease.count - 1} failed on workers "
+                       f"{MAX_FAILURES} times; last error: {error}")
+        self._drop_lease(item, requeue=True)
         return True
 
     def _drop_lease(self, item: int, requeue: bool) -> None:

@@ -21,6 +21,10 @@ from .pool import WorkQueue
 log = logging.getLogger("coordinator")
 
 
+class PoolError(RuntimeError):
+    """The pool cannot finish a batch (an item fails on every worker)."""
+
+
 class PoolServer:
     def __init__(self, session: zenoh.Session, ns: str, job: str, queue: WorkQueue, events=None):
         self.session = session
@@ -163,6 +167,11 @@ class PoolServer:
             if res.job != self.job:
                 accepted = False
                 self.queue.stats.ignored += 1
+            elif res.kind == "error":
+                accepted = self.queue.fail(res.item, res.error or "")
+                if accepted:
+                    log.error("worker %s could not compute item %d: %s", req.worker, res.item, res.error)
+                    self.events("item_failed", worker=req.worker, item=res.item, error=res.error)
             else:
                 accepted = self.queue.result(res.item, self._batch_id_of(res), res, now)
         item = self.queue.request(req.worker, now)
@@ -186,6 +195,8 @@ class PoolServer:
         warned_at = None
         t_start = time.monotonic()
         while not self.queue.batch.finished:
+            if self.queue.batch.error:
+                raise PoolError(self.queue.batch.error)
             self.poll()
             now = time.monotonic()
             if not self.alive and now - max(self.last_request, t_start) > no_worker_warn_s:

@@ -103,3 +103,18 @@ def test_invalid_result_requeues_the_range():
     assert not q.result(it[0], 7, R(it[1], it[2] + 1), 0.1)
     again = q.request("a", 0.2)
     assert (again[1], again[2]) == (it[1], it[2])
+
+
+def test_a_range_failing_on_workers_is_requeued_then_given_up():
+    from coordinator.pool import MAX_FAILURES
+
+    q = WorkQueue()
+    got = []
+    q.start(make_batch(10, got))
+    for k in range(MAX_FAILURES):
+        it = q.request("a", float(k))
+        assert it is not None and (it[1], it[2]) == (0, q.leases[it[0]].count)
+        assert q.fail(it[0], "boom")
+        assert (q.batch.error is not None) == (k == MAX_FAILURES - 1)
+    assert "boom" in q.batch.error and not got
+    assert not q.fail(12345, "unknown item")

@@ -267,3 +267,80 @@ def test_sweep_sharing_the_pool_with_a_run_mixes_nothing(reference, procs, tmp_p
     rows = (tmp_path / "an" / "single.csv").read_text().splitlines()[1:]
     got = np.array([[float(v) for v in r.split(",")[4:]] for r in rows]).reshape(2, 2, 30, 3)
     assert np.array_equal(got, local)
+
+
+def test_an_item_that_fails_everywhere_stops_the_run_with_its_error(procs, tmp_path):
+    """Workers report items they cannot compute; the coordinator requeues them and, after
+    three failures of the same range, stops with the workers' error instead of looping."""
+    import zenoh
+
+    from common.messages import WorkItem, WorkRequest, WorkResult, decode_reply
+    from common.zconfig import make_config
+
+    port = free_port()
+    c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    failed = 0
+    with zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
+        token = s.liveliness().declare_token("tmaze/worker/broken-1")
+        pending = None
+        end = time.time() + 60
+        while c.p.poll() is None and time.time() < end:
+            for reply in s.get("tmaze/job/*/work", payload=WorkRequest("broken-1", pending).encode(), timeout=5):
+                pending = None
+                if reply.ok is not None:
+                    msg = decode_reply(reply.ok.payload.to_bytes())
+                    if isinstance(msg, WorkItem):
+                        pending = WorkResult(job=msg.job, item=msg.item, kind="error", agent_steps=0,
+                                             elapsed_s=0.0, error="RuntimeError: simulated failure")
+                        failed += 1
+            time.sleep(0.05)
+        token.undeclare()
+    assert c.wait(60) == 2, c.stderr()
+    assert "simulated failure" in c.stderr() and "failed on workers 3 times" in c.stderr()
+    assert "Traceback" not in c.stderr() and failed >= 3
+
+
+def test_worker_reports_an_item_it_cannot_compute(monkeypatch):
+    """The worker survives a failing computation and sends the error to the item's job."""
+    import threading
+
+    import zenoh
+
+    from common.messages import WorkItem, WorkRequest
+    from common.zconfig import make_config
+    from worker import loop
+
+    def broken(item):
+        raise FloatingPointError("kernel exploded")
+
+    monkeypatch.setattr(loop, "compute", broken)
+    port = free_port()
+    item = WorkItem(job="jx", item=7, kind="ga", genomes=np.zeros((1, 360)), generation=1,
+                    arrangements={"task1": np.arange(1, 11), "task2": np.arange(1, 11),
+                                  "task3": np.ones((10, 2), int)}).encode()
+    seen = []
+    with zenoh.open(make_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"])) as s:
+        q = s.declare_queryable("tmaze/job/jx/work")
+        stop = threading.Event()
+        with zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"])) as ws:
+            t = threading.Thread(target=loop.serve, args=(ws, "tmaze", "w-test", stop), daemon=True)
+            t.start()
+            handed = False
+            end = time.time() + 30
+            while time.time() < end and not any(r.result is not None for r in seen):
+                query = q.try_recv()
+                if query is None:
+                    time.sleep(0.01)
+                    continue
+                with query:
+                    req = WorkRequest.decode(query.payload.to_bytes())
+                    seen.append(req)
+                    from common.messages import NoWork
+
+                    query.reply("tmaze/job/jx/work", NoWork("jx", 50).encode() if handed else item)
+                    handed = True
+            stop.set()
+            t.join(15)
+    results = [r.result for r in seen if r.result is not None]
+    assert results and results[0].kind == "error" and results[0].item == 7
+    assert "kernel exploded" in results[0].error

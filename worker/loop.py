@@ -11,7 +11,7 @@ from collections import deque
 import zenoh
 
 from common import keys
-from common.messages import NoWork, ProtocolError, WorkItem, WorkRequest, decode_reply
+from common.messages import NoWork, ProtocolError, WorkItem, WorkRequest, WorkResult, decode_reply
 
 from .compute import compute
 
@@ -166,16 +166,17 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, stop: threading.Event
             result = None
             try:
                 res = compute(item)
-            except Exception as exc:  # a bad item must not kill the worker
+            except Exception as exc:  # a bad item must not kill the worker: tell its job
                 log.error("item %s/%s cannot be computed: %s", item.job, item.item, exc)
-                res = None
+                res = WorkResult(job=item.job, item=item.item, kind="error", agent_steps=0, elapsed_s=0.0,
+                                 error=f"{type(exc).__name__}: {exc}")
             items, idle, n = _collect(pending, key, watch)
             queue.extend(items)
             if delivered is not None and not n:  # the job did not answer: send the result again
                 items, idle, n = _deliver(session, ns, worker_id, delivered, item.job, stop, watch)
                 queue.extend(items)
             if res is not None:
-                done += 1
+                done += res.kind != "error"
                 result, result_job = res, item.job
         if result is not None and not stop.is_set():
             _deliver(session, ns, worker_id, result, result_job, stop, watch)
