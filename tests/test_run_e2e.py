@@ -344,3 +344,29 @@ def test_worker_reports_an_item_it_cannot_compute(monkeypatch):
     results = [r.result for r in seen if r.result is not None]
     assert results and results[0].kind == "error" and results[0].item == 7
     assert "kernel exploded" in results[0].error
+
+
+def test_local_workers_stop_when_their_coordinator_is_killed(procs, tmp_path):
+    """`coordinator run` starts its workers in their own session; if the coordinator dies
+    without cleaning up (SIGKILL), they notice and stop instead of running on as orphans."""
+    import subprocess as sp
+
+    c = procs.coordinator(tmp_path / "runs", "--name", "orphan", "--seed", "1", "--population", "60",
+                          "--generations", "100000", "--workers", "1")
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 1)
+    pid = c.p.pid
+
+    def workers():
+        out = sp.run(["pgrep", "-f", "--", f"parent-pid {pid}( |$)"], capture_output=True, text=True).stdout
+        return [int(x) for x in out.split()]
+
+    assert workers(), "no local worker found"
+    c.kill()  # the coordinator's own group only: its workers live in another session
+    c.wait(30)
+    end = time.time() + 30
+    while workers() and time.time() < end:
+        time.sleep(0.2)
+    left = workers()
+    for p in left:  # do not leave them behind even if the test fails
+        os.kill(p, 9)
+    assert not left, "local workers outlived their coordinator"
