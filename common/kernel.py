@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._step import GENOME0, O0, ROWS, S0, X0, lanes_step
+from ._step import CODE0, GENOME0, O0, ROWS, X0, lanes_step
 from .fastexp import sigmoid
 from .lanes import LANES
 
@@ -123,8 +123,7 @@ def run_batch(genomes, ep_genome, ep_left, ep_right, ep_x0, n_ep,
                                   ntok[lane], lane)
             code[lane] = cd
             seen[lane] |= sn
-            for k in range(9):
-                st[(S0 + k) * L + lane] = float((cd >> k) & 1)
+            st[CODE0 * L + lane] = float(cd)
         # 2-5, 7: the network, all lanes at once
         lanes_step(st, (n + 3) & ~3, beta, mu)  # live lanes are packed: skip the idle tail
         total_steps += n
