@@ -189,6 +189,8 @@ def evaluate_population(genomes, arrangements: dict, maze: Maze | MazeArrays | N
     k1, k2, k3 = len(t1), len(t2), len(t3)
     k12 = k1 + k2
     scores = np.zeros((n, 4), dtype=np.int64)
+    if k12 == 0:
+        raise ValueError("tasks 1 and 2 need at least one arrangement")
     if n == 0:
         return scores, 0
     # tasks 1 and 2 of every genome; the kernel appends task 3 for genomes through the gate
@@ -204,8 +206,6 @@ def evaluate_population(genomes, arrangements: dict, maze: Maze | MazeArrays | N
     steps = np.zeros(cap, dtype=np.int64)
     crashes = np.zeros(cap, dtype=np.int64)
     perc = np.zeros(cap, dtype=np.int8)
-    if k12 == 0:
-        raise ValueError("tasks 1 and 2 need at least one arrangement")
     total, n_ep = kernel.run_batch(genomes, gi, left, right, x0, n * k12, m.wallcode, m.endmap, m.start[0],
                                    m.start[1], m.tok_off, m.tok_cnt, m.anchor[0], m.anchor[1], params.t_max,
                                    float(params.beta), float(params.mu), judg, steps, crashes, perc,

@@ -86,7 +86,7 @@ def run_batch(genomes, ep_genome, ep_left, ep_right, ep_x0, n_ep,
     if n_ep == 0:
         return 0, 0
     k12 = gate_k1 + gate_k2
-    n_gen = ep_genome.shape[0] if k12 == 0 else n_ep // k12
+    n_gen = 0 if k12 == 0 else n_ep // k12  # genomes whose task-3 trials may be appended
     left_todo = np.full(n_gen, k12, dtype=np.int64)
     score1 = np.zeros(n_gen, dtype=np.int64)
     score2 = np.zeros(n_gen, dtype=np.int64)

@@ -175,9 +175,8 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, stop: threading.Event
             if delivered is not None and not n:  # the job did not answer: send the result again
                 items, idle, n = _deliver(session, ns, worker_id, delivered, item.job, stop, watch)
                 queue.extend(items)
-            if res is not None:
-                done += res.kind != "error"
-                result, result_job = res, item.job
+            done += res.kind != "error"
+            result, result_job = res, item.job
         if result is not None and not stop.is_set():
             _deliver(session, ns, worker_id, result, result_job, stop, watch)
     finally:
