@@ -30,7 +30,7 @@ RUN useradd --create-home --uid 1000 tmaze \
 USER tmaze
 
 # compile the kernels once, into the cache, so containers start serving at once
-RUN python -c "from common.warmup import warm_kernel; warm_kernel()"
+RUN python -c "from common.model.warmup import warm_kernel; warm_kernel()"
 
 VOLUME ["/runs"]
 CMD ["worker", "--help"]

@@ -20,9 +20,10 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 def fake_worker(port: int, ns: str, idx: int, done):
     import zenoh
 
-    from common import keys
-    from common.messages import WorkItem, WorkRequest, WorkResult
-    from common.zconfig import make_config
+    from common.wire import keys
+    from common.wire.envelope import Request, Result
+    from common.wire.tmaze import GAChunk, GAScores
+    from common.wire.zconfig import make_config
     from worker.loop import ask
 
     wid = f"fake-{idx}"
@@ -32,14 +33,14 @@ def fake_worker(port: int, ns: str, idx: int, done):
         job = None
         while not done.is_set():
             key = keys.job_work(ns, job) if job else keys.any_work(ns)
-            items, idle, n = ask(s, key, WorkRequest(wid, pending).encode(), 5.0)
+            items, idle, n = ask(s, key, Request(wid, pending).encode(), 5.0)
             pending = None
             if items:
                 it = items[0]
                 job = it.job
-                pending = WorkResult(job=it.job, item=it.item, kind="ga", agent_steps=0, elapsed_s=1e-6,
-                                     generation=it.generation,
-                                     scores=np.zeros((len(it.genomes), 4), dtype=np.int64))
+                chunk = GAChunk.decode(it.body)  # a real worker decodes its item too
+                pending = Result(it.job, it.item, it.batch, it.lease, "ok", elapsed_s=1e-6,
+                                 body=GAScores(np.zeros((len(chunk.genomes), 4), dtype=np.int64)).encode())
             elif not n:
                 time.sleep(0.01)
         token.undeclare()
@@ -54,10 +55,11 @@ def main(argv=None):
 
     import zenoh
 
-    from common.messages import WorkItem
-    from common.zconfig import free_port, make_config
-    from coordinator.pool import Batch, ChunkPolicy, WorkQueue
-    from coordinator.server import PoolServer
+    from common.model.params import ModelParams
+    from common.wire.tmaze import GAChunk, GAScores
+    from common.wire.zconfig import free_port, make_config
+    from coordinator.pool.queue import Batch, ChunkPolicy, WorkQueue
+    from coordinator.pool.server import PoolServer
 
     port = free_port()
     ns = "bench"
@@ -66,8 +68,8 @@ def main(argv=None):
     genomes = np.random.default_rng(0).uniform(-1, 1, (args.items * args.genomes, 360))
     arr = {"task1": np.arange(1, 11), "task2": np.arange(1, 11), "task3": np.ones((10, 2), int)}
     with zenoh.open(make_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"])) as session:
-        q = WorkQueue(ChunkPolicy(min_units=args.genomes, max_units=args.genomes))
-        server = PoolServer(session, ns, "bench", q)
+        q = WorkQueue("bench", ChunkPolicy(min_units=args.genomes))
+        server = PoolServer(session, ns, q)
         procs = [ctx.Process(target=fake_worker, args=(port, ns, i, done)) for i in range(args.workers)]
         for p in procs:
             p.start()
@@ -75,9 +77,8 @@ def main(argv=None):
         while len(server.alive) < args.workers and time.monotonic() - t_wait < 60:
             server.poll(0.01)
         n = len(genomes)
-        make = lambda item, start, count: WorkItem(job="bench", item=item, kind="ga", genomes=genomes[start:start + count],
-                                                  generation=1, arrangements=arr).encode()
-        q.start(Batch(1, n, make, lambda s, c, r: None))
+        body = lambda start, count: GAChunk(genomes[start:start + count], arr, ModelParams()).encode()
+        q.start(Batch(1, n, GAChunk.kind, body, lambda s, c, data: GAScores.decode(data), max_units=args.genomes))
         t0 = time.monotonic()
         server.wait_batch()
         dt = time.monotonic() - t0

@@ -21,7 +21,7 @@ def main(argv=None):
 
     import zenoh
 
-    from common.zconfig import free_port, make_config
+    from common.wire.zconfig import free_port, make_config
 
     port = free_port()
     ready, stop = threading.Event(), threading.Event()

@@ -12,19 +12,20 @@ WORKLOAD = "200 genomes (spec initial ranges, seed 7) x tasks 1-3 x 10 trials, g
 
 
 def _workload():
-    from common.genome import random_genomes
+    from common.model.constants import POSITIONS
+    from common.model.genome import random_genomes
 
     rng = np.random.default_rng(7)
     g = random_genomes(rng, 200)
-    arr = {"task1": rng.integers(1, 31, 10), "task2": rng.integers(1, 31, 10),
-           "task3": rng.integers(1, 31, (10, 2))}
+    arr = {"task1": rng.integers(1, POSITIONS + 1, 10), "task2": rng.integers(1, POSITIONS + 1, 10),
+           "task3": rng.integers(1, POSITIONS + 1, (10, 2))}
     return g, arr
 
 
 def _measure(seconds: float) -> tuple[int, float]:
     """(agent-steps, seconds) of repeated evaluations for at least `seconds`."""
-    from common.evaluate import evaluate_population
-    from common.warmup import warm_kernel
+    from common.model.evaluate import evaluate_population
+    from common.model.warmup import warm_kernel
 
     warm_kernel()
     g, arr = _workload()

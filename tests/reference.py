@@ -1,4 +1,4 @@
-"""Slow, literal reference implementation of the T-maze agent (shared/model-spec.md, sections 1-6).
+"""Slow, literal reference implementation of the T-maze agent (docs/MODEL.md, sections 1-6, after the project's model spec).
 
 Independent of the project's packages on purpose: pure Python (plus numpy only to accept array
 inputs).  All network arithmetic uses plain Python float64 values in plain lists, in exactly the

@@ -9,10 +9,10 @@ import sys
 import numpy as np
 import pytest
 
-from common.evaluate import run_episodes
-from common.genome import genome_key, random_genomes
-from coordinator.analysis import (Condition, Runner, initial_inputs, probabilities, sweep_basin, sweep_default,
-                                  sweep_single, sweep_task3)
+from common.model.evaluate import run_episodes
+from common.model.genome import genome_key, random_genomes
+from coordinator.analysis.sweeps import (Condition, Runner, initial_inputs, probabilities, sweep_basin,
+                                         sweep_default, sweep_single, sweep_task3)
 from helpers import Procs
 
 
@@ -48,12 +48,12 @@ def test_sweep_probabilities_equal_the_kernel_episodes(genomes):
 @pytest.fixture(scope="module")
 def pool_runner_factory(tmp_path_factory):
     """Runners on a real pool: a PoolServer with N local worker processes."""
-    from coordinator.run import Transport, open_pool
+    from coordinator.pool.session import PoolSettings, Transport, open_pool
 
     opened = []
 
     def make(genomes, workers, seed=1):
-        cm = open_pool(Transport(workers=workers), f"sweep-test-{workers}-{len(opened)}")
+        cm = open_pool(Transport(PoolSettings(workers=workers)), f"sweep-test-{workers}-{len(opened)}")
         server = cm.__enter__()
         opened.append(cm)
         return Runner(genomes, seed=seed, server=server)
@@ -66,13 +66,13 @@ def pool_runner_factory(tmp_path_factory):
 def test_pool_sweep_equals_in_process_whatever_the_workers(genomes, pool_runner_factory):
     levels = (0.0, 0.3)
     local = Runner(genomes, seed=1)
-    want_single = sweep_single(local, 1, levels, episodes=6, positions=30)
-    want_t3 = sweep_task3(local, 0, (0.0,), episodes=1, positions=30)
+    want_single = sweep_single(local, 1, levels, episodes=6)
+    want_t3 = sweep_task3(local, 0, (0.0,), episodes=1)
     want_basin = sweep_basin(local, 1, 3, 20, 10, (2, 5), grid=9)["judgment"]
     for workers in (1, 2):
         pool = pool_runner_factory(genomes, workers)
-        assert np.array_equal(sweep_single(pool, 1, levels, episodes=6, positions=30), want_single)
-        assert np.array_equal(sweep_task3(pool, 0, (0.0,), episodes=1, positions=30), want_t3)
+        assert np.array_equal(sweep_single(pool, 1, levels, episodes=6), want_single)
+        assert np.array_equal(sweep_task3(pool, 0, (0.0,), episodes=1), want_t3)
         assert np.array_equal(sweep_basin(pool, 1, 3, 20, 10, (2, 5), grid=9)["judgment"], want_basin)
         assert pool.server.queue.stats.items >= 3  # it really went through the pool
 
@@ -150,3 +150,50 @@ def test_report_loads_every_figure_in_headless_chromium(analyzed, tmp_path):
     m = re.search(r"<title>loaded (\d+) of (\d+)</title>", out.stdout)
     assert m, f"chromium did not run the probe: {out.stderr[-2000:]}"
     assert m.group(1) == m.group(2) == str(n_img)
+
+
+def test_a_run_is_analysed_in_its_own_maze_and_parameters(tmp_path):
+    """Regression: the analysis once judged every run in the default maze.  A run evolved in a
+    mirrored maze (left and right ends swapped) with t_max 300 is analysed there: its sweep
+    judgments and its traces are the reference episodes of that maze with that t_max."""
+    import reference as ref
+
+    from common.model.genome import load_genome
+    from common.model.maze import default_maze, format_maze
+    from coordinator.analysis.commands import traces_of
+    from coordinator.ga.rundir import RunDir
+
+    maze_file = tmp_path / "mirrored.maze"
+    maze_file.write_text(format_maze(default_maze()).translate(str.maketrans("<>", "><")))
+    ps = Procs(tmp_path)
+    try:
+        c = ps.coordinator(tmp_path / "runs", "--name", "mirror", "--seed", "3", "--population", "60",
+                           "--generations", "8", "--t-max", "300", "--maze", str(maze_file), "--workers", "1")
+        assert c.wait() == 0, c.stderr()
+        s = ps.start(["-m", "coordinator", "sweep", "single", "--run", str(tmp_path / "runs" / "mirror-3"),
+                      "--levels", "0", "--in-process", "--quiet", "--out", str(tmp_path / "an")], "sweep")
+        assert s.wait(300) == 0, s.stderr()
+    finally:
+        ps.close()
+    settings = json.loads((tmp_path / "an" / "analysis.json").read_text())
+    assert settings["model"]["t_max"] == 300 and settings["maze"]["name"] == "mirrored.maze"
+    mirrored = dict(left_ends=ref.DEFAULT_RIGHT_ENDS, right_ends=ref.DEFAULT_LEFT_ENDS, T=300)
+    rows = [r.split(",") for r in (tmp_path / "an" / "single.csv").read_text().splitlines()[1:]]
+    run = tmp_path / "runs" / "mirror-3"
+    genomes = {"Agent 1 (gen 1)": load_genome(run / "best" / "gen_00001.npz"),
+               "Agent 2 (gen 8)": load_genome(run / "best" / "gen_00008.npz")}
+    assert {r[0] for r in rows} == set(genomes) and len(rows) == 2 * 2 * 30
+    differ = 0
+    for agent, task, _, pos, *p in rows:
+        left, right = (int(pos), None) if task == "1" else (None, int(pos))
+        want = ref.run_episode(genomes[agent], left, right, **mirrored)["judgment"]
+        assert float(p[("none", "left", "right").index(want)]) == 1.0, (agent, task, pos)
+        differ += want != ref.run_episode(genomes[agent], left, right, T=300)["judgment"]
+    assert differ > 0, "the mirrored maze judged like the default one: the test proves nothing"
+    rd = RunDir.open(run)
+    for agent, conds in traces_of(genomes, rd.spec.maze.load(), rd.spec.model).items():
+        for label, t in conds.items():
+            cells = {k: v for k, v in t["token_cells"].items()}
+            left = cells["L"][1][0] - 4 if cells["L"] else None
+            right = cells["R"][0][0] - 4 if cells["R"] else None
+            assert t["judgment"] == ref.run_episode(genomes[agent], left, right, **mirrored)["judgment"], label

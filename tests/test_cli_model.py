@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import reference as ref
-from common.genome import GenomeError, load_genome, save_genome, split
-from common.maze import MazeError, default_maze, format_maze, load_maze, parse_maze
+from common.model.genome import GenomeError, load_genome, save_genome, split
+from common.model.maze import MazeError, default_maze, format_maze, load_maze, parse_maze
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -117,7 +117,7 @@ def test_bench_json_reports_rates():
 def test_maze_file_round_trips_and_the_shipped_file_is_the_default():
     m = default_maze()
     assert np.array_equal(parse_maze(format_maze(m)).grid, m.grid)
-    shipped = load_maze(ROOT / "common" / "mazes" / "default.maze")
+    shipped = load_maze(ROOT / "common" / "model" / "mazes" / "default.maze")
     assert np.array_equal(shipped.grid, m.grid) and shipped.start == m.start
     assert shipped.left_end == m.left_end and shipped.token_offsets == m.token_offsets
 

@@ -1,9 +1,9 @@
 """The committed generated network step is what common/codegen.py produces now."""
-from common import codegen
+from common.model import codegen
 
 
 def test_generated_step_is_current():
-    assert codegen.TARGET.read_text() == codegen.generate(), "run `python -m common.codegen`"
+    assert codegen.TARGET.read_text() == codegen.generate(), "run `python -m common.model.codegen`"
 
 
 def test_layout_puts_the_genome_in_order():

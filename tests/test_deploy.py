@@ -276,7 +276,8 @@ def test_dockerfile_installs_the_project_like_the_readme():
     pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())
     copied = {l.split()[1] for l in lines if l.startswith("COPY ")}
     assert "pyproject.toml" in copied
-    for pkg in pyproject["tool"]["setuptools"]["packages"]:
+    for pattern in pyproject["tool"]["setuptools"]["packages"]["find"]["include"]:
+        pkg = pattern.rstrip("*")
         assert pkg in copied, f"package {pkg} is not copied into the image"
     readme = ROOT / "README.md"
     if readme.is_file():  # the image installs the project the way the README says
@@ -306,7 +307,7 @@ def _wait_for(proc, text: str, timeout: float = 60.0) -> None:
 
 def _router(procs: Procs, port: int | None, *args) -> "object":
     extra = ["--listen", f"tcp/127.0.0.1:{port}"] if port else []
-    r = procs.start(["-m", "common.router", *extra, *args], "router")
+    r = procs.start(["-m", "common.wire.router", *extra, *args], "router")
     _wait_for(r, "router listening on")
     return r
 
@@ -351,7 +352,7 @@ def _assert_refused_worker(w, timeout: float = 30.0):
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
-    """The compose topology as processes: `python -m common.router` with the compose router's
+    """The compose topology as processes: `python -m common.wire.router` with the compose router's
     own config (deploy/zenohd.json5, its endpoint replaced by --listen), a client coordinator
     and two client workers, every one a separate process."""
     tmp = tmp_path_factory.mktemp("topology")
@@ -407,7 +408,7 @@ def _from_template(src: Path, dst: Path, replace: dict) -> Path:
 
 @pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI")
 def test_tls_on_loopback_and_plain_tcp_refused(reference, procs, tmp_path):
-    from common.zconfig import make_config
+    from common.wire.zconfig import make_config
 
     certs = tmp_path / "certs"
     # the CA and certificates, made by the script docs/DEPLOY.md describes (openssl CLI)
@@ -444,7 +445,7 @@ def test_tls_on_loopback_and_plain_tcp_refused(reference, procs, tmp_path):
 def test_user_password_and_access_control(reference, procs, tmp_path):
     import zenoh
 
-    from common.zconfig import make_config
+    from common.wire.zconfig import make_config
 
     creds = tmp_path / "credentials.txt"
     shutil.copy(ROOT / "deploy/usrpwd/credentials.example.txt", creds)

@@ -6,7 +6,7 @@ import numpy as np
 from numba import njit
 
 import reference as ref
-from common.fastexp import fast_exp, sigmoid
+from common.model.fastexp import fast_exp, sigmoid
 
 
 @njit

@@ -8,8 +8,8 @@ import re
 import numpy as np
 import pytest
 
-from coordinator import figures as F
-from coordinator.report import write_report
+from coordinator.analysis import figures as F
+from coordinator.analysis.report import write_report
 
 LEVELS = np.array([0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
 AGENTS = ("Agent 1", "Agent 2")
@@ -198,3 +198,98 @@ def test_write_report(tmp_path, rng):
     assert "http://" not in page and "https://" not in page
     assert not re.search(r'(src|href)\s*=\s*"(?!data:)', page)
     assert "<script" not in page.lower() and "<link" not in page.lower()
+
+
+# ----------------------------------------------------------------------------- what is drawn
+
+def test_fig3_plots_the_history_and_scales_to_the_best(tmp_path):
+    g = np.arange(1, 41)
+    h = {"generation": g, "best_task1": np.minimum(g * 40.0, 1500), "best_task2": np.minimum(g * 30.0, 1500),
+         "best_task3": np.minimum(g * 20.0, 1500), "mean_total": np.where(g < 5, -40000.0, 3000.0)}
+    h["best_total"] = h["best_task1"] + h["best_task2"] + h["best_task3"]
+    with F.kept() as figs:
+        F.fig3_history(h, tmp_path)
+    ax = figs[0].axes[0]
+    lines = {ln.get_label(): ln for ln in ax.lines}
+    np.testing.assert_array_equal(lines["total"].get_ydata(), h["best_total"])
+    np.testing.assert_array_equal(lines["task 2 (token R)"].get_ydata(), h["best_task2"])
+    lo, hi = ax.get_ylim()
+    assert lo <= 0 and hi >= h["best_total"].max() and lo > -1000  # the -40000 of the mean does not squash the scores
+    assert ax.get_xlim() == (1.0, 40.0)
+
+
+def test_fig4_draws_each_trajectory(tmp_path):
+    tr = _trace(17, "left", {"L": [[8, 4], [8, 5]], "R": []})
+    with F.kept() as figs:
+        F.fig4_traces({"Agent 1": {"task 1": tr}}, _grid(), tmp_path)
+    maze_ax, motor_ax = figs[0].axes[:2]
+    path = np.asarray(tr["positions"])
+    np.testing.assert_array_equal(maze_ax.lines[0].get_xdata(), path[:, 1])
+    np.testing.assert_array_equal(maze_ax.lines[0].get_ydata(), path[:, 0])
+    np.testing.assert_allclose(motor_ax.lines[1].get_ydata(), np.asarray(tr["motor"])[:, 1])  # output "left"
+    assert motor_ax.get_ylim() == (0.0, 1.0)
+
+
+def test_fig5_plots_each_agents_probabilities_against_noise(tmp_path, rng):
+    p = {a: _probs(rng, len(LEVELS)) for a in AGENTS}
+    with F.kept() as figs:
+        F.fig5_default(p, LEVELS, tmp_path)
+    ax = figs[0].axes[0]
+    for i, a in enumerate(AGENTS):  # three lines per agent: none, left, right
+        for j in range(3):
+            np.testing.assert_array_equal(ax.lines[3 * i + j].get_xdata(), LEVELS)
+            np.testing.assert_array_equal(ax.lines[3 * i + j].get_ydata(), p[a][:, j])
+    assert ax.get_ylim() == (-0.02, 1.02)
+
+
+def test_fig6_bars_and_curves_are_the_probabilities(tmp_path, rng):
+    p = {"Agent 1": _probs(rng, 2, len(LEVELS), 12)}  # a maze of 12 Positions
+    with F.kept() as figs:
+        F.fig6_single(p, LEVELS, tmp_path)
+    top1, bottom1, top2 = figs[0].axes[:3]
+    heights = np.array([r.get_height() for r in top1.patches])
+    np.testing.assert_allclose(heights[:12], p["Agent 1"][0, 0, :, 1])  # P(left), task 1, no noise
+    np.testing.assert_allclose(heights[12:24], p["Agent 1"][0, 0, :, 2])
+    for k in range(1, len(LEVELS)):  # one curve of P(correct) = P(left) per noisy level
+        np.testing.assert_allclose(bottom1.lines[k].get_ydata(), p["Agent 1"][0, k, :, 1])
+    assert bottom1.get_xlim() == (0.3, 12.7)
+    np.testing.assert_allclose([r.get_height() for r in top2.patches][12:24], p["Agent 1"][1, 0, :, 2])
+
+
+def test_fig7_maps_are_the_task3_probabilities(tmp_path, rng):
+    p = {"Agent 1": _probs(rng, len(LEVELS), 30, 30)}
+    with F.kept() as figs:
+        F.fig7_task3(p, LEVELS, tmp_path)
+    axes = [ax for ax in figs[0].axes if ax.images]
+    # per judgment (left, right, none): the noiseless map, then the noisiest; rows are Position R
+    np.testing.assert_array_equal(axes[0].images[0].get_array(), p["Agent 1"][0, :, :, 1].T)
+    np.testing.assert_array_equal(axes[1].images[0].get_array(), p["Agent 1"][-1, :, :, 1].T)
+    np.testing.assert_array_equal(axes[2].images[0].get_array(), p["Agent 1"][0, :, :, 2].T)
+    assert axes[0].images[0].get_extent() == [0.5, 30.5, 0.5, 30.5]
+
+
+def test_fig8_shows_each_basin(tmp_path, rng):
+    e = np.linspace(-0.5, 0.5, 9)
+    basins = [{"title": f"b{k}", "e1": e, "e2": e, "judgment": rng.integers(0, 3, (9, 9)), "inputs": (0, 1)}
+              for k in range(3)]
+    with F.kept() as figs:
+        F.fig8_basins(basins, tmp_path)
+    for k, b in enumerate(basins):
+        ax = figs[0].axes[k]
+        np.testing.assert_array_equal(ax.images[0].get_array(), b["judgment"])
+        assert ax.get_xlim() == (-0.5, 0.5) and ax.get_title() == f"b{k}"
+
+
+def test_fig9_plots_the_choice_curve(tmp_path, rng):
+    p = {"Agent 1": _probs(rng, len(LEVELS), 30, 30)}
+    d, pr = F.choice_curve(p["Agent 1"])
+    with F.kept() as figs:
+        F.fig9_choice(p, LEVELS, tmp_path)
+    top, bottom = figs[0].axes[0], figs[0].axes[1]
+    curve = [ln for ln in top.lines if len(ln.get_xdata()) == len(d)][0]
+    np.testing.assert_array_equal(curve.get_xdata(), d)
+    np.testing.assert_allclose(curve.get_ydata(), pr[0])
+    noisy = [ln for ln in bottom.lines if len(ln.get_xdata()) == len(d)][1:]  # after the dashed reference
+    assert len(noisy) == len(LEVELS) - 1
+    np.testing.assert_allclose(noisy[-1].get_ydata(), pr[-1])
+    assert top.get_xlim() == (-29.5, 29.5) and top.get_ylim() == (-0.03, 1.03)

@@ -1,11 +1,16 @@
-"""The GA of spec section 7: seeded, elitist, mutation-only."""
+"""The GA of docs/MODEL.md section 7: seeded, elitist, mutation-only."""
 import numpy as np
 
-from coordinator.ga import GA, rank
+from coordinator.ga.ga import GA, rank
+from coordinator.spec import GASettings
+
+
+def make(seed, **kw):
+    return GA(GASettings(seed=seed, **kw), positions=30)
 
 
 def test_same_seed_same_run_and_other_seed_differs():
-    a, b, c = GA(5, population=50), GA(5, population=50), GA(6, population=50)
+    a, b, c = make(5, population=50), make(5, population=50), make(6, population=50)
     sa, sb, sc = a.init(), b.init(), c.init()
     assert np.array_equal(sa.population, sb.population) and not np.array_equal(sa.population, sc.population)
     fit = np.arange(50.0)
@@ -17,13 +22,13 @@ def test_same_seed_same_run_and_other_seed_differs():
 
 
 def test_initial_genes_follow_the_spec_ranges():
-    pop = GA(1, population=400).init().population
+    pop = make(1, population=400).init().population
     assert np.abs(pop[:, :351]).max() <= 0.3 and np.abs(pop[:, :351]).max() > 0.29
     assert np.abs(pop[:, 351:]).max() <= 0.03 and np.abs(pop[:, 351:]).max() > 0.029
 
 
 def test_elites_copied_and_offspring_mutated_from_elite_i_mod_10():
-    ga = GA(2, population=100, elites=10, mutation=0.01)
+    ga = make(2, population=100, elites=10, mutation=0.01)
     s = ga.init()
     fit = np.random.default_rng(0).permutation(100).astype(float)
     nxt, order = ga.tell(s, fit)
@@ -48,7 +53,7 @@ def test_ties_broken_at_random_but_seeded():
 
 
 def test_arrangements_cover_positions_1_to_30():
-    ga = GA(3)
+    ga = make(3)
     seen = np.concatenate([np.concatenate([ga.arrangements(g)["task1"], ga.arrangements(g)["task3"].ravel()])
                            for g in range(1, 60)])
     assert seen.min() == 1 and seen.max() == 30

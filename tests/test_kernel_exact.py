@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import reference as ref
-from common.evaluate import run_episodes, trace_episode
-from common.genome import random_genomes
+from common.model.evaluate import run_episodes, trace_episode
+from common.model.genome import random_genomes
 
 N_GENOMES = 1000
 CONDITIONS = ("none", "task1", "task2", "task3")

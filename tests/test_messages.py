@@ -1,41 +1,29 @@
-"""Messages round-trip, and every malformed one is refused with a reason."""
+"""Messages round-trip, every malformed one is refused with a reason, and the wire layer
+compiles nothing."""
+import subprocess
+import sys
+
 import msgpack
 import numpy as np
 import pytest
 
-from common.messages import (NoWork, ProtocolError, WorkItem, WorkRequest, WorkResult, decode_reply)
+from common.model.params import ModelParams
+from common.wire.codec import ProtocolError
+from common.wire.envelope import Item, NoWork, Request, Result, decode_reply
+from common.wire.tmaze import (MAX_ITEM_AGENT_STEPS, EpisodeBatch, EpisodeOutcomes, GAChunk, GAScores,
+                               max_units_episodes, max_units_ga)
+
+LEASE = bytes(range(16))
+
+
+def ga_chunk(n=3):
+    g = np.random.default_rng(0).uniform(-1, 1, (n, 360))
+    return GAChunk(g, {"task1": np.arange(1, 11), "task2": np.arange(11, 21),
+                       "task3": np.arange(1, 21).reshape(10, 2)}, ModelParams(t_max=300))
 
 
 def ga_item(n=3):
-    g = np.random.default_rng(0).uniform(-1, 1, (n, 360))
-    return WorkItem(job="j1", item=5, kind="ga", genomes=g, generation=4,
-                    arrangements={"task1": np.arange(1, 11), "task2": np.arange(11, 21),
-                                  "task3": np.arange(1, 21).reshape(10, 2)})
-
-
-def test_items_results_and_requests_round_trip():
-    it = ga_item()
-    back = decode_reply(it.encode())
-    assert isinstance(back, WorkItem) and np.array_equal(back.genomes, it.genomes)
-    assert back.generation == 4 and np.array_equal(back.arrangements["task3"], it.arrangements["task3"])
-    ep = WorkItem(job="j", item=1, kind="episodes", genomes=it.genomes, genome_index=np.array([0, 2]),
-                  left=np.array([3, 0]), right=np.array([0, 4]), x0=np.full((2, 12), 0.5))
-    back = WorkItem.decode(ep.encode())
-    assert np.array_equal(back.genome_index, [0, 2]) and np.array_equal(back.right, [0, 4])
-    res = WorkResult(job="j1", item=5, kind="ga", agent_steps=10, elapsed_s=0.5, generation=4,
-                     scores=np.array([[1, 2, 3, 6]]))
-    req = WorkRequest.decode(WorkRequest("w1", res).encode())
-    assert req.worker == "w1" and np.array_equal(req.result.scores, [[1, 2, 3, 6]])
-    assert isinstance(decode_reply(NoWork("j1", 30).encode()), NoWork)
-
-
-@pytest.mark.parametrize("data", [b"", b"\x00garbage\xff", ga_item().encode()[:-7], msgpack.packb([1, 2]),
-                                  msgpack.packb({"v": 99, "t": "item"}), msgpack.packb({"v": 1, "t": "what"})])
-def test_garbage_truncated_and_wrong_version_are_refused(data):
-    with pytest.raises(ProtocolError):
-        decode_reply(data)
-    with pytest.raises(ProtocolError):
-        WorkRequest.decode(data)
+    return Item("j1", 5, 4, LEASE, "ga", ga_chunk(n).encode())
 
 
 def _tamper(msg: bytes, **changes) -> bytes:
@@ -44,30 +32,92 @@ def _tamper(msg: bytes, **changes) -> bytes:
     return msgpack.packb(obj, use_bin_type=True)
 
 
-def test_wrong_genome_length_and_nan_genes_are_refused():
-    raw = ga_item(2).encode()
+def test_envelopes_and_payloads_round_trip():
+    it = decode_reply(ga_item().encode())
+    assert isinstance(it, Item) and (it.job, it.item, it.batch, it.lease, it.kind) == ("j1", 5, 4, LEASE, "ga")
+    chunk = GAChunk.decode(it.body)
+    assert np.array_equal(chunk.genomes, ga_chunk().genomes) and chunk.params == ModelParams(t_max=300)
+    assert np.array_equal(chunk.arrangements["task3"], np.arange(1, 21).reshape(10, 2)) and chunk.maze is None
+    ep = EpisodeBatch(chunk.genomes, np.array([0, 2]), np.array([3, 0]), np.array([0, 4]), np.full((2, 12), 0.5),
+                      ModelParams(), "maze text")
+    back = EpisodeBatch.decode(ep.encode())
+    assert np.array_equal(back.genome_index, [0, 2]) and np.array_equal(back.right, [0, 4]) and back.maze == "maze text"
+    res = Result("j1", 5, 4, LEASE, "ok", work=10, elapsed_s=0.5, body=GAScores(np.array([[1, 2, 3, 6]])).encode())
+    req = Request.decode(Request("w1", res).encode())
+    assert req.worker == "w1" and req.result.lease == LEASE and req.result.batch == 4
+    assert np.array_equal(GAScores.decode(req.result.body).scores, [[1, 2, 3, 6]])
+    out = EpisodeOutcomes(np.array([0, 1, 2], np.int8), np.array([5, 6, 7]), np.array([0, 1, 0]), np.array([0, 1, 3], np.int8))
+    assert np.array_equal(EpisodeOutcomes.decode(out.encode()).perceived, [0, 1, 3])
+    assert isinstance(decode_reply(NoWork("j1", 30).encode()), NoWork)
+
+
+@pytest.mark.parametrize("data", [b"", b"\x00garbage\xff", ga_item().encode()[:-7], msgpack.packb([1, 2]),
+                                  msgpack.packb({"v": 99, "t": "item"}), msgpack.packb({"v": 2, "t": "what"}),
+                                  msgpack.packb({"v": True, "t": "req", "worker": "w"}),  # True is not version 1
+                                  msgpack.packb({str(k): k for k in range(100_000)})])  # a huge map
+def test_garbage_truncated_huge_and_wrong_version_are_refused(data):
+    with pytest.raises(ProtocolError):
+        decode_reply(data)
+    with pytest.raises(ProtocolError):
+        Request.decode(data)
+
+
+def test_wrong_genome_length_nan_genes_and_bad_leases_are_refused():
+    body = ga_chunk(2).encode()
     with pytest.raises(ProtocolError, match="bytes"):
-        WorkItem.decode(_tamper(raw, genomes=b"\x00" * (359 * 8 * 2)))
+        GAChunk.decode(_tamper(body, genomes=b"\x00" * (359 * 8 * 2)))
     bad = np.zeros((2, 360))
     bad[1, 7] = np.nan
     with pytest.raises(ProtocolError, match="NaN"):
-        WorkItem.decode(_tamper(raw, genomes=bad.tobytes()))
+        GAChunk.decode(_tamper(body, genomes=bad.tobytes()))
     with pytest.raises(ProtocolError):
-        WorkItem.decode(_tamper(raw, n=-1))
+        GAChunk.decode(_tamper(body, n=-1))
+    with pytest.raises(ProtocolError, match="model parameters"):
+        GAChunk.decode(_tamper(body, params={"t_max": 10**9}))  # past the bound every part obeys
+    with pytest.raises(ProtocolError, match="model parameters"):
+        GAChunk.decode(_tamper(body, params={"gamma": 1.0}))
+    item = ga_item().encode()
+    with pytest.raises(ProtocolError, match="lease"):
+        Item.decode(_tamper(item, lease=b"short"))
+    with pytest.raises(ProtocolError, match="job id"):
+        Item.decode(_tamper(item, job="a/b"))
+
+
+def test_items_past_their_work_budget_are_refused():
+    """No client can ask a worker for more than MAX_ITEM_AGENT_STEPS, and the clients' own
+    item sizes stay inside it for every setting the CLI accepts."""
+    big = EpisodeBatch(np.zeros((1, 360)), np.zeros(100, int), np.zeros(100, int), np.zeros(100, int),
+                       np.full((100, 12), 0.5), ModelParams(t_max=10_000))
+    obj = msgpack.unpackb(big.encode(), raw=False)
+    n = MAX_ITEM_AGENT_STEPS // 10_000 + 1
+    obj.update(e=n, gi=b"\x00" * 4 * n, left=b"\x00" * 2 * n, right=b"\x00" * 2 * n, x0=b"\x00" * 96 * n)
     with pytest.raises(ProtocolError):
-        WorkItem.decode(_tamper(raw, kind="bogus"))
+        EpisodeBatch.decode(msgpack.packb(obj, use_bin_type=True))
+    assert max_units_ga(1000, 10_000) >= 1 and max_units_ga(1000, 10_000) * 3000 * 10_000 <= MAX_ITEM_AGENT_STEPS
+    assert max_units_episodes(10_000) * 10_000 <= MAX_ITEM_AGENT_STEPS
 
 
 def test_results_with_wrong_shapes_or_inconsistent_scores_are_refused():
-    good = WorkResult(job="j", item=1, kind="ga", agent_steps=1, elapsed_s=0.1, generation=1,
-                      scores=np.array([[1, 2, 3, 6]]))
-    obj = good.to_obj()
-    bad_total = dict(obj, scores=np.array([[1, 2, 3, 7]], dtype="<i8").tobytes())
     with pytest.raises(ProtocolError, match="total"):
-        WorkResult.from_obj(bad_total)
+        GAScores.decode(GAScores(np.array([[1, 2, 3, 7]])).encode())
     with pytest.raises(ProtocolError):
-        WorkResult.from_obj(dict(obj, scores=b"\x01\x02"))
+        GAScores.decode(_tamper(GAScores(np.array([[1, 2, 3, 6]])).encode(), scores=b"\x01\x02"))
+    good = Result("j", 1, 1, LEASE, "ok", work=1, elapsed_s=0.1).to_obj()
+    for bad in (dict(good, elapsed_s=float("nan")), dict(good, elapsed_s=1e300), dict(good, work=-3),
+                dict(good, kind="maybe"), dict(good, lease=b"")):
+        with pytest.raises(ProtocolError):
+            Result.from_obj(bad)
     with pytest.raises(ProtocolError):
-        WorkResult.from_obj(dict(obj, elapsed_s=float("nan")))
-    with pytest.raises(ProtocolError):
-        WorkResult.from_obj(dict(obj, agent_steps=-3))
+        EpisodeOutcomes.decode(_tamper(EpisodeOutcomes(np.array([3], np.int8), np.array([1]), np.array([0]),
+                                                       np.array([0], np.int8)).encode()))
+
+
+def test_the_wire_imports_neither_numba_nor_the_kernel():
+    """Decoding a message on the coordinator must not compile anything."""
+    code = ("import sys; import common.wire.envelope, common.wire.tmaze, common.wire.keys, common.wire.zconfig, "
+            "common.wire.codec; import coordinator.pool.queue; "
+            "bad = [m for m in ('numba', 'llvmlite', 'common.model.kernel', 'common.model.evaluate') if m in sys.modules]; "
+            "print(','.join(bad) or 'clean')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "clean"

@@ -1,26 +1,48 @@
-"""The leased work queue: every unit computed exactly once, whatever happens to workers."""
+"""The leased work queue: every unit computed exactly once, whatever happens to workers, and
+only the holder of a lease can answer for it."""
 import numpy as np
 
-from coordinator.pool import Batch, ChunkPolicy, WorkQueue
+from common.wire.envelope import Item, Result
+from coordinator.pool.queue import Batch, ChunkPolicy, WorkQueue
 
 
-class R:
-    def __init__(self, start, count, elapsed=0.01):
-        self.start, self.count, self.elapsed_s, self.agent_steps = start, count, elapsed, count * 10
+class Q(WorkQueue):
+    """A queue whose request() returns (item, start, count) and remembers each lease's token."""
+
+    def __init__(self, policy=None):
+        super().__init__("job", policy)
+        self.tokens = {}
+
+    def request(self, worker, now):
+        raw = super().request(worker, now)
+        if raw is None:
+            return None
+        it = Item.decode(raw)
+        start, count = map(int, it.body.decode().split(":"))
+        self.tokens[it.item] = it.lease
+        return it.item, start, count
+
+
+def R(q, item, count, batch=7, elapsed=0.01, token=None, kind="ok"):
+    """The result of `item` as its holder sends it (or with another token)."""
+    return Result("job", item, batch, q.tokens.get(item, bytes(16)) if token is None else token, kind,
+                  work=count * 10, elapsed_s=elapsed, body=str(count).encode(), error="boom" if kind == "error" else "")
 
 
 def make_batch(n, absorbed):
-    def make(item, start, count):
-        return (item, start, count)
+    def body(start, count):
+        return f"{start}:{count}".encode()
 
-    def absorb(start, count, res):
+    def absorb(start, count, data):
+        if int(data) != count:
+            raise ValueError("result does not fit its item")
         absorbed.append((start, count))
 
-    return Batch(7, n, make, absorb)
+    return Batch(7, n, "test", body, absorb)
 
 
 def test_units_are_handed_out_exactly_once_and_batch_finishes():
-    q = WorkQueue(ChunkPolicy())
+    q = Q(ChunkPolicy())
     got = []
     q.start(make_batch(1000, got))
     q.workers |= {"a", "b"}
@@ -30,7 +52,7 @@ def test_units_are_handed_out_exactly_once_and_batch_finishes():
             it = q.request(w, t)
             if it is not None:
                 item, start, count = it
-                assert q.result(item, 7, R(start, count), t)
+                assert q.result(R(q, item, count), t)
         t += 0.01
     covered = np.zeros(1000, int)
     for s, c in got:
@@ -41,7 +63,7 @@ def test_units_are_handed_out_exactly_once_and_batch_finishes():
 
 
 def test_items_of_a_dead_worker_are_requeued():
-    q = WorkQueue()
+    q = Q()
     got = []
     q.start(make_batch(100, got))
     q.workers |= {"a", "b"}
@@ -50,35 +72,35 @@ def test_items_of_a_dead_worker_are_requeued():
     item_b = q.request("b", 0.1)
     assert (item_b[1], item_b[2]) == (item_a[1], item_a[2])  # the same range, a new item id
     assert item_b[0] != item_a[0]
-    assert not q.result(item_a[0], 7, R(item_a[1], item_a[2]), 0.2)  # the dead lease is void
-    assert q.result(item_b[0], 7, R(item_b[1], item_b[2]), 0.2)
+    assert not q.result(R(q, item_a[0], item_a[2]), 0.2)  # the dead lease is void
+    assert q.result(R(q, item_b[0], item_b[2]), 0.2)
 
 
 def test_expired_leases_are_requeued_and_late_results_ignored_once_done():
-    q = WorkQueue(ChunkPolicy(lease_min_s=1.0, lease_factor=0.0))
+    q = Q(ChunkPolicy(lease_min_s=1.0, lease_factor=0.0))
     got = []
     q.start(make_batch(10, got))
     it = q.request("a", 0.0)
     assert q.expire(0.5) == 0
     assert q.expire(2.0) == 1
     it2 = q.request("b", 2.1)
-    assert q.result(it2[0], 7, R(it2[1], it2[2]), 2.2)
-    assert not q.result(it[0], 7, R(it[1], it[2]), 2.3)
+    assert q.result(R(q, it2[0], it2[2]), 2.2)
+    assert not q.result(R(q, it[0], it[2]), 2.3)
     assert got.count((it[1], it[2])) == 1
 
 
 def test_results_from_another_batch_or_unknown_items_are_ignored():
-    q = WorkQueue()
+    q = Q()
     got = []
     q.start(make_batch(10, got))
     it = q.request("a", 0.0)
-    assert not q.result(it[0], 8, R(it[1], it[2]), 0.1)  # another batch (generation)
-    assert not q.result(999, 7, R(0, 1), 0.1)
+    assert not q.result(R(q, it[0], it[2], batch=8), 0.1)  # another batch (generation)
+    assert not q.result(R(q, 999, 1), 0.1)
     assert q.stats.ignored == 2 and not got
 
 
 def test_straggler_is_duplicated_and_first_result_wins():
-    q = WorkQueue(ChunkPolicy(straggler_min_s=1.0))
+    q = Q(ChunkPolicy(straggler_min_s=1.0))
     got = []
     q.start(make_batch(4, got))
     q.workers |= {"a", "b"}
@@ -88,33 +110,58 @@ def test_straggler_is_duplicated_and_first_result_wins():
     assert q.request("b", 0.5) is None  # nothing late yet
     dup = q.request("b", 5.0)
     assert dup is not None and (dup[1], dup[2]) == (items[0][1], items[0][2])
-    assert q.result(dup[0], 7, R(dup[1], dup[2]), 5.1)
-    assert not q.result(items[0][0], 7, R(items[0][1], items[0][2]), 5.2)
+    assert q.result(R(q, dup[0], dup[2]), 5.1)
+    assert not q.result(R(q, items[0][0], items[0][2]), 5.2)
     assert got.count((items[0][1], items[0][2])) == 1
 
 
 def test_invalid_result_requeues_the_range():
-    q = WorkQueue()
+    q = Q()
     got = []
-    b = make_batch(10, got)
-    b.check = lambda res, start, count: "bad" if res.count != count else None
-    q.start(b)
+    q.start(make_batch(10, got))
     it = q.request("a", 0.0)
-    assert not q.result(it[0], 7, R(it[1], it[2] + 1), 0.1)
+    assert not q.result(R(q, it[0], it[2] + 1), 0.1)
     again = q.request("a", 0.2)
     assert (again[1], again[2]) == (it[1], it[2])
 
 
 def test_a_range_failing_on_workers_is_requeued_then_given_up():
-    from coordinator.pool import MAX_FAILURES
+    from coordinator.pool.queue import MAX_FAILURES
 
-    q = WorkQueue()
+    q = Q()
     got = []
     q.start(make_batch(10, got))
     for k in range(MAX_FAILURES):
         it = q.request("a", float(k))
         assert it is not None and (it[1], it[2]) == (0, q.leases[it[0]].count)
-        assert q.fail(it[0], "boom")
+        assert q.fail(R(q, it[0], it[2], kind="error"))
         assert (q.batch.error is not None) == (k == MAX_FAILURES - 1)
     assert "boom" in q.batch.error and not got
-    assert not q.fail(12345, "unknown item")
+    assert not q.fail(R(q, 12345, 1, kind="error"))
+
+
+def test_results_and_errors_without_the_lease_token_are_refused():
+    """A client that holds no lease can neither answer for another worker's item nor make the
+    batch give up by sending errors for it."""
+    from coordinator.pool.queue import MAX_FAILURES
+
+    q = Q()
+    got = []
+    q.start(make_batch(10, got))
+    it = q.request("a", 0.0)
+    forged = bytes(16)
+    assert not q.result(R(q, it[0], it[2], token=forged), 0.1)
+    for _ in range(3 * MAX_FAILURES):
+        assert not q.fail(R(q, it[0], it[2], token=forged, kind="error"))
+    assert q.batch.error is None and q.stats.refused == 1 + 3 * MAX_FAILURES and not got
+    assert q.result(R(q, it[0], it[2]), 0.2) and got == [(it[1], it[2])]
+
+
+def test_reported_compute_time_is_capped_by_the_coordinators_clock():
+    """A worker claiming 1e6 s for an item cannot stretch leases or the item size."""
+    q = Q()
+    q.start(make_batch(1000, []))
+    q.workers |= {"a"}
+    it = q.request("a", 0.0)
+    assert q.result(R(q, it[0], it[2], elapsed=1e6), 0.5)
+    assert q.unit_s <= 0.5 / it[2] and q.stats.compute_s <= 0.5

@@ -129,10 +129,10 @@ def test_existing_run_dir_and_corrupt_or_foreign_checkpoint_are_refused(referenc
     other = tmp_path / "other-12"
     shutil.copytree(reference[0], other)
     settings = json.loads((other / "settings.json").read_text())
-    settings["config"]["seed"] = 12
-    from coordinator.rundir import RunConfig, config_hash
+    settings["spec"]["ga"]["seed"] = 12
+    from coordinator.spec import RunSpec
 
-    settings["config_hash"] = config_hash(RunConfig.from_dict(settings["config"]), settings["maze_text"])
+    settings["spec_hash"] = RunSpec.from_json(settings["spec"]).hash()
     (other / "settings.json").write_text(json.dumps(settings))
     c = procs.start(["-m", "coordinator", "run", "--resume", str(other), "--workers", "0"], "foreign")
     assert c.wait(60) == 2 and "another run" in c.stderr() and "Traceback" not in c.stderr()
@@ -141,41 +141,49 @@ def test_existing_run_dir_and_corrupt_or_foreign_checkpoint_are_refused(referenc
 def _garbage_requests():
     import msgpack
 
-    from common.messages import WorkRequest, WorkResult
+    from common.wire.envelope import VERSION, Request, Result
+    from common.wire.tmaze import GAScores
 
-    good_result = WorkResult(job="x", item=1, kind="ga", agent_steps=1, elapsed_s=0.1, generation=1,
-                             scores=np.array([[1, 2, 3, 6]])).to_obj()
+    good_result = Result("x", 1, 1, bytes(16), "ok", work=1, elapsed_s=0.1,
+                         body=GAScores(np.array([[1, 2, 3, 6]])).encode()).to_obj()
     yield b"\x00\xffgarbage"
-    yield WorkRequest("w-evil").encode()[:-3]  # truncated msgpack
-    yield msgpack.packb({"v": 2, "t": "req", "worker": "w-evil"})  # wrong version
-    yield msgpack.packb({"v": 1, "t": "req", "worker": "w-evil",
-                         "result": dict(good_result, scores=b"\x00" * 7)})  # wrong length
-    yield msgpack.packb({"v": 1, "t": "req", "worker": "w-evil",
+    yield Request("w-evil").encode()[:-3]  # truncated msgpack
+    yield msgpack.packb({"v": VERSION + 1, "t": "req", "worker": "w-evil"})  # wrong version
+    yield msgpack.packb({"v": VERSION, "t": "req", "worker": "w-evil",
+                         "result": dict(good_result, lease=b"\x00" * 7)})  # wrong length
+    yield msgpack.packb({"v": VERSION, "t": "req", "worker": "w-evil",
                          "result": dict(good_result, elapsed_s=float("nan"))})  # NaN
-    yield msgpack.packb({"v": 1, "t": "req", "worker": "w-evil",
-                         "result": dict(good_result, scores=np.array([[9, 9, 9, 27]] * 1).tobytes())})  # foreign job
+    yield msgpack.packb({"v": VERSION, "t": "req", "worker": "w-evil",
+                         "result": dict(good_result, body=b"\x00" * 9)})  # foreign job, garbage body
 
 
 def _garbage_items():
     import msgpack
 
-    from common.messages import WorkItem
+    from common.model.params import ModelParams
+    from common.wire.envelope import Item
+    from common.wire.tmaze import GAChunk
 
-    item = WorkItem(job="evil", item=1, kind="ga", genomes=np.zeros((2, 360)), generation=1,
-                    arrangements={"task1": np.arange(1, 11), "task2": np.arange(1, 11),
-                                  "task3": np.ones((10, 2), int)}).encode()
-    obj = msgpack.unpackb(item, raw=False)
+    chunk = GAChunk(np.zeros((2, 360)), {"task1": np.arange(1, 11), "task2": np.arange(1, 11),
+                                         "task3": np.ones((10, 2), int)}, ModelParams())
+    body = msgpack.unpackb(chunk.encode(), raw=False)
     nan = np.zeros((2, 360))
     nan[0, 3] = np.nan
-    return [b"junk", item[:-5], msgpack.packb(dict(obj, v=7), use_bin_type=True),
-            msgpack.packb(dict(obj, genomes=b"\x00" * 100), use_bin_type=True),
-            msgpack.packb(dict(obj, genomes=nan.tobytes()), use_bin_type=True)]
+
+    def item(b):
+        return Item("evil", 1, 1, bytes(16), "ga", b).encode()
+
+    good = item(chunk.encode())
+    obj = msgpack.unpackb(good, raw=False)
+    return [b"junk", good[:-5], msgpack.packb(dict(obj, v=7), use_bin_type=True),
+            item(msgpack.packb(dict(body, genomes=b"\x00" * 100), use_bin_type=True)),
+            item(msgpack.packb(dict(body, genomes=nan.tobytes()), use_bin_type=True))]
 
 
 def test_bad_messages_to_coordinator_and_workers_are_dropped(reference, procs, tmp_path):
     import zenoh
 
-    from common.zconfig import make_config
+    from common.wire.zconfig import make_config
 
     port = free_port()
     c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
@@ -204,7 +212,7 @@ def test_bad_messages_to_coordinator_and_workers_are_dropped(reference, procs, t
     assert c.wait() == 0, c.stderr()
     assert w.p.poll() is None, "the worker died of a bad message"
     assert replies_err >= 5  # the coordinator answered garbage with an error reply
-    assert served >= 1 and "malformed reply" in w.stderr()
+    assert served >= 1 and ("malformed reply" in w.stderr() or "cannot be computed" in w.stderr())
     assert_same_run(reference[0], tmp_path / "runs" / "t-11")
     summary = json.loads(c.all_lines[-1])["summary"]
     assert summary["bad_messages"] >= 5
@@ -213,8 +221,8 @@ def test_bad_messages_to_coordinator_and_workers_are_dropped(reference, procs, t
 def test_items_held_by_a_vanished_worker_are_requeued(reference, procs, tmp_path):
     import zenoh
 
-    from common.messages import WorkItem, WorkRequest, decode_reply
-    from common.zconfig import make_config
+    from common.wire.envelope import Item, Request, decode_reply
+    from common.wire.zconfig import make_config
 
     port = free_port()
     c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
@@ -223,10 +231,10 @@ def test_items_held_by_a_vanished_worker_are_requeued(reference, procs, tmp_path
         taken = []
         end = time.time() + 60
         while not taken and time.time() < end:
-            for reply in s.get("tmaze/job/*/work", payload=WorkRequest("fake-1").encode(), timeout=5):
+            for reply in s.get("tmaze/job/*/work", payload=Request("fake-1").encode(), timeout=5):
                 if reply.ok is not None:
                     msg = decode_reply(reply.ok.payload.to_bytes())
-                    if isinstance(msg, WorkItem):
+                    if isinstance(msg, Item):
                         taken.append(msg)
             time.sleep(0.05)
         assert taken, "the coordinator never handed out an item"
@@ -242,8 +250,8 @@ def test_sweep_sharing_the_pool_with_a_run_mixes_nothing(reference, procs, tmp_p
     """A sweep joins a running GA's pool: the run's generations are still those of the
     undisturbed reference (draws depend on seed and generation only), and the sweep's numbers
     equal the same episodes computed in-process."""
-    from common.genome import load_genome
-    from coordinator.analysis import Runner, sweep_single
+    from common.model.genome import load_genome
+    from coordinator.analysis.sweeps import Runner, sweep_single
 
     port = free_port()
     run = ["--name", "t", "--seed", "11", "--population", "120", "--generations", "400"]
@@ -274,8 +282,8 @@ def test_an_item_that_fails_everywhere_stops_the_run_with_its_error(procs, tmp_p
     three failures of the same range, stops with the workers' error instead of looping."""
     import zenoh
 
-    from common.messages import WorkItem, WorkRequest, WorkResult, decode_reply
-    from common.zconfig import make_config
+    from common.wire.envelope import Item, Request, Result, decode_reply
+    from common.wire.zconfig import make_config
 
     port = free_port()
     c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
@@ -285,13 +293,13 @@ def test_an_item_that_fails_everywhere_stops_the_run_with_its_error(procs, tmp_p
         pending = None
         end = time.time() + 60
         while c.p.poll() is None and time.time() < end:
-            for reply in s.get("tmaze/job/*/work", payload=WorkRequest("broken-1", pending).encode(), timeout=5):
+            for reply in s.get("tmaze/job/*/work", payload=Request("broken-1", pending).encode(), timeout=5):
                 pending = None
                 if reply.ok is not None:
                     msg = decode_reply(reply.ok.payload.to_bytes())
-                    if isinstance(msg, WorkItem):
-                        pending = WorkResult(job=msg.job, item=msg.item, kind="error", agent_steps=0,
-                                             elapsed_s=0.0, error="RuntimeError: simulated failure")
+                    if isinstance(msg, Item):
+                        pending = Result(msg.job, msg.item, msg.batch, msg.lease, "error",
+                                         error="RuntimeError: simulated failure")
                         failed += 1
             time.sleep(0.05)
         token.undeclare()
@@ -300,30 +308,27 @@ def test_an_item_that_fails_everywhere_stops_the_run_with_its_error(procs, tmp_p
     assert "Traceback" not in c.stderr() and failed >= 3
 
 
-def test_worker_reports_an_item_it_cannot_compute(monkeypatch):
+def test_worker_reports_an_item_it_cannot_compute():
     """The worker survives a failing computation and sends the error to the item's job."""
     import threading
 
     import zenoh
 
-    from common.messages import WorkItem, WorkRequest
-    from common.zconfig import make_config
+    from common.wire.envelope import Item, NoWork, Request
+    from common.wire.zconfig import make_config
     from worker import loop
 
-    def broken(item):
+    def broken(kind, body):
         raise FloatingPointError("kernel exploded")
 
-    monkeypatch.setattr(loop, "compute", broken)
     port = free_port()
-    item = WorkItem(job="jx", item=7, kind="ga", genomes=np.zeros((1, 360)), generation=1,
-                    arrangements={"task1": np.arange(1, 11), "task2": np.arange(1, 11),
-                                  "task3": np.ones((10, 2), int)}).encode()
+    item = Item("jx", 7, 1, bytes(range(16)), "ga", b"whatever").encode()
     seen = []
     with zenoh.open(make_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"])) as s:
         q = s.declare_queryable("tmaze/job/jx/work")
         stop = threading.Event()
         with zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"])) as ws:
-            t = threading.Thread(target=loop.serve, args=(ws, "tmaze", "w-test", stop), daemon=True)
+            t = threading.Thread(target=loop.serve, args=(ws, "tmaze", "w-test", broken, stop), daemon=True)
             t.start()
             handed = False
             end = time.time() + 30
@@ -333,16 +338,15 @@ def test_worker_reports_an_item_it_cannot_compute(monkeypatch):
                     time.sleep(0.01)
                     continue
                 with query:
-                    req = WorkRequest.decode(query.payload.to_bytes())
+                    req = Request.decode(query.payload.to_bytes())
                     seen.append(req)
-                    from common.messages import NoWork
-
                     query.reply("tmaze/job/jx/work", NoWork("jx", 50).encode() if handed else item)
                     handed = True
             stop.set()
             t.join(15)
     results = [r.result for r in seen if r.result is not None]
     assert results and results[0].kind == "error" and results[0].item == 7
+    assert results[0].lease == bytes(range(16))  # the error answers for the lease it was given
     assert "kernel exploded" in results[0].error
 
 

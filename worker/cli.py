@@ -16,7 +16,7 @@ DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
 def parser() -> argparse.ArgumentParser:
-    from common.zconfig import add_zenoh_args
+    from common.wire.zconfig import add_zenoh_args
 
     p = argparse.ArgumentParser(prog="worker", description=__doc__)
     p.add_argument("--jobs", "-j", type=int, default=os.cpu_count() or 1,
@@ -42,9 +42,10 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True) -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     import zenoh
 
-    from common.warmup import warm_kernel
-    from common.zconfig import config_from_args
+    from common.model.warmup import warm_kernel
+    from common.wire.zconfig import config_from_args
 
+    from .compute import compute
     from .loop import NoJobWatch, serve
 
     warm_kernel()
@@ -56,7 +57,7 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True) -> None:
         with zenoh.open(cfg) as session:
             signal.signal(signal.SIGTERM, lambda *_: stop.set())
             logging.getLogger("worker").info("worker %s serving namespace %s", worker_id, args.namespace)
-            serve(session, args.namespace, worker_id, stop, args.max_items, watch)
+            serve(session, args.namespace, worker_id, compute, stop, args.max_items, watch)
     finally:
         watch.stop()
 
@@ -89,8 +90,8 @@ def main(argv=None) -> int:
         return 2
     if not args.connect and not args.listen and not args.zenoh_config:
         args.connect = [DEFAULT_CONNECT]
-    from common.keys import check_ns
-    from common.zconfig import ZenohConfigError, config_from_args
+    from common.wire.keys import check_ns
+    from common.wire.zconfig import ZenohConfigError, config_from_args
 
     try:
         check_ns(args.namespace)

@@ -1,29 +1,28 @@
-"""What a worker does with one item: a pure function of the item (no state between items
-except a small cache of parsed mazes)."""
+"""The T-maze compute function the worker loop serves: a pure function of one item's payload
+(no state between items except a small cache of parsed mazes)."""
 from __future__ import annotations
 
-import time
 from functools import lru_cache
 
-from common.evaluate import MazeArrays, evaluate_population, maze_arrays, run_episodes
-from common.maze import parse_maze
-from common.messages import WorkItem, WorkResult
+from common.model.evaluate import evaluate_population, maze_arrays, run_episodes
+from common.model.maze import parse_maze
+from common.wire.tmaze import PAYLOADS, EpisodeOutcomes, GAChunk, GAScores
 
 
 @lru_cache(maxsize=8)
-def _maze(text: str | None) -> MazeArrays:
+def _maze(text: str | None):
     return maze_arrays(None if text is None else parse_maze(text, "item maze"))
 
 
-def compute(item: WorkItem) -> WorkResult:
-    """Evaluate one item.  Raises ValueError (e.g. MazeError) on an item that cannot be run."""
-    t0 = time.perf_counter()
-    m = _maze(item.maze)
-    if item.kind == "ga":
-        scores, steps = evaluate_population(item.genomes, item.arrangements, m, item.params)
-        return WorkResult(job=item.job, item=item.item, kind="ga", agent_steps=steps,
-                          elapsed_s=time.perf_counter() - t0, generation=item.generation, scores=scores)
-    res = run_episodes(item.genomes, item.genome_index, item.left, item.right, item.x0, m, item.params)
-    return WorkResult(job=item.job, item=item.item, kind="episodes", agent_steps=res.agent_steps,
-                      elapsed_s=time.perf_counter() - t0, judgment=res.judgment, steps=res.steps,
-                      crashes=res.crashes, perceived=res.perceived)
+def compute(kind: str, body: bytes) -> tuple[bytes, int]:
+    """(result body, agent-steps) of one item.  Raises ValueError (ProtocolError, MazeError) on
+    an item that cannot be run."""
+    if kind not in PAYLOADS:
+        raise ValueError(f"unknown payload kind {kind!r}")
+    p = PAYLOADS[kind].decode(body)
+    m = _maze(p.maze)
+    if isinstance(p, GAChunk):
+        scores, steps = evaluate_population(p.genomes, p.arrangements, m, p.params)
+        return GAScores(scores).encode(), steps
+    res = run_episodes(p.genomes, p.genome_index, p.left, p.right, p.x0, m, p.params)
+    return EpisodeOutcomes(res.judgment, res.steps, res.crashes, res.perceived).encode(), res.agent_steps

@@ -1,6 +1,7 @@
 """The worker loop: ask any job for work, compute, return the result to that job (which
 answers with the next item), and hold a liveliness token so jobs can requeue our items if we
-die.  Stateless: nothing survives between items."""
+die.  Stateless: nothing survives between items.  The loop knows envelopes only; what an item
+means is the business of the `compute(kind, body) -> (result body, work)` function it serves."""
 from __future__ import annotations
 
 import logging
@@ -10,10 +11,8 @@ from collections import deque
 
 import zenoh
 
-from common import keys
-from common.messages import NoWork, ProtocolError, WorkItem, WorkRequest, WorkResult, decode_reply
-
-from .compute import compute
+from common.wire import keys
+from common.wire.envelope import Item, NoWork, ProtocolError, Request, Result, decode_reply
 
 log = logging.getLogger("worker")
 
@@ -75,7 +74,7 @@ class NoJobWatch:
 
 
 def ask(session: zenoh.Session, key: str, payload: bytes, timeout: float,
-        watch: NoJobWatch | None = None) -> tuple[list[WorkItem], list[NoWork], int]:
+        watch: NoJobWatch | None = None) -> tuple[list[Item], list[NoWork], int]:
     """One query; returns (items, no-work answers, number of replies).  Malformed replies are
     logged and dropped."""
     return _collect(session.get(key, payload=payload, timeout=timeout), key, watch)
@@ -88,7 +87,7 @@ def _text(z) -> str:
         return "<binary>"
 
 
-def _collect(handler, key: str, watch: NoJobWatch | None = None) -> tuple[list[WorkItem], list[NoWork], int]:
+def _collect(handler, key: str, watch: NoJobWatch | None = None) -> tuple[list[Item], list[NoWork], int]:
     """The replies of a query sent earlier (blocks until the query is finished).  Returns
     (items, no-work answers, number of valid answers): error replies, such as zenoh's own
     "Timeout", and malformed ones do not count as answers."""
@@ -109,13 +108,26 @@ def _collect(handler, key: str, watch: NoJobWatch | None = None) -> tuple[list[W
         if replier is None or msg.job != replier or (job != "*" and replier != job):
             log.warning("dropped a reply from unexpected key %s (job %r)", reply.ok.key_expr, msg.job)
             continue
-        (items if isinstance(msg, WorkItem) else idle).append(msg)
+        (items if isinstance(msg, Item) else idle).append(msg)
     if watch is not None and (items or idle):
         watch.answered()
     return items, idle, len(items) + len(idle)
 
 
-def serve(session: zenoh.Session, ns: str, worker_id: str, stop: threading.Event | None = None,
+def run_item(compute, item: Item) -> Result:
+    """The Result of one item: compute's answer, or an error result if it raised (a bad item
+    must not kill the worker; its job is told)."""
+    t0 = time.perf_counter()
+    try:
+        body, work = compute(item.kind, item.body)
+    except Exception as exc:
+        log.error("item %s/%s cannot be computed: %s", item.job, item.item, exc)
+        return Result(item.job, item.item, item.batch, item.lease, "error", error=f"{type(exc).__name__}: {exc}")
+    return Result(item.job, item.item, item.batch, item.lease, "ok", work=int(work),
+                  elapsed_s=min(time.perf_counter() - t0, 86_400.0), body=body)
+
+
+def serve(session: zenoh.Session, ns: str, worker_id: str, compute, stop: threading.Event | None = None,
           max_items: int | None = None, watch: NoJobWatch | None = None) -> int:
     """Serve until `stop` is set (or `max_items` items are done); returns the items done.
 
@@ -130,7 +142,7 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, stop: threading.Event
         watch = NoJobWatch(ns=ns).start()
     watch.session = session
     token = session.liveliness().declare_token(keys.worker_token(ns, worker_id))  # keep alive
-    queue: deque[WorkItem] = deque()
+    queue: deque[Item] = deque()
     done = 0
     sleep = 0.005
     result = None  # the last result, not yet delivered
@@ -145,7 +157,7 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, stop: threading.Event
                     queue.extend(items)
                     if queue:
                         continue
-                items, idle, n = ask(session, keys.any_work(ns), WorkRequest(worker_id, wait=True).encode(),
+                items, idle, n = ask(session, keys.any_work(ns), Request(worker_id, wait=True).encode(),
                                      POLL_TIMEOUT_S, watch)
                 queue.extend(items)
                 if not items:
@@ -161,15 +173,10 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, stop: threading.Event
             if result is not None and result_job != item.job:
                 queue.extend(_deliver(session, ns, worker_id, result, result_job, stop, watch)[0])
                 result = None
-            pending = session.get(key, payload=WorkRequest(worker_id, result).encode(), timeout=DELIVER_TIMEOUT_S)
+            pending = session.get(key, payload=Request(worker_id, result).encode(), timeout=DELIVER_TIMEOUT_S)
             delivered = result
             result = None
-            try:
-                res = compute(item)
-            except Exception as exc:  # a bad item must not kill the worker: tell its job
-                log.error("item %s/%s cannot be computed: %s", item.job, item.item, exc)
-                res = WorkResult(job=item.job, item=item.item, kind="error", agent_steps=0, elapsed_s=0.0,
-                                 error=f"{type(exc).__name__}: {exc}")
+            res = run_item(compute, item)
             items, idle, n = _collect(pending, key, watch)
             queue.extend(items)
             if delivered is not None and not n:  # the job did not answer: send the result again
@@ -188,7 +195,7 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, stop: threading.Event
 
 def _deliver(session, ns, worker_id, result, job, stop, watch=None):
     """Send a result with retries; returns the items the job answered with."""
-    payload = WorkRequest(worker_id, result).encode()
+    payload = Request(worker_id, result).encode()
     for attempt in range(DELIVER_TRIES):
         items, idle, n = ask(session, keys.job_work(ns, job), payload, DELIVER_TIMEOUT_S, watch)
         if n:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import string
 import textwrap
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -30,15 +31,16 @@ from matplotlib import colors as mcolors  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
+from common.model.constants import JUDGMENTS as JUDGMENT_NAMES  # noqa: E402
+from common.model.constants import LEFT, NONE, RIGHT  # noqa: E402
+
 __all__ = [
     "COLORS", "JUDGMENT_NAMES", "choice_curve", "fig3_history", "fig4_traces", "fig5_default",
-    "fig6_single", "fig7_task3", "fig8_basins", "fig9_choice", "save_figure",
+    "fig6_single", "fig7_task3", "fig8_basins", "fig9_choice", "kept", "save_figure",
 ]
 
 # ----------------------------------------------------------------------------- palette / style
 
-NONE, LEFT, RIGHT = 0, 1, 2
-JUDGMENT_NAMES = ("none", "left", "right")
 COLORS = {
     "left": "#1f5fbf",     # blue
     "right": "#d62728",    # red
@@ -78,6 +80,23 @@ def _agent_heading(i: int, label: str) -> str:
     return f"{_panel_letter(i)} {label}"
 
 
+_KEPT: list | None = None
+
+
+@contextmanager
+def kept():
+    """Figures saved inside this block stay open and are collected in the list it yields, so a
+    reader (a test) can check what they show: the numbers plotted and the axes' ranges."""
+    global _KEPT
+    outer, _KEPT = _KEPT, []
+    try:
+        yield _KEPT
+    finally:
+        for fig in _KEPT:
+            plt.close(fig)
+        _KEPT = outer
+
+
 def save_figure(fig, out_dir: Path, stem: str) -> list[Path]:
     """Save `fig` as `<stem>.png` and `<stem>.svg` in `out_dir`, close it, return both paths."""
     out_dir = Path(out_dir)
@@ -87,7 +106,10 @@ def save_figure(fig, out_dir: Path, stem: str) -> list[Path]:
         fig.savefig(paths[0], dpi=DPI, metadata={"Software": None})
         fig.savefig(paths[1], metadata={"Date": None})
     finally:
-        plt.close(fig)
+        if _KEPT is None:
+            plt.close(fig)
+        else:
+            _KEPT.append(fig)
     return paths
 
 

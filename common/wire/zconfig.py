@@ -15,6 +15,8 @@ from pathlib import Path
 
 import zenoh
 
+from .keys import DEFAULT_NS
+
 MODES = ("peer", "client", "router")
 
 
@@ -77,8 +79,8 @@ def add_zenoh_args(parser: argparse.ArgumentParser, default_mode: str | None = N
     g.add_argument("--zenoh-config", metavar="FILE", default=None,
                    help="Zenoh JSON5 configuration (TLS, authentication, access control, ...); "
                         "the flags above override its endpoints and mode")
-    g.add_argument("--namespace", default="tmaze", metavar="NS",
-                   help="key prefix shared by a coordinator and its workers (default: tmaze)")
+    g.add_argument("--namespace", default=DEFAULT_NS, metavar="NS",
+                   help=f"key prefix shared by a coordinator and its workers (default: {DEFAULT_NS})")
 
 
 def config_from_args(args, mode: str | None = None) -> zenoh.Config:

@@ -13,10 +13,10 @@ import time
 
 import zenoh
 
-from common import keys
-from common.messages import NoWork, ProtocolError, WorkRequest
+from common.wire import keys
+from common.wire.envelope import NoWork, ProtocolError, Request
 
-from .pool import WorkQueue
+from .queue import WorkQueue
 
 log = logging.getLogger("coordinator")
 
@@ -26,13 +26,13 @@ class PoolError(RuntimeError):
 
 
 class PoolServer:
-    def __init__(self, session: zenoh.Session, ns: str, job: str, queue: WorkQueue, events=None):
+    def __init__(self, session: zenoh.Session, ns: str, queue: WorkQueue, events=None):
         self.session = session
         self.ns = ns
-        self.job = keys.check_chunk(job, "job id")
+        self.job = keys.check_chunk(queue.job, "job id")
         self.queue = queue
         self.events = events or (lambda kind, **kw: None)
-        self.key = keys.job_work(ns, job)
+        self.key = keys.job_work(ns, self.job)
         self.queryable = session.declare_queryable(self.key)
         self.live = session.liveliness().declare_subscriber(keys.workers(ns), history=True)
         # a thread blocks on the queryable's channel (no busy polling); queries are handled here
@@ -154,7 +154,7 @@ class PoolServer:
             query.drop()
             return
         try:
-            req = WorkRequest.decode(payload.to_bytes())
+            req = Request.decode(payload.to_bytes())
         except ProtocolError as exc:
             self._bad(query, str(exc))
             query.drop()
@@ -168,12 +168,12 @@ class PoolServer:
                 accepted = False
                 self.queue.stats.ignored += 1
             elif res.kind == "error":
-                accepted = self.queue.fail(res.item, res.error or "")
+                accepted = self.queue.fail(res)
                 if accepted:
                     log.error("worker %s could not compute item %d: %s", req.worker, res.item, res.error)
                     self.events("item_failed", worker=req.worker, item=res.item, error=res.error)
             else:
-                accepted = self.queue.result(res.item, self._batch_id_of(res), res, now)
+                accepted = self.queue.result(res, now)
         item = self.queue.request(req.worker, now)
         if item is not None:
             self._reply(query, item)
@@ -181,13 +181,6 @@ class PoolServer:
             self.parked.append((query, req.worker, now, accepted))
         else:
             self._reply(query, NoWork(self.job, retry_ms=0 if req.wait else 5, accepted=accepted).encode())
-
-    def _batch_id_of(self, res):
-        b = self.queue.batch
-        if b is None:
-            return None
-        # GA results name their generation; episode results belong to the current batch by item id
-        return res.generation if res.kind == "ga" else b.id
 
     # ------------------------------------------------------------------ helpers
     def wait_batch(self, no_worker_warn_s: float = 5.0, progress=None) -> None:

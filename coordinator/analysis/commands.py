@@ -12,7 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .analysis import LEVELS, Runner, sweep_basin, sweep_default, sweep_single, sweep_task3
+from common.settings import to_mapping
+
+from ..errors import CLIError
+from ..spec import RunSpec, add_spec_flags, given_flat
+from .sweeps import LEVELS, Runner, sweep_basin, sweep_default, sweep_single, sweep_task3
 
 
 class Progress:
@@ -45,47 +49,61 @@ class Progress:
 
 # ------------------------------------------------------------------------------ inputs
 
-def _agents_of_run(run_dir: Path, gens: list[int] | None) -> dict[str, tuple[int, np.ndarray]]:
-    from common.genome import GenomeError, load_genome
+def _open_run(run_dir: Path):
+    from ..ga.rundir import RunDir, RunDirError
 
-    from .cli import CLIError
+    try:
+        return RunDir.open(run_dir)
+    except RunDirError as exc:
+        raise CLIError(str(exc)) from None
 
-    best = sorted((run_dir / "best").glob("gen_*.npz"))
-    if not best:
-        raise CLIError(f"{run_dir} has no best genomes (best/gen_*.npz)")
-    last = int(best[-1].stem.split("_")[1])
+
+def _agents_of_run(rd, gens: list[int] | None) -> dict[str, tuple[int, np.ndarray]]:
+    """{"Agent k (gen g)": (g, genome)}: by default Agent 1 of generation 100 (or the run's
+    first tenth) and Agent 2 of the last generation."""
+    from ..tools import load_genome_arg
+
+    done = rd.best_generations()
+    if not done:
+        raise CLIError(f"{rd.path} has no best genomes (best/gen_*.npz)")
+    last = done[-1]
     if not gens:
-        gens = [min(100, max(1, last // 10)), last]  # Agent 1: generation 100 (or the first tenth)
+        gens = [min(100, max(1, last // 10)), last]
     out = {}
     for k, g in enumerate(gens, 1):
-        f = run_dir / "best" / f"gen_{g:05d}.npz"
-        if not f.exists():
-            raise CLIError(f"{run_dir} has no best genome of generation {g}")
-        try:
-            out[f"Agent {k} (gen {g})"] = (g, load_genome(f))
-        except GenomeError as exc:
-            raise CLIError(str(exc)) from None
+        if g not in done:
+            raise CLIError(f"{rd.path} has no best genome of generation {g}")
+        out[f"Agent {k} (gen {g})"] = (g, load_genome_arg(rd.best_path(g)))
     return out
 
 
-def _genomes(args) -> tuple[dict[str, np.ndarray], Path | None]:
-    from common.genome import GenomeError, load_genome
+def _genomes(args) -> tuple[dict[str, np.ndarray], RunSpec, Path | None]:
+    """The genomes to analyse, the spec they are analysed in, and the run directory if any:
+    --run takes the run's agents in the run's own maze and parameters; --genome takes the
+    model flags and --maze."""
+    from ..tools import load_genome_arg, model_spec
 
-    from .cli import CLIError
-
-    run_dir = Path(args.run) if getattr(args, "run", None) else None
-    if run_dir is not None:
-        agents = _agents_of_run(run_dir, getattr(args, "agents", None))
-        return {k: v[1] for k, v in agents.items()}, run_dir
+    if getattr(args, "run", None):
+        flags = given_flat(args, ("model", "maze"))
+        if flags or args.genome:
+            raise CLIError("--run analyses the run's agents in its own maze and parameters; drop "
+                           + ", ".join(["--" + k.replace("_", "-") for k in flags] + (["--genome"] if args.genome else [])))
+        rd = _open_run(Path(args.run))
+        agents = _agents_of_run(rd, args.agents)
+        return {k: v[1] for k, v in agents.items()}, rd.spec, rd.path
     if not args.genome:
         raise CLIError("give --genome FILE.npz (repeatable) or --run RUN_DIR")
-    out = {}
-    for f in args.genome:
-        try:
-            out[Path(f).stem] = load_genome(f)
-        except GenomeError as exc:
-            raise CLIError(str(exc)) from None
-    return out, None
+    spec = model_spec(args)
+    return {Path(f).stem: load_genome_arg(f) for f in args.genome}, spec, None
+
+
+def write_settings(out: Path, spec: RunSpec, **extra) -> dict:
+    """analysis.json: the maze and model parameters every number in `out` was computed with."""
+    maze = spec.maze.load()
+    rec = {"maze": {"name": spec.maze.name, "file": spec.maze.file, "positions": maze.positions,
+                    "text": spec.maze.text}, "model": to_mapping(spec.model), **extra}
+    (out / "analysis.json").write_text(json.dumps(rec, indent=2, default=str))
+    return rec
 
 
 def _levels(v: str) -> tuple[float, ...]:
@@ -106,26 +124,25 @@ def _gens(v: str) -> list[int]:
 
 
 @contextmanager
-def _runner(args, genomes: dict[str, np.ndarray], out: Path):
-    """A Runner on the pool (or in-process with --in-process)."""
-    from common.keys import check_ns
+def _runner(args, genomes: dict[str, np.ndarray], spec: RunSpec, out: Path):
+    """A Runner in `spec`'s maze and parameters, on the pool (or in-process with --in-process)."""
+    from common.wire.zconfig import ZenohConfigError
 
-    from .run import Transport, open_pool
+    from ..pool.session import PoolSettings, Transport, open_pool
 
     g = np.stack(list(genomes.values()))
     progress = Progress(args.quiet)
     cache = out / ".cache"
     if args.in_process:
-        yield Runner(g, args.seed, cache_dir=cache, progress=progress)
+        yield Runner(g, args.seed, spec, cache_dir=cache, progress=progress)
         return
-    tr = Transport(workers=-1 if args.workers is None else args.workers, listen=args.listen,
-                   connect=args.connect, mode=args.mode, zenoh_config=args.zenoh_config,
-                   namespace=args.namespace or "tmaze")
-    check_ns(tr.namespace)
-    if tr.connect and args.workers is None:
-        tr.workers = 0  # join the pool that is already there
+    workers = args.workers if args.workers is not None else (0 if args.connect else -1)  # --connect: join a pool
+    try:
+        tr = Transport.from_args(args, PoolSettings(workers=workers))
+    except (ValueError, ZenohConfigError) as exc:
+        raise CLIError(str(exc)) from None
     with open_pool(tr, f"sweep-{uuid.uuid4().hex[:8]}", log_path=out / "workers.log") as server:
-        yield Runner(g, args.seed, cache_dir=cache, server=server, progress=progress)
+        yield Runner(g, args.seed, spec, cache_dir=cache, server=server, progress=progress)
 
 
 def _write_csv(path: Path, header: list[str], rows) -> None:
@@ -147,10 +164,11 @@ def run_default(r: Runner, names: list[str], levels, episodes: int, out: Path) -
     return p
 
 
-def run_single(r: Runner, names, levels, episodes, out: Path, positions: int = 30) -> dict:
+def run_single(r: Runner, names, levels, episodes, out: Path) -> dict:
     from .figures import fig6_single
 
-    p = {n: sweep_single(r, k, levels, episodes, positions) for k, n in enumerate(names)}
+    positions = r.positions
+    p = {n: sweep_single(r, k, levels, episodes) for k, n in enumerate(names)}
     _write_csv(out / "single.csv", ["agent", "task", "noise", "position", "p_none", "p_left", "p_right"],
                [[n, t + 1, e, pos + 1, *map(float, p[n][t, i, pos])] for n in names for t in range(2)
                 for i, e in enumerate(levels) for pos in range(positions)])
@@ -158,10 +176,10 @@ def run_single(r: Runner, names, levels, episodes, out: Path, positions: int = 3
     return p
 
 
-def run_task3(r: Runner, names, levels, episodes, out: Path, positions: int = 30) -> dict:
+def run_task3(r: Runner, names, levels, episodes, out: Path) -> dict:
     from .figures import choice_curve, fig7_task3, fig9_choice
 
-    p = {n: sweep_task3(r, k, levels, episodes, positions) for k, n in enumerate(names)}
+    p = {n: sweep_task3(r, k, levels, episodes) for k, n in enumerate(names)}
     np.savez(out / "task3.npz", levels=np.array(levels), agents=np.array(names),
              **{f"p_{k}": p[n] for k, n in enumerate(names)})
     rows = []
@@ -190,15 +208,16 @@ def run_basins(r: Runner, specs: list[tuple[int, str, int, int, int]], inputs, g
 
 
 def cmd_sweep(args) -> int:
-    from .cli import CLIError
-    from .server import PoolError
+    from ..pool.server import PoolError
 
-    genomes, run_dir = _genomes(args)
+    genomes, spec, run_dir = _genomes(args)
     out = Path(args.out) if args.out else (run_dir / "analysis" if run_dir else Path("analysis"))
     out.mkdir(parents=True, exist_ok=True)
     names = list(genomes)
+    write_settings(out, spec, run=None if run_dir is None else str(run_dir), genomes=names, seed=args.seed,
+                   sweep=args.kind, levels=list(args.levels), episodes=args.episodes)
     try:
-        with _runner(args, genomes, out) as r:
+        with _runner(args, genomes, spec, out) as r:
             if args.kind == "default":
                 run_default(r, names, args.levels, args.episodes, out)
             elif args.kind == "single":
@@ -216,60 +235,76 @@ def cmd_sweep(args) -> int:
     return 0
 
 
-def cmd_analyze(args) -> int:
-    from common.evaluate import trace_episode
-    from common.maze import default_maze
+TRACES = {"default": (0, 0), "task 1": (10, 0), "task 2": (0, 10), "task 3": (10, 20)}  # Fig. 4
+BASINS_AGENT1 = [(1, 7, 0), (1, 15, 0), (2, 0, 27), (3, 25, 30), (3, 23, 28), (3, 9, 22), (3, 21, 30)]  # Fig. 8
+BASINS_OTHERS = [(1, 15, 0)]
 
-    from .cli import CLIError
-    from .figures import choice_curve, fig3_history, fig4_traces
+
+def traces_of(genomes: dict, maze, params) -> dict:
+    """Fig. 4's episodes of every agent, in `maze` with `params` (Positions beyond the maze's
+    last are moved to its last)."""
+    from common.model.evaluate import trace_episode
+
+    traces = {}
+    for n, g in genomes.items():
+        traces[n] = {}
+        for label, (pl, pr) in TRACES.items():
+            pl, pr = min(pl, maze.positions), min(pr, maze.positions)
+            tag = ", ".join(f"{t}@{p}" for t, p in (("L", pl), ("R", pr)) if p)
+            t = trace_episode(g, pl, pr, maze=maze, params=params)
+            t["token_cells"] = {"L": maze.token_cells("L", pl), "R": maze.token_cells("R", pr)}
+            traces[n][f"{label} ({tag})" if tag else label] = t
+    return traces
+
+
+def cmd_analyze(args) -> int:
+    from ..ga.rundir import read_history
+    from ..pool.server import PoolError
+    from .figures import fig3_history, fig4_traces
     from .report import write_report
-    from .rundir import read_history
 
     run_dir = Path(args.run)
-    if not (run_dir / "history.csv").exists():
-        raise CLIError(f"{run_dir} is not a run directory (no history.csv)")
-    agents = _agents_of_run(run_dir, args.agents)
+    rd = _open_run(run_dir)
+    spec = rd.spec
+    maze = spec.maze.load()
+    agents = _agents_of_run(rd, args.agents)
     names = list(agents)
     genomes = {n: agents[n][1] for n in names}
     out = Path(args.out) if args.out else run_dir / "analysis"
     out.mkdir(parents=True, exist_ok=True)
     levels = args.levels
+    settings = write_settings(out, spec, run=str(run_dir), agents={n: agents[n][0] for n in names},
+                              seed=args.seed, levels=list(levels), episodes=args.episodes,
+                              basin_inputs=list(args.inputs), basin_grid=args.grid)
     t0 = time.monotonic()
     history = read_history(run_dir / "history.csv")
     figs = [("Fig. 3: score of the best individual of each generation (tasks 1-3 and total).",
              fig3_history(history, out, agents={n: agents[n][0] for n in names})[0])]
-    maze = default_maze()
-    conds = {"default": (0, 0), "task 1 (L@10)": (10, 0), "task 2 (R@10)": (0, 10), "task 3 (L@10, R@20)": (10, 20)}
-    traces = {}
-    for n in names:
-        traces[n] = {}
-        for label, (pl, pr) in conds.items():
-            t = trace_episode(genomes[n], pl, pr)
-            t["token_cells"] = {"L": maze.token_cells("L", pl), "R": maze.token_cells("R", pr)}
-            traces[n][label] = t
+    traces = traces_of(genomes, maze, spec.model)
     (out / "traces.json").write_text(json.dumps(traces))
     figs.append(("Fig. 4: trajectories and the three motor outputs, default condition and one arrangement of each task.",
                  fig4_traces(traces, maze.grid, out)[0]))
-    from .server import PoolError
-
     try:
-        pd, ps, p3, episodes, steps = _analyze_sweeps(args, genomes, names, levels, out, figs)
+        pd, ps, p3, episodes, steps = _analyze_sweeps(args, genomes, spec, names, levels, out, figs)
     except PoolError as exc:
         raise CLIError(str(exc)) from None
-    numbers = []
+    numbers = [("maze", f"{settings['maze']['name']} ({maze.shape[0]} x {maze.shape[1]} cells, "
+                        f"{maze.positions} Positions)"),
+               ("model parameters", ", ".join(f"{k} {v}" for k, v in settings["model"].items()))]
     hi = len(levels) - 1
     _report_numbers(numbers, names, levels, hi, pd, ps, p3)
     wall = time.monotonic() - t0
     numbers.append(("episodes simulated for this report", f"{episodes:,} ({steps:,} agent-steps) in {wall:.0f} s"))
     page = write_report(out, figs, numbers, title=f"T-maze analysis of {run_dir.name}",
-                        notes=f"Run directory {run_dir}. Agents: {', '.join(names)}. Noise levels {levels}, "
-                              f"{args.episodes} episodes per noisy setting, seed {args.seed}.")
+                        notes=f"Run directory {run_dir}, analysed in its own maze ({settings['maze']['name']}) "
+                              f"with its own model parameters (analysis.json). Agents: {', '.join(names)}. "
+                              f"Noise levels {levels}, {args.episodes} episodes per noisy setting, seed {args.seed}.")
     print(f"wrote {page}", file=sys.stderr)
     return 0
 
 
-def _analyze_sweeps(args, genomes, names, levels, out, figs):
-    with _runner(args, genomes, out) as r:
+def _analyze_sweeps(args, genomes, spec, names, levels, out, figs):
+    with _runner(args, genomes, spec, out) as r:
         pd = run_default(r, names, levels, args.episodes, out)
         figs.append(("Fig. 5: judgment probabilities in the default condition (no token) against noise.",
                      out / "fig5_default.png"))
@@ -281,12 +316,10 @@ def _analyze_sweeps(args, genomes, names, levels, out, figs):
                      out / "fig7_task3.png"))
         specs = []
         for k, n in enumerate(names):
-            if k == 0:  # the paper's Agent 1 basins
-                specs += [(k, f"{n}: task 1, L@7", 1, 7, 0), (k, f"{n}: task 1, L@15", 1, 15, 0),
-                          (k, f"{n}: task 2, R@27", 2, 0, 27)]
-                specs += [(k, f"{n}: task 3, L@{a} R@{b}", 3, a, b) for a, b in ((25, 30), (23, 28), (9, 22), (21, 30))]
-            else:
-                specs += [(k, f"{n}: task 1, L@15", 1, 15, 0)]
+            for task, left, right in (BASINS_AGENT1 if k == 0 else BASINS_OTHERS):
+                if max(left, right) <= r.positions:
+                    tag = ", ".join(f"{t}@{p}" for t, p in (("L", left), ("R", right)) if p)
+                    specs.append((k, f"{n}: task {task}, {tag}", task, left, right))
         run_basins(r, specs, args.inputs, args.grid, out)
         figs.append(("Fig. 8: basins of judgment over two initial inputs (grey none, blue left, red right).",
                      out / "fig8_basins.png"))
@@ -312,8 +345,8 @@ def _report_numbers(numbers, names, levels, hi, pd, ps, p3):
                         ", ".join(f"{v:.2f}" for v in p3[n][0].reshape(-1, 3).mean(axis=0)[[1, 2, 0]])))
 
 
-def add_analysis_commands(sub) -> None:
-    from common.zconfig import add_zenoh_args
+def add_commands(sub) -> None:
+    from common.wire.zconfig import add_zenoh_args
 
     def common(p):
         p.add_argument("--episodes", type=int, default=100, help="episodes per noisy setting (default: 100)")
@@ -328,7 +361,6 @@ def add_analysis_commands(sub) -> None:
                        help="basins: the two initial inputs varied (default: 0,1)")
         p.add_argument("--grid", type=int, default=41, help="basins: grid points per axis (default: 41)")
         add_zenoh_args(p)
-        p.set_defaults(namespace=None)
 
     s = sub.add_parser("sweep", help="one analysis sweep through the worker pool")
     s.add_argument("kind", choices=("default", "single", "task3", "basin"))
@@ -339,6 +371,7 @@ def add_analysis_commands(sub) -> None:
     s.add_argument("--left", type=int, default=15, help="basin: token L Position")
     s.add_argument("--right", type=int, default=15, help="basin: token R Position")
     common(s)
+    add_spec_flags(s, ("model", "maze"))
     s.set_defaults(func=cmd_sweep)
 
     a = sub.add_parser("analyze", help="every sweep and figure of the paper for a run, plus report.html")

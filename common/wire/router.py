@@ -1,10 +1,10 @@
-"""`python -m common.router`: a standalone Zenoh router for coordinators and workers on several
+"""`python -m common.wire.router`: a standalone Zenoh router for coordinators and workers on several
 machines.  It only routes (holds no job, serves no work) and stays up until SIGTERM or SIGINT.
 
-    python -m common.router --listen tcp/0.0.0.0:7447
-    python -m common.router --zenoh-config deploy/tls/router.json5
+    python -m common.wire.router --listen tcp/0.0.0.0:7447
+    python -m common.wire.router --zenoh-config deploy/tls/router.json5
 
-The configuration is built like every other command's (common/zconfig.py): zenoh's defaults,
+The configuration is built like every other command's (common/wire/zconfig.py): zenoh's defaults,
 then the `--zenoh-config` file, then `--listen`/`--connect`; the mode is always "router".
 """
 from __future__ import annotations
@@ -17,9 +17,9 @@ import threading
 
 
 def parser() -> argparse.ArgumentParser:
-    from common.zconfig import add_zenoh_args
+    from common.wire.zconfig import add_zenoh_args
 
-    p = argparse.ArgumentParser(prog="python -m common.router", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m common.wire.router", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_zenoh_args(p, default_mode="router")
     return p
@@ -41,7 +41,7 @@ def main(argv=None) -> int:
     if args.mode != "router":
         print(f"router: --mode must be router (got {args.mode})", file=sys.stderr)
         return 2
-    from common.zconfig import ZenohConfigError, config_from_args
+    from common.wire.zconfig import ZenohConfigError, config_from_args
 
     try:
         cfg = config_from_args(args, mode="router")

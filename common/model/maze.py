@@ -1,8 +1,8 @@
-"""The T-maze as plain data: grid, start, arm ends and token stamps (spec sections 1-2).
+"""The T-maze as plain data: grid, start, arm ends and token stamps (docs/MODEL.md sections 1-2).
 
-A maze can be the default of the spec (`default_maze()`) or read from a small text file
+A maze can be the default one (`default_maze()`, docs/MODEL.md) or read from a small text file
 (`load_maze(path)`), whose format is documented in docs/MODEL.md and shown by
-`common/mazes/default.maze`.  Every maze is validated when it is built.
+`common/model/mazes/default.maze`.  Every maze is validated when it is built.
 """
 from __future__ import annotations
 
@@ -11,12 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .constants import POSITIONS
+from .params import MAX_POSITIONS
+
 NO_TOKEN = 0  # a Position of 0 means "this token is absent"
 
 # Motor directions: forward, left, right (maze directions, no heading).
 MOVES = ((-1, 0), (0, -1), (0, 1))
-# Sensor index of the cell each move would enter (row-major 3x3 window, k = 3*(dr+1)+(dc+1)).
-MOVE_SENSOR = (1, 3, 5)
 
 
 class MazeError(ValueError):
@@ -41,7 +42,7 @@ class Maze:
     right_end: tuple[tuple[int, int], ...]
     token_offsets: dict = field(default_factory=dict)
     anchor: tuple[int, int] = (5, 13)
-    positions: int = 30
+    positions: int = POSITIONS
     name: str = "default"
 
     def __post_init__(self):
@@ -154,8 +155,8 @@ def validate(maze: Maze) -> None:
         raise MazeError("the start cannot be an arm end")
     if set(maze.token_offsets) != {"L", "R"} or not maze.token_offsets["L"] or not maze.token_offsets["R"]:
         raise MazeError("both tokens L and R need at least one cell")
-    if maze.positions < 1:
-        raise MazeError("there must be at least one token Position")
+    if not 1 <= maze.positions <= MAX_POSITIONS:
+        raise MazeError(f"a maze has 1..{MAX_POSITIONS} token Positions, not {maze.positions}")
     ends = set(maze.left_end) | set(maze.right_end)
     for name in ("L", "R"):
         for p in range(1, maze.positions + 1):
@@ -183,7 +184,7 @@ def validate(maze: Maze) -> None:
 
 
 def default_maze() -> Maze:
-    """The maze of spec section 1 with the tokens of section 2."""
+    """The maze of docs/MODEL.md section 1 with the tokens of section 2."""
     h, w = 56, 27
     grid = np.ones((h, w), dtype=np.uint8)
     grid[1:4, 1:26] = 0  # crossbar interior: rows 1..3, columns 1..25
@@ -195,7 +196,7 @@ def default_maze() -> Maze:
         right_end=tuple((r, 25) for r in range(1, 4)),
         token_offsets={"L": ((0, -1), (0, 0)), "R": ((0, 0), (0, 1))},
         anchor=(5, 13),
-        positions=30,
+        positions=POSITIONS,
         name="default",
     )
 
@@ -203,7 +204,7 @@ def default_maze() -> Maze:
 # ---------------------------------------------------------------- text files
 
 def parse_maze(text: str, name: str = "maze") -> Maze:
-    """Parse the maze text format (see docs/MODEL.md and common/mazes/default.maze).
+    """Parse the maze text format (see docs/MODEL.md and common/model/mazes/default.maze).
 
     Grid lines use '#' wall, '.' empty, 'S' start, '<' left end, '>' right end.  Settings lines:
     `token L: dr,dc dr,dc ...`, `token R: ...`, `anchor: ROW COL` (anchor of Position 1),
@@ -289,7 +290,9 @@ def load_maze(path: str | Path | None) -> Maze:
         return default_maze()
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise MazeError(f"cannot read maze file {p}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise MazeError(f"maze file {p} is not a text file") from None
     return parse_maze(text, name=p.name)

@@ -1,4 +1,4 @@
-"""The genetic algorithm of spec section 7 as one ask/tell object (evosax style).
+"""The genetic algorithm of docs/MODEL.md section 7 as one ask/tell object (evosax style).
 
 Static settings live in `GA`; what changes lives in `GAState`.  Every random draw comes from a
 generator seeded by (seed, generation, purpose): the run is a function of its seed alone,
@@ -10,7 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.genome import GENOME_LEN, random_genomes
+from common.model.genome import GENOME_LEN, random_genomes
+
+from ..spec import GASettings
 
 # purposes of the per-generation generators
 _INIT, _ARRANGE, _SELECT, _MUTATE = 0, 1, 2, 3
@@ -40,15 +42,13 @@ def mutate(rng: np.random.Generator, parents: np.ndarray, n: int, scale: float) 
 
 
 class GA:
-    def __init__(self, seed: int, population: int = 1000, elites: int = 10, mutation: float = 0.01,
-                 init_weight: float = 0.3, init_eta: float = 0.03, trials: int = 10, positions: int = 30):
-        if not 1 <= elites <= population:
-            raise ValueError("need 1 <= elites <= population")
-        if mutation < 0 or init_weight < 0 or init_eta < 0:
-            raise ValueError("mutation and initial ranges must be non-negative")
-        self.seed, self.population, self.elites = int(seed), int(population), int(elites)
-        self.mutation, self.init_weight, self.init_eta = float(mutation), float(init_weight), float(init_eta)
-        self.trials, self.positions = int(trials), int(positions)
+    """Static settings (validated by GASettings) and the maze's number of Positions."""
+
+    def __init__(self, settings: GASettings, positions: int):
+        s = settings
+        self.seed, self.population, self.elites = s.seed, s.population, s.elites
+        self.mutation, self.init_weight, self.init_eta = s.mutation, s.init_weight, s.init_eta
+        self.trials, self.positions = s.trials, int(positions)
 
     def init(self) -> GAState:
         pop = random_genomes(rng_for(self.seed, 0, _INIT), self.population, self.init_weight, self.init_eta)

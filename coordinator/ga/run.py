@@ -3,26 +3,22 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import sys
 import time
 import uuid
-from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
-import zenoh
 
-from common.evaluate import ModelParams
-from common.messages import WorkItem
-from common.zconfig import make_config
+from common.wire.tmaze import GAChunk, GAScores, max_units_ga
 
+from ..pool.queue import Batch
+from ..pool.server import PoolServer
+from ..pool.session import Transport, open_pool
+from ..spec import RunSpec
 from .ga import GA, GAState
-from .local import start_workers, stop_workers
-from .pool import Batch, ChunkPolicy, WorkQueue
-from .rundir import RunConfig, RunDir
-from .server import PoolServer
+from .rundir import RunDir
 
 log = logging.getLogger("coordinator")
 
@@ -69,35 +65,6 @@ class Writer:
         self.thread.join()
 
 
-@dataclass
-class Transport:
-    """How the coordinator reaches its workers (does not change results)."""
-
-    workers: int = -1  # local worker processes (-1: one per core; 0: none, wait for external ones)
-    listen: list = field(default_factory=list)  # default: a free loopback port, as a router
-    connect: list = field(default_factory=list)  # join an existing Zenoh network instead
-    mode: str | None = None
-    zenoh_config: str | None = None
-    namespace: str = "tmaze"
-    target_item_s: float = 0.25  # compute time wanted per work item
-
-    def local_workers(self) -> int:
-        return (os.cpu_count() or 1) if self.workers < 0 else self.workers
-
-    def session_config(self) -> tuple[zenoh.Config, list[str]]:
-        """The coordinator's Zenoh config and the endpoints local workers should connect to."""
-        from common.zconfig import free_port
-
-        listen, connect, mode = list(self.listen), list(self.connect), self.mode
-        if not listen and not connect and not self.zenoh_config:
-            listen = [f"tcp/127.0.0.1:{free_port()}"]
-        if mode is None and not (self.zenoh_config and not listen and not connect):
-            mode = "client" if connect and not listen else "router"  # else: the file decides
-        cfg = make_config(mode=mode, listen=listen, connect=connect, config_file=self.zenoh_config)
-        worker_eps = connect if connect else [ep.replace("0.0.0.0", "127.0.0.1") for ep in listen]
-        return cfg, worker_eps
-
-
 class Display:
     """Progress line (tty), JSON lines (--jsonl), or nothing (--quiet)."""
 
@@ -137,85 +104,48 @@ def _fmt(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
-@contextmanager
-def open_pool(transport: Transport, job: str, events=None, log_path: Path | None = None):
-    """A Zenoh session, a PoolServer for `job` and the local workers; all closed on exit."""
-    from common.warmup import warm_kernel
-
-    warm_kernel()  # compile once into the on-disk cache before the workers load it
-    zcfg, worker_eps = transport.session_config()
-    import threading
-
-    opened = threading.Event()
-
-    def warn_unopened():  # zenoh.open waits for ever for a router that refuses or is absent
-        while not opened.wait(10.0):
-            log.warning("still waiting to reach the Zenoh network at %s (check endpoints, TLS, credentials)",
-                        ", ".join(transport.connect) or "the configured endpoints")
-
-    threading.Thread(target=warn_unopened, daemon=True).start()
-    with zenoh.open(zcfg) as session:
-        opened.set()
-        server = PoolServer(session, transport.namespace, job, WorkQueue(ChunkPolicy(target_s=transport.target_item_s)),
-                            events=events)
-        procs = None
-        try:
-            procs = start_workers(transport.local_workers(), worker_eps, transport.namespace,
-                                  transport.zenoh_config, log_path=log_path)
-            if events:
-                events("pool", job=job, local_workers=transport.local_workers(), endpoints=worker_eps)
-            yield server
-        finally:
-            server.close()  # parked requests get "no work" first, so workers stop at once
-            stop_workers(procs)
-
-
-def evaluate_generation(server: PoolServer, job: str, gen: int, population: np.ndarray, arrangements: dict,
-                        params: ModelParams, maze_text: str | None, progress=None) -> np.ndarray:
+def evaluate_generation(server: PoolServer, spec: RunSpec, gen: int, population: np.ndarray, arrangements: dict,
+                        progress=None) -> np.ndarray:
     """Scores (N, 4) of one generation, computed by the pool."""
     n = len(population)
     scores = np.full((n, 4), np.iinfo(np.int64).min, dtype=np.int64)
 
-    def make(item_id, start, count):
-        return WorkItem(job=job, item=item_id, kind="ga", genomes=population[start:start + count],
-                        params=params, maze=maze_text, generation=gen, arrangements=arrangements).encode()
+    def body(start, count):
+        return GAChunk(population[start:start + count], arrangements, spec.model, spec.maze.text).encode()
 
-    def absorb(start, count, res):
-        scores[start:start + count] = res.scores
+    def absorb(start, count, data):
+        got = GAScores.decode(data).scores
+        if len(got) != count:
+            raise ValueError("result does not fit its item")
+        scores[start:start + count] = got
 
-    def check(res, start, count):
-        if res.kind != "ga" or res.generation != gen or len(res.scores) != count:
-            return "result does not fit its item"
-        return None
-
-    server.queue.start(Batch(gen, n, make, absorb, check))
+    server.queue.start(Batch(gen, n, GAChunk.kind, body, absorb, max_units_ga(spec.ga.trials, spec.model.t_max)))
     server.wait_batch(progress=progress)
     return scores
 
 
-def run(cfg: RunConfig, transport: Transport, out: Path = Path("runs"), resume: Path | None = None,
+def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: Path | None = None,
         quiet: bool = False, jsonl: bool = False, stop_after: int | None = None) -> dict:
     """Run (or resume) the GA; returns the summary."""
     if resume is not None:
         rd = RunDir.open(resume)
-        cfg = rd.cfg
+        spec = rd.spec
         gen, population = rd.load_checkpoint()
         rd.truncate_rows("history.csv", gen)
         rd.truncate_rows("timing.csv", gen)
         rd.event("resumed", generation=gen)
     else:
-        rd = RunDir.create(out, cfg, runtime=asdict(transport))
+        rd = RunDir.create(out, spec, runtime={"pool": asdict(transport.pool), "namespace": transport.namespace})
         gen, population = None, None
-        rd.event("started", config=asdict(cfg))
-    ga = GA(cfg.seed, cfg.population, cfg.elites, cfg.mutation, cfg.init_weight, cfg.init_eta, cfg.trials,
-            positions=30 if cfg.maze is None else _positions(rd.maze_text))
+        rd.event("started", spec=spec.flat())
+    ga = GA(spec.ga, spec.maze.load().positions)
     state = ga.init() if gen is None else GAState(gen, population)
     if gen is None:
         rd.save_checkpoint(state.generation, state.population)
-    params = ModelParams(beta=cfg.beta, mu=cfg.mu, t_max=cfg.t_max, trials=cfg.trials)
+    generations = spec.ga.generations
 
-    job = f"{cfg.name}-{cfg.seed}-{uuid.uuid4().hex[:8]}"
-    display = Display(quiet, jsonl, cfg.generations)
+    job = f"{spec.run_name}-{uuid.uuid4().hex[:8]}"
+    display = Display(quiet, jsonl, generations)
     t_run = time.monotonic()
     total_steps = 0
     eval_wall = 0.0
@@ -226,12 +156,12 @@ def run(cfg: RunConfig, transport: Transport, out: Path = Path("runs"), resume: 
                    log_path=rd.path / "workers.log") as server:
         queue = server.queue
         try:
-            while state.generation <= cfg.generations:
+            while state.generation <= generations:
                 g = state.generation
                 t0 = time.monotonic()
                 req0, steps0 = queue.stats.requeued, queue.stats.agent_steps
                 pop, arr = ga.ask(state)
-                scores = evaluate_generation(server, job, g, pop, arr, params, rd.maze_text)
+                scores = evaluate_generation(server, spec, g, pop, arr)
                 wall = time.monotonic() - t0
                 eval_wall += wall
                 nxt, order = ga.tell(state, scores[:, 3])
@@ -269,7 +199,7 @@ def run(cfg: RunConfig, transport: Transport, out: Path = Path("runs"), resume: 
                "duplicates": queue.stats.duplicates, "ignored_results": queue.stats.ignored,
                "bad_messages": server.bad_messages, "coordinator_cpu_s": round(_cpu_s(), 3),
                "worker_compute_s": round(queue.stats.compute_s, 3), "eval_wall_s": round(eval_wall, 3)}
-    rd.event("finished" if state.generation > cfg.generations else "stopped", **summary)
+    rd.event("finished" if state.generation > generations else "stopped", **summary)
     return summary
 
 
@@ -279,8 +209,3 @@ def _cpu_s() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
 
-
-def _positions(maze_text: str) -> int:
-    from common.maze import parse_maze
-
-    return parse_maze(maze_text).positions

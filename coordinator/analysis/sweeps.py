@@ -1,9 +1,11 @@
-"""The paper's analysis experiments (spec section 8) as sweeps of episodes run by the pool.
+"""The paper's analysis experiments (docs/MODEL.md section 8) as sweeps of episodes run by the pool.
 
 A sweep is a list of *conditions* (genome, token L, token R, noise level, episodes); each
 condition's initial inputs are drawn from (seed, genome, condition) alone, so a sweep's numbers
-do not depend on which worker ran which episode.  Results are cached per condition under
-`<out>/.cache/`, so an interrupted sweep started again computes only what is missing.
+do not depend on which worker ran which episode.  Every episode runs in the maze and with the
+model parameters of the spec the Runner is given (a run's own, for `analyze RUN_DIR`).  Results
+are cached per condition under `<out>/.cache/`, keyed by seed, parameters and maze, so an
+interrupted sweep started again computes only what is missing.
 """
 from __future__ import annotations
 
@@ -19,9 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
-from common.evaluate import ModelParams, run_episodes
-from common.genome import genome_key
-from common.messages import WorkItem
+from common.model.constants import JUDGMENTS, X_INIT
+from common.model.evaluate import run_episodes
+from common.model.genome import N_IN, genome_key
+from common.settings import to_mapping
+from common.wire.tmaze import EpisodeBatch, EpisodeOutcomes, max_units_episodes
+
+from ..spec import RunSpec
 
 log = logging.getLogger("coordinator.analysis")
 
@@ -43,23 +49,23 @@ class Condition:
 
 
 def initial_inputs(seed: int, gkey: int, cond: Condition) -> np.ndarray:
-    """(episodes, 12) initial inputs of one condition: 0.5 + U(-e, e), from (seed, genome,
+    """(episodes, 12) initial inputs of one condition: X_INIT + U(-e, e), from (seed, genome,
     condition) only; e = 0 is the single noiseless run."""
     if cond.x0 is not None:
         return np.tile(np.asarray(cond.x0, dtype=np.float64), (cond.episodes, 1))
     if cond.level == 0:
-        return np.full((cond.episodes, 12), 0.5)
+        return np.full((cond.episodes, N_IN), X_INIT)
     tag = zlib.crc32(f"{cond.left}/{cond.right}/{cond.level!r}".encode())
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), gkey & 0xFFFFFFFF, gkey >> 32, tag]))
-    return 0.5 + rng.uniform(-cond.level, cond.level, size=(cond.episodes, 12))
+    return X_INIT + rng.uniform(-cond.level, cond.level, size=(cond.episodes, N_IN))
 
 
 class Cache:
     """One small .npz per condition: its judgments."""
 
-    def __init__(self, root: Path | None, seed: int, params: ModelParams, maze_text: str | None):
+    def __init__(self, root: Path | None, seed: int, spec: RunSpec):
         self.root = None if root is None else Path(root)
-        blob = json.dumps({"seed": seed, "params": params.__dict__, "maze": maze_text}, sort_keys=True)
+        blob = json.dumps({"seed": seed, "params": to_mapping(spec.model), "maze": spec.maze.text}, sort_keys=True)
         self.salt = hashlib.sha256(blob.encode()).hexdigest()[:12]
 
     def path(self, gkey: int, cond: Condition) -> Path | None:
@@ -90,14 +96,17 @@ class Cache:
 
 
 class Runner:
-    """Runs conditions: in-process (`server=None`) or through a PoolServer."""
+    """Runs conditions in the maze and with the model parameters of `spec`: in-process
+    (`server=None`) or through a PoolServer."""
 
-    def __init__(self, genomes: np.ndarray, seed: int = 0, params: ModelParams = ModelParams(),
-                 maze_text: str | None = None, cache_dir: Path | None = None, server=None, progress=None):
+    def __init__(self, genomes: np.ndarray, seed: int = 0, spec: RunSpec = RunSpec(),
+                 cache_dir: Path | None = None, server=None, progress=None):
         self.genomes = np.ascontiguousarray(genomes, dtype=np.float64)
         self.keys = [genome_key(g) for g in self.genomes]
-        self.seed, self.params, self.maze_text = seed, params, maze_text
-        self.cache = Cache(cache_dir, seed, params, maze_text)
+        self.seed, self.spec = seed, spec
+        self.maze = spec.maze.load()
+        self.positions = self.maze.positions
+        self.cache = Cache(cache_dir, seed, spec)
         self.server = server
         self.progress = progress
         self.job = server.job if server is not None else f"sweep-{uuid.uuid4().hex[:8]}"
@@ -126,7 +135,7 @@ class Runner:
                 self.cache.put(self.keys[conds[i].genome], conds[i], out[i])
 
             if self.server is None:
-                res = run_episodes(self.genomes, gi, left, right, x0, self._maze(), self.params)
+                res = run_episodes(self.genomes, gi, left, right, x0, self.maze, self.spec.model)
                 judg[:] = res.judgment
                 self.agent_steps += res.agent_steps
                 for k in range(len(todo)):
@@ -136,32 +145,21 @@ class Runner:
             self.episodes_run += len(gi)
         return out  # type: ignore[return-value]
 
-    def _maze(self):
-        if self.maze_text is None:
-            return None
-        from common.maze import parse_maze
-
-        return parse_maze(self.maze_text)
-
     def _pool(self, gi, left, right, x0, judg, owner, left_over, finished, label):
-        from .pool import Batch
+        from ..pool.queue import Batch
 
         self._batch += 1
-        genomes, params, maze, job = self.genomes, self.params, self.maze_text, self.job
+        genomes, params, maze = self.genomes, self.spec.model, self.spec.maze.text
 
-        def make(item, start, count):
+        def body(start, count):
             sl = slice(start, start + count)
-            return WorkItem(job=job, item=item, kind="episodes", genomes=genomes, params=params, maze=maze,
-                            genome_index=gi[sl], left=left[sl], right=right[sl], x0=x0[sl]).encode()
+            return EpisodeBatch(genomes, gi[sl], left[sl], right[sl], x0[sl], params, maze).encode()
 
-        def check(res, start, count):
-            if res.kind != "episodes" or len(res.judgment) != count:
-                return "result does not fit its item"
-            return None
-
-        def absorb(start, count, res):
+        def absorb(start, count, data):
+            res = EpisodeOutcomes.decode(data)
+            if len(res.judgment) != count:
+                raise ValueError("result does not fit its item")
             judg[start:start + count] = res.judgment
-            self.agent_steps += res.agent_steps
             for k in np.unique(owner[start:start + count]):
                 left_over[int(k)] -= int(np.sum(owner[start:start + count] == k))
                 if left_over[int(k)] == 0:
@@ -169,13 +167,17 @@ class Runner:
             if self.progress is not None:
                 self.progress(label, int((judg >= 0).sum()), len(judg))
 
-        self.server.queue.start(Batch(self._batch, len(gi), make, absorb, check))
+        steps0 = self.server.queue.stats.agent_steps
+        self.server.queue.start(Batch(self._batch, len(gi), EpisodeBatch.kind, body, absorb,
+                                      max_units_episodes(params.t_max)))
         self.server.wait_batch()
+        self.agent_steps += self.server.queue.stats.agent_steps - steps0
 
 
 def probabilities(judgments: list[np.ndarray]) -> np.ndarray:
     """(len, 3) P(none), P(left), P(right) of each condition."""
-    return np.array([np.bincount(j, minlength=3)[:3] / max(1, len(j)) for j in judgments])
+    k = len(JUDGMENTS)
+    return np.array([np.bincount(j, minlength=k)[:k] / max(1, len(j)) for j in judgments])
 
 
 # ------------------------------------------------------------------------------ sweeps
@@ -190,16 +192,18 @@ def sweep_default(r: Runner, g: int, levels=LEVELS, episodes: int = 100) -> np.n
     return probabilities(r.judgments(conds, "default"))
 
 
-def sweep_single(r: Runner, g: int, levels=LEVELS, episodes: int = 100, positions: int = 30) -> np.ndarray:
+def sweep_single(r: Runner, g: int, levels=LEVELS, episodes: int = 100) -> np.ndarray:
     """(2 tasks, levels, positions, 3): task 1 (token L) and task 2 (token R) at every
-    Position (Fig. 6)."""
+    Position of the maze (Fig. 6)."""
+    positions = r.positions
     conds = [Condition(g, p if t == 0 else 0, p if t == 1 else 0, float(e), _episodes(e, episodes))
              for t in range(2) for e in levels for p in range(1, positions + 1)]
     return probabilities(r.judgments(conds, "single")).reshape(2, len(levels), positions, 3)
 
 
-def sweep_task3(r: Runner, g: int, levels=LEVELS, episodes: int = 100, positions: int = 30) -> np.ndarray:
+def sweep_task3(r: Runner, g: int, levels=LEVELS, episodes: int = 100) -> np.ndarray:
     """(levels, positions L, positions R, 3): both tokens, every pair (Figs. 7 and 9)."""
+    positions = r.positions
     conds = [Condition(g, pl, pr, float(e), _episodes(e, episodes))
              for e in levels for pl in range(1, positions + 1) for pr in range(1, positions + 1)]
     return probabilities(r.judgments(conds, "task3")).reshape(len(levels), positions, positions, 3)
@@ -208,15 +212,15 @@ def sweep_task3(r: Runner, g: int, levels=LEVELS, episodes: int = 100, positions
 def sweep_basin(r: Runner, g: int, task: int, left: int, right: int, inputs=(0, 1), grid: int = 41) -> dict:
     """Judgment over a grid of initial values 0.5 + e1, 0.5 + e2 of two inputs (Fig. 8)."""
     i, j = inputs
-    if not (0 <= i < 12 and 0 <= j < 12 and i != j):
-        raise ValueError("--inputs needs two different input indices in 0..11")
-    e = np.linspace(-0.5, 0.5, grid)
+    if not (0 <= i < N_IN and 0 <= j < N_IN and i != j):
+        raise ValueError(f"--inputs needs two different input indices in 0..{N_IN - 1}")
+    e = np.linspace(-X_INIT, X_INIT, grid)
     left = left if task in (1, 3) else 0
     right = right if task in (2, 3) else 0
     conds = []
     for e2 in e:
         for e1 in e:
-            x = np.full(12, 0.5)
+            x = np.full(N_IN, X_INIT)
             x[i] += e1
             x[j] += e2
             conds.append(Condition(g, left, right, 0.0, 1, tuple(x)))

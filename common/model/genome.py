@@ -1,4 +1,4 @@
-"""Genomes: 360 float64 values (spec section 5) and their `.npz` files."""
+"""Genomes: 360 float64 values (docs/MODEL.md section 5) and their `.npz` files."""
 from __future__ import annotations
 
 import hashlib
@@ -115,7 +115,7 @@ def genome_key(genome: np.ndarray) -> int:
 
 
 def random_genomes(rng: np.random.Generator, n: int, w_range: float = 0.3, eta_range: float = 0.03) -> np.ndarray:
-    """Initial genomes (spec section 7): weights/biases U(-w, w), learning rates U(-eta, eta)."""
+    """Initial genomes (docs/MODEL.md section 7): weights/biases U(-w, w), learning rates U(-eta, eta)."""
     g = rng.uniform(-w_range, w_range, size=(n, GENOME_LEN))
     g[:, _ETA_START:] = rng.uniform(-eta_range, eta_range, size=(n, N_SENS))
     return g

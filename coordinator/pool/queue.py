@@ -3,18 +3,26 @@
 A batch is `n` units (genomes of a generation, or episodes of a sweep) cut into items when a
 worker asks, sized so each item takes about `target_s` and the end of the batch is split
 finely (guided self-scheduling: never more than remaining / (2 x workers)).  Every item is
-leased to one worker; the lease returns to the queue when the worker's liveliness token
-disappears or the lease times out.  When nothing is left to hand out, an item that has been
-out far longer than usual is handed out a second time (a straggler), and the first result
-wins.  A result for an unknown item, a finished range or another batch is ignored.
+leased to one worker with an unguessable token that only that worker receives; a result or an
+error counts only with the token of a lease that is still out.  The lease returns to the queue
+when the worker's liveliness token disappears or the lease times out.  When nothing is left to
+hand out, an item that has been out far longer than usual is handed out a second time (a
+straggler), and the first result wins.
+
+Time is the coordinator's own: an item's duration is measured from its lease to its result; a
+worker's report of its compute time is believed only up to that.
 """
 from __future__ import annotations
 
+import hmac
 import math
-from dataclasses import dataclass, field
+import secrets
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+
+from common.wire.envelope import LEASE_BYTES, Item, Result
 
 
 @dataclass
@@ -23,6 +31,7 @@ class Lease:
     start: int
     count: int
     worker: str
+    token: bytes
     issued: float
     deadline: float
     copies: int = 1
@@ -32,7 +41,6 @@ class Lease:
 class ChunkPolicy:
     target_s: float = 0.25  # wanted compute time of one item
     min_units: int = 4  # (the last item of a batch may be smaller)
-    max_units: int = 100_000
     lease_min_s: float = 30.0  # a lease lasts at least this long...
     lease_factor: float = 20.0  # ...or this many times the expected item time
     straggler_factor: float = 3.0  # duplicate an item out this many times longer than expected
@@ -44,21 +52,25 @@ class BatchStats:
     items: int = 0
     requeued: int = 0
     duplicates: int = 0
-    ignored: int = 0
+    ignored: int = 0  # results for unknown, finished or other batches' items
+    refused: int = 0  # results or errors without the token of their lease
     agent_steps: int = 0
-    compute_s: float = 0.0  # worker-reported seconds spent computing accepted items
+    compute_s: float = 0.0  # seconds spent on accepted items (worker reports, capped by our clock)
 
 
 class Batch:
-    """One batch of `n` units.  `make(item_id, start, count) -> bytes` encodes an item;
-    `absorb(start, count, result)` stores a result (called once per range)."""
+    """One batch of `n` units of payload `kind`.  `body(start, count) -> bytes` encodes the
+    payload of an item; `absorb(start, count, body)` decodes and stores a result body (called
+    once per range) and raises ValueError to refuse it.  Items hold at most `max_units`."""
 
-    def __init__(self, batch_id, n: int, make: Callable, absorb: Callable, check: Callable | None = None):
-        self.id = batch_id
+    def __init__(self, batch_id: int, n: int, kind: str, body: Callable, absorb: Callable,
+                 max_units: int = 100_000):
+        self.id = int(batch_id)
         self.n = n
-        self.make = make
+        self.kind = kind
+        self.body = body
         self.absorb = absorb
-        self.check = check  # check(result, start, count) -> error text or None
+        self.max_units = max(1, int(max_units))
         self.next_start = 0
         self.retry: list[tuple[int, int]] = []
         self.failures: dict[int, int] = {}  # range start -> times a worker could not compute it
@@ -75,7 +87,8 @@ MAX_FAILURES = 3
 
 
 class WorkQueue:
-    def __init__(self, policy: ChunkPolicy | None = None):
+    def __init__(self, job: str, policy: ChunkPolicy | None = None):
+        self.job = job
         self.policy = policy or ChunkPolicy()
         self.batch: Batch | None = None
         self.leases: dict[int, Lease] = {}
@@ -96,13 +109,13 @@ class WorkQueue:
         remaining = b.n - b.next_start
         share = math.ceil(remaining / (2 * max(1, len(self.workers))))
         size = share if self.unit_s is None else max(1, int(p.target_s / self.unit_s))
-        return min(max(p.min_units, min(size, share, p.max_units)), remaining)
+        return min(max(p.min_units, min(size, share)), b.max_units, remaining)
 
     def _expected_s(self, count: int) -> float:
         return (self.unit_s or 0.0) * count
 
     def request(self, worker: str, now: float) -> bytes | None:
-        """The next item for `worker`, or None when there is nothing to hand out."""
+        """The next item for `worker` (an encoded Item), or None when there is nothing to hand out."""
         b = self.batch
         if b is None or b.finished:
             return None
@@ -124,10 +137,11 @@ class WorkQueue:
         item = self.next_item
         self.next_item += 1
         p = self.policy
-        self.leases[item] = Lease(item, start, count, worker, now,
+        token = secrets.token_bytes(LEASE_BYTES)  # a capability, not a model draw: never seeded
+        self.leases[item] = Lease(item, start, count, worker, token, now,
                                   now + max(p.lease_min_s, p.lease_factor * self._expected_s(count)), copies)
         self.stats.items += 1
-        return b.make(item, start, count)
+        return Item(self.job, item, b.id, token, b.kind, b.body(start, count)).encode()
 
     def _straggler(self, now: float, worker: str) -> Lease | None:
         p = self.policy
@@ -140,29 +154,40 @@ class WorkQueue:
                 best = lease
         return best
 
-    def result(self, item: int, batch_id, result, now: float) -> bool:
-        """Store a result; False (ignored) if it is unknown, stale, a duplicate or invalid."""
+    def _lease_of(self, res: Result) -> Lease | None:
+        """The lease `res` answers, if it carries that lease's token and belongs to this batch."""
+        lease = self.leases.get(res.item)
         b = self.batch
-        lease = self.leases.get(item)
-        if b is None or lease is None or batch_id != b.id:
+        if b is None or lease is None or res.batch != b.id:
             self.stats.ignored += 1
+            return None
+        if not hmac.compare_digest(lease.token, res.lease):
+            self.stats.refused += 1
+            return None
+        return lease
+
+    def result(self, res: Result, now: float) -> bool:
+        """Store a result; False (not used) if it is unknown, stale, forged, a duplicate or invalid."""
+        lease = self._lease_of(res)
+        if lease is None:
             return False
-        if b.check is not None:
-            err = b.check(result, lease.start, lease.count)
-            if err:
-                self.stats.ignored += 1
-                self._drop_lease(item, requeue=True)
-                return False
-        del self.leases[item]
+        b = self.batch
         rng = slice(lease.start, lease.start + lease.count)
         if b.done[rng].all():
             self.stats.ignored += 1
+            del self.leases[res.item]
             return False
-        b.absorb(lease.start, lease.count, result)
+        try:
+            b.absorb(lease.start, lease.count, res.body)
+        except ValueError:
+            self.stats.ignored += 1
+            self._drop_lease(res.item, requeue=True)
+            return False
+        del self.leases[res.item]
         b.done[rng] = True
         b.n_done += lease.count
-        self.stats.agent_steps += int(getattr(result, "agent_steps", 0))
-        elapsed = float(getattr(result, "elapsed_s", 0.0))
+        self.stats.agent_steps += int(res.work)
+        elapsed = min(float(res.elapsed_s), max(0.0, now - lease.issued))
         self.stats.compute_s += elapsed
         if elapsed > 0 and lease.count:
             per = elapsed / lease.count
@@ -172,19 +197,18 @@ class WorkQueue:
             del self.leases[other]
         return True
 
-    def fail(self, item: int, error: str) -> bool:
-        """A worker could not compute `item`: requeue it, and give the batch up after
-        MAX_FAILURES failures of the same range.  False if the item is unknown."""
-        lease = self.leases.get(item)
-        if lease is None or self.batch is None:
-            self.stats.ignored += 1
+    def fail(self, res: Result) -> bool:
+        """The lease holder could not compute its item: requeue it, and give the batch up after
+        MAX_FAILURES failures of the same range.  False if the error is not the holder's."""
+        lease = self._lease_of(res)
+        if lease is None:
             return False
         b = self.batch
         b.failures[lease.start] = b.failures.get(lease.start, 0) + 1
         if b.failures[lease.start] >= MAX_FAILURES and b.error is None:
             b.error = (f"units {lease.start}..{lease.start + lease.count - 1} failed on workers "
-                       f"{MAX_FAILURES} times; last error: {error}")
-        self._drop_lease(item, requeue=True)
+                       f"{MAX_FAILURES} times; last error: {res.error}")
+        self._drop_lease(res.item, requeue=True)
         return True
 
     def _drop_lease(self, item: int, requeue: bool) -> None:

@@ -1,0 +1,333 @@
+"""The compiled kernel: many episodes at once, exactly the episodes of docs/MODEL.md section 4.
+
+One compiled core (`_run`) runs every episode the system simulates; three entry points use it:
+
+    run_episodes(genomes, eps, n, maze, net, out)               a batch of given episodes
+    run_population(genomes, eps, maze, net, gate, out, scores)  tasks 1-3 of every genome, gated
+    run_traced(genome, left, right, x0, maze, net, trace)       one episode, recording its path
+
+`LANES` episodes run side by side in one flat state array (`codegen.py` documents the row
+layout), lane innermost, so that the generated network step (`_step.py`) runs as SIMD
+arithmetic over lanes.  Each lane holds its own copy of its genome (plastic rows included), so
+one batch mixes genomes, tasks and initial inputs.  A lane whose episode ends takes the next
+waiting episode; when none is left, the last live lane moves into the hole so live lanes stay
+packed (idle lanes keep computing, harmlessly, until the batch is done).
+
+Arithmetic follows the reference order (bias first, then products in order j = 0, 1, ...; no
+fused multiply-add).  The one difference from the reference is exp (`fastexp.py`), within about
+one unit in the last place.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from ._step import CODE0, GENOME0, LANES, O0, ROWS, X0, lanes_step
+from .constants import LEFT, NONE, RIGHT, SEEN_L, SEEN_R
+from .genome import GENOME_LEN, N_IN
+
+
+class MazeArrays(NamedTuple):
+    """A maze as the kernel reads it."""
+
+    wallcode: np.ndarray  # int32 (H, W): bit k = sensor k sees a wall from this cell
+    endmap: np.ndarray  # int8 (H, W): 0, or the judgment of an arm end
+    start_r: int
+    start_c: int
+    tok_off: np.ndarray  # int32 (2, K, 2): cells of token L (0) and R (1) around the anchor
+    tok_cnt: np.ndarray  # int32 (2,): cells of each token
+    anchor_r: int  # anchor row of Position 1
+    anchor_c: int
+    positions: int
+
+
+class Net(NamedTuple):
+    """The episode's parameters."""
+
+    t_max: int
+    beta: float
+    mu: float
+
+
+class Episodes(NamedTuple):
+    """Episode e: genome index, Position of token L and R (0 absent), initial inputs.  In
+    population mode the kernel appends task-3 episodes, so the arrays have room for them."""
+
+    genome: np.ndarray  # int64 (cap,)
+    left: np.ndarray  # int64 (cap,)
+    right: np.ndarray  # int64 (cap,)
+    x0: np.ndarray  # float64 (cap, 12)
+
+
+class Outcomes(NamedTuple):
+    judgment: np.ndarray  # int8 (cap,): NONE, LEFT, RIGHT
+    steps: np.ndarray  # int64 (cap,)
+    crashes: np.ndarray  # int64 (cap,)
+    perceived: np.ndarray  # int8 (cap,): SEEN_L | SEEN_R
+
+
+class Gate(NamedTuple):
+    """Population mode: genome g's episodes g*(k1+k2).. are its k1 task-1 and k2 task-2
+    trials; task 3 (left3[k], right3[k]) is run for genomes whose task-1 and task-2 scores
+    are both > 0 (the gate), with these points (perceive, goal, crash)."""
+
+    k1: int
+    k2: int
+    left3: np.ndarray  # int64 (k3,)
+    right3: np.ndarray  # int64 (k3,)
+    points: np.ndarray  # int64 (3,)
+
+
+class Trace(NamedTuple):
+    pos: np.ndarray  # int64 (t_max + 1, 2): the cell before every step and after the last
+    motor: np.ndarray  # float64 (t_max, 3): the motor outputs of every step
+
+
+def outcomes(n: int) -> Outcomes:
+    return Outcomes(np.zeros(n, np.int8), np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int8))
+
+
+_NO_INT = np.zeros(0, dtype=np.int64)
+_NO_GATE = Gate(0, 0, _NO_INT, _NO_INT, np.zeros(3, dtype=np.int64))
+_NO_SCORES = np.zeros((0, 3), dtype=np.int64)
+_NO_TRACE = Trace(np.zeros((0, 2), dtype=np.int64), np.zeros((0, 3)))
+
+
+# ------------------------------------------------------------------------------ entry points
+
+def run_episodes(genomes: np.ndarray, eps: Episodes, n: int, maze: MazeArrays, net: Net, out: Outcomes) -> int:
+    """Episodes 0..n-1 of `eps` into `out`; returns the agent-steps simulated."""
+    steps, _ = _run(genomes, eps, n, maze, net, out, _NO_GATE, _NO_SCORES, _NO_TRACE)
+    return steps
+
+
+def run_population(genomes: np.ndarray, eps: Episodes, maze: MazeArrays, net: Net, gate: Gate,
+                   out: Outcomes, scores: np.ndarray) -> tuple[int, int]:
+    """Tasks 1 and 2 of every genome (the first len(genomes) * (k1 + k2) episodes of `eps`),
+    then task 3 for the genomes through the gate, all in one batch with one tail.  Adds each
+    genome's task scores to `scores` (N, 3).  Returns (agent-steps, episodes run)."""
+    n = genomes.shape[0] * (gate.k1 + gate.k2)
+    return _run(genomes, eps, n, maze, net, out, gate, scores, _NO_TRACE)
+
+
+def run_traced(genome: np.ndarray, left: int, right: int, x0: np.ndarray, maze: MazeArrays, net: Net,
+               trace: Trace) -> tuple[int, int, int, int]:
+    """One episode through the same core, recording into `trace`.
+    Returns (judgment, steps, crashes, perceived)."""
+    eps = Episodes(np.zeros(1, np.int64), np.array([left], np.int64), np.array([right], np.int64),
+                   np.ascontiguousarray(x0, dtype=np.float64).reshape(1, N_IN))
+    out = outcomes(1)
+    _run(genome.reshape(1, GENOME_LEN), eps, 1, maze, net, out, _NO_GATE, _NO_SCORES, trace)
+    return int(out.judgment[0]), int(out.steps[0]), int(out.crashes[0]), int(out.perceived[0])
+
+
+# ------------------------------------------------------------------------------ the rule
+
+@njit(inline="always")
+def trial_score(task, judgment, perceived, crashes, points):
+    """The score of one trial (docs/MODEL.md section 6): perceive points if the task's token was
+    perceived (task 3: both), goal points at a correct end (task 3: either), crash points per
+    crash.  The one definition of the scoring rule."""
+    need = SEEN_L if task == 1 else (SEEN_R if task == 2 else SEEN_L | SEEN_R)
+    if task == 1:
+        correct = judgment == LEFT
+    elif task == 2:
+        correct = judgment == RIGHT
+    else:
+        correct = judgment != NONE
+    sc = points[2] * crashes
+    if perceived & need == need:
+        sc += points[0]
+    if correct:
+        sc += points[1]
+    return sc
+
+
+@njit(inline="always")
+def gate_open(task1, task2):
+    """Task 3 is run only when both task scores are positive (docs/MODEL.md section 6)."""
+    return task1 > 0 and task2 > 0
+
+
+# ------------------------------------------------------------------------------ the core
+
+@njit(inline="always")
+def _sensor_code(r, c, wallcode, tok_r, tok_c, tok_t, ntok, lane):
+    """9-bit occupancy code of the window around (r, c), and perceived flags."""
+    code = wallcode[r, c]
+    seen = 0
+    for m in range(ntok):
+        dr = tok_r[m, lane] - r
+        dc = tok_c[m, lane] - c
+        if -1 <= dr <= 1 and -1 <= dc <= 1:
+            code |= 1 << (3 * (dr + 1) + (dc + 1))
+            seen |= SEEN_L if tok_t[m, lane] == 0 else SEEN_R
+    return code, seen
+
+
+@njit(inline="always")
+def _place_tokens(left, right, maze, tok_r, tok_c, tok_t, lane):
+    """Token cells of one episode into column `lane`; returns their number."""
+    m = 0
+    for t in range(2):
+        p = left if t == 0 else right
+        if p > 0:
+            for k in range(maze.tok_cnt[t]):
+                tok_r[m, lane] = maze.anchor_r + p - 1 + maze.tok_off[t, k, 0]
+                tok_c[m, lane] = maze.anchor_c + maze.tok_off[t, k, 1]
+                tok_t[m, lane] = t
+                m += 1
+    return m
+
+
+@njit(inline="always")
+def _motor(o0, o1, o2):
+    """argmax of the three motor outputs, ties to the lowest index."""
+    m = 0
+    best = o0
+    if o1 > best:
+        m = 1
+        best = o1
+    if o2 > best:
+        m = 2
+    return m
+
+
+@njit(cache=True, error_model="numpy")
+def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
+    """Run episodes 0..n_ep-1 (and, with a gate, the task-3 episodes it appends).
+    Returns (agent-steps simulated, episodes run)."""
+    if n_ep == 0:
+        return 0, 0
+    L = LANES
+    k12 = gate.k1 + gate.k2
+    n_gen = 0 if k12 == 0 else n_ep // k12  # genomes whose task-3 trials may be appended
+    first3 = n_gen * k12  # episodes from here on are task 3
+    left_todo = np.full(n_gen, k12, dtype=np.int64)
+    record = trace.pos.shape[0] > 0  # one episode, recorded step by step
+    st = np.zeros(ROWS * L)
+    ntok_max = 2 * maze.tok_off.shape[1]
+    pos_r = np.zeros(L, dtype=np.int64)
+    pos_c = np.zeros(L, dtype=np.int64)
+    steps = np.zeros(L, dtype=np.int64)
+    crashes = np.zeros(L, dtype=np.int64)
+    seen = np.zeros(L, dtype=np.int64)
+    code = np.zeros(L, dtype=np.int64)
+    episode = np.zeros(L, dtype=np.int64)
+    ntok = np.zeros(L, dtype=np.int64)
+    tok_r = np.zeros((ntok_max, L), dtype=np.int64)
+    tok_c = np.zeros((ntok_max, L), dtype=np.int64)
+    tok_t = np.zeros((ntok_max, L), dtype=np.int64)
+    total_steps = 0
+    next_ep = 0
+    n = 0  # live lanes are 0..n-1
+    while True:
+        # fill idle lanes (at the start, and when task-3 trials were added after lanes idled)
+        while n < L and next_ep < n_ep:
+            _load(n, next_ep, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, seen, episode,
+                  ntok, tok_r, tok_c, tok_t)
+            n += 1
+            next_ep += 1
+        if n == 0:
+            break
+        if record and steps[0] == 0:
+            trace.pos[0, 0] = pos_r[0]
+            trace.pos[0, 1] = pos_c[0]
+        # 1. sensors at the current cell; tokens in the window are perceived
+        for lane in range(n):
+            cd, sn = _sensor_code(pos_r[lane], pos_c[lane], maze.wallcode, tok_r, tok_c, tok_t,
+                                  ntok[lane], lane)
+            code[lane] = cd
+            seen[lane] |= sn
+            st[CODE0 * L + lane] = float(cd)
+        # 2-5, 7: the network, all lanes at once
+        lanes_step(st, (n + 3) & ~3, net.beta, net.mu)  # live lanes are packed: skip the idle tail
+        total_steps += n
+        # 6, 8: move (a move into an occupied cell is a crash), end of episode
+        lane = 0
+        while lane < n:
+            m = _motor(st[O0 * L + lane], st[(O0 + 1) * L + lane], st[(O0 + 2) * L + lane])
+            if (code[lane] >> (1 + 2 * m)) & 1:  # sensors 1, 3, 5: cells ahead, left, right
+                crashes[lane] += 1
+            elif m == 0:
+                pos_r[lane] -= 1
+            elif m == 1:
+                pos_c[lane] -= 1
+            else:
+                pos_c[lane] += 1
+            if record:
+                for q in range(3):
+                    trace.motor[steps[0], q] = st[(O0 + q) * L]
+                trace.pos[steps[0] + 1, 0] = pos_r[0]
+                trace.pos[steps[0] + 1, 1] = pos_c[0]
+            steps[lane] += 1
+            judg = maze.endmap[pos_r[lane], pos_c[lane]]
+            if judg == NONE and steps[lane] < net.t_max:
+                lane += 1
+                continue
+            e = episode[lane]
+            out.judgment[e] = judg
+            out.steps[e] = steps[lane]
+            out.crashes[e] = crashes[lane]
+            out.perceived[e] = seen[lane]
+            if e >= first3:
+                if k12 > 0:
+                    scores[eps.genome[e], 2] += trial_score(3, judg, seen[lane], crashes[lane], gate.points)
+            else:
+                g = e // k12
+                task = 1 if e % k12 < gate.k1 else 2
+                scores[g, task - 1] += trial_score(task, judg, seen[lane], crashes[lane], gate.points)
+                left_todo[g] -= 1
+                if left_todo[g] == 0 and gate_open(scores[g, 0], scores[g, 1]):
+                    for k in range(gate.left3.shape[0]):
+                        eps.genome[n_ep] = g
+                        eps.left[n_ep] = gate.left3[k]
+                        eps.right[n_ep] = gate.right3[k]
+                        for j in range(N_IN):
+                            eps.x0[n_ep, j] = eps.x0[e, j]
+                        n_ep += 1
+            if next_ep < n_ep:
+                _load(lane, next_ep, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, seen, episode,
+                      ntok, tok_r, tok_c, tok_t)
+                next_ep += 1
+                lane += 1
+                continue
+            n -= 1
+            if lane < n:
+                # the last live lane moves into this hole; it has not moved yet this step
+                for q in range(ROWS):
+                    st[q * L + lane] = st[q * L + n]
+                for q in range(ntok_max):
+                    tok_r[q, lane] = tok_r[q, n]
+                    tok_c[q, lane] = tok_c[q, n]
+                    tok_t[q, lane] = tok_t[q, n]
+                pos_r[lane] = pos_r[n]
+                pos_c[lane] = pos_c[n]
+                steps[lane] = steps[n]
+                crashes[lane] = crashes[n]
+                seen[lane] = seen[n]
+                code[lane] = code[n]
+                episode[lane] = episode[n]
+                ntok[lane] = ntok[n]
+    return total_steps, n_ep
+
+
+@njit(inline="always")
+def _load(lane, e, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, seen, episode, ntok,
+          tok_r, tok_c, tok_t):
+    """Start episode e in `lane`: fresh genome weights, initial input, start cell, tokens."""
+    L = LANES
+    g = genomes[eps.genome[e]]
+    for q in range(GENOME_LEN):
+        st[(GENOME0 + q) * L + lane] = g[q]
+    for j in range(N_IN):
+        st[(X0 + j) * L + lane] = eps.x0[e, j]
+    pos_r[lane] = maze.start_r
+    pos_c[lane] = maze.start_c
+    steps[lane] = 0
+    crashes[lane] = 0
+    seen[lane] = 0
+    episode[lane] = e
+    ntok[lane] = _place_tokens(eps.left[e], eps.right[e], maze, tok_r, tok_c, tok_t, lane)

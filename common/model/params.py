@@ -1,0 +1,29 @@
+"""The model's parameters that a run may change (docs/MODEL.md, sections 4 and 6), and the bounds
+every part obeys: the CLI refuses a setting past a bound before anything starts, and the wire
+refuses a message past it.  Pure Python: the wire imports this."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from common.settings import check, setting
+
+MAX_T_MAX = 10_000  # steps per episode
+MAX_TRIALS = 1_000  # trials per task
+MAX_POSITIONS = 1_000  # token Positions of a maze
+MAX_POINTS = 1_000_000  # |points| of one scoring rule term
+
+
+@dataclass(frozen=True)
+class ModelParams:
+    """The numbers of one episode and its score; every worker computes with exactly these."""
+
+    beta: float = setting(1.0, "sigmoid gain g(a) = 1 / (1 + exp(-beta a)) [paper]", lo=-1e3, hi=1e3)
+    mu: float = setting(0.3, "sensory mixing h' = (1 - mu) s + mu h [paper]", lo=0.0, hi=1.0)
+    t_max: int = setting(500, "steps per episode [paper]", lo=1, hi=MAX_T_MAX)
+    perceive_points: int = setting(50, "points per trial whose token was perceived (task 3: both) [paper]",
+                                   lo=-MAX_POINTS, hi=MAX_POINTS)
+    goal_points: int = setting(100, "points per trial ending at a correct end [paper]", lo=-MAX_POINTS, hi=MAX_POINTS)
+    crash_points: int = setting(-5, "points per crash [paper]", lo=-MAX_POINTS, hi=MAX_POINTS)
+
+    def __post_init__(self):
+        check(self)

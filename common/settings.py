@@ -1,0 +1,167 @@
+"""Settings that document themselves: frozen dataclasses whose fields carry their default, their
+one-line help and their bounds (CleanRL style).  Command-line flags, `--help`, TOML and JSON
+files are all derived from the fields, so a setting is written down once.
+
+    @dataclass(frozen=True)
+    class Net:
+        t_max: int = setting(500, "steps per episode [paper]", lo=1, hi=10_000)
+
+        def __post_init__(self):
+            check(self)
+
+Types understood: int, float, str, bool and their `X | None` forms.  An int is accepted where a
+float is expected; a bool is never taken for a number.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import types
+import typing
+from functools import lru_cache
+
+
+class SettingsError(ValueError):
+    """A setting that cannot be used, with the reason (one line)."""
+
+
+def setting(default, help: str, *, lo=None, hi=None, choices=None, flag: bool = True, check=None):
+    """A dataclass field with its help, bounds (inclusive), allowed values and an extra check
+    (a function of the value returning an error text or None).  `flag=False`: no CLI flag."""
+    meta = {"help": help, "lo": lo, "hi": hi, "choices": choices, "flag": flag, "check": check}
+    return dataclasses.field(default=default, metadata=meta)
+
+
+@lru_cache(maxsize=None)
+def _types(cls) -> dict[str, tuple[type, bool]]:
+    """{field: (base type, None allowed)} of a settings class."""
+    out = {}
+    for name, hint in typing.get_type_hints(cls).items():
+        optional = False
+        args = typing.get_args(hint)
+        if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+            rest = [a for a in args if a is not type(None)]
+            optional = len(rest) < len(args)
+            hint = rest[0] if len(rest) == 1 else hint
+        out[name] = (hint, optional)
+    return out
+
+
+def fields(cls) -> list[dataclasses.Field]:
+    return [f for f in dataclasses.fields(cls) if "help" in f.metadata]
+
+
+def coerce(cls, name: str, value):
+    """`value` as the type of field `name`, or SettingsError."""
+    typ, optional = _types(cls)[name]
+    if value is None:
+        if optional:
+            return None
+        raise SettingsError(f"{name} needs a value")
+    if typ is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SettingsError(f"{name} must be a number, got {value!r}")
+        try:
+            value = float(value)
+        except OverflowError:
+            raise SettingsError(f"{name} = {value} is too large") from None
+        if not math.isfinite(value):
+            raise SettingsError(f"{name} must be a finite number, got {value!r}")
+        return value
+    if typ is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SettingsError(f"{name} must be an integer, got {value!r}")
+        return value
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise SettingsError(f"{name} must be true or false, got {value!r}")
+        return value
+    if typ is str:
+        if not isinstance(value, str):
+            raise SettingsError(f"{name} must be text, got {value!r}")
+        return value
+    raise TypeError(f"setting {cls.__name__}.{name} has an unsupported type {typ}")
+
+
+def check(obj) -> None:
+    """Validate every field of a settings object (call from __post_init__)."""
+    cls = type(obj)
+    for f in fields(cls):
+        v = coerce(cls, f.name, getattr(obj, f.name))
+        if v != getattr(obj, f.name) or type(v) is not type(getattr(obj, f.name)):
+            object.__setattr__(obj, f.name, v)  # 3 -> 3.0 for a float field
+        m = f.metadata
+        if v is None:
+            continue
+        if m["lo"] is not None and v < m["lo"] or m["hi"] is not None and v > m["hi"]:
+            lo = "" if m["lo"] is None else m["lo"]
+            hi = "" if m["hi"] is None else m["hi"]
+            raise SettingsError(f"{f.name} = {v} is outside its range {lo}..{hi}")
+        if m["choices"] is not None and v not in m["choices"]:
+            raise SettingsError(f"{f.name} must be one of {', '.join(map(str, m['choices']))}, got {v!r}")
+        if m["check"] is not None:
+            err = m["check"](v)
+            if err:
+                raise SettingsError(f"{f.name}: {err}")
+
+
+def from_mapping(cls, values: dict, where: str = "settings"):
+    """An instance of `cls` from a mapping (TOML, JSON); unknown keys are refused."""
+    if not isinstance(values, dict):
+        raise SettingsError(f"{where} must be a table of settings")
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise SettingsError(f"unknown {where}: {', '.join(map(str, unknown))} (known: {', '.join(sorted(known))})")
+    try:
+        return cls(**{k: coerce(cls, k, v) for k, v in values.items()})
+    except TypeError as exc:
+        raise SettingsError(f"{where}: {exc}") from None
+
+
+def to_mapping(obj) -> dict:
+    return {f.name: getattr(obj, f.name) for f in fields(type(obj))}
+
+
+def flag_name(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _parse(cls, name: str):
+    typ, _ = _types(cls)[name]
+
+    def parse(text: str):
+        try:
+            value = typ(text) if typ is not bool else {"true": True, "false": False}[text.lower()]
+        except (ValueError, KeyError, OverflowError):
+            raise argparse.ArgumentTypeError(f"expected {typ.__name__}, got {text!r}") from None
+        try:
+            return coerce(cls, name, value)
+        except SettingsError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parse.__name__ = typ.__name__
+    return parse
+
+
+def add_flags(parser, cls, title: str | None = None) -> None:
+    """One flag per field of `cls` (default None, so that the caller sees what was given)."""
+    group = parser.add_argument_group(title) if title else parser
+    for f in fields(cls):
+        if not f.metadata["flag"]:
+            continue
+        shown = "none" if f.default is None else f.default
+        group.add_argument(flag_name(f.name), dest=f.name, type=_parse(cls, f.name), default=None,
+                           metavar=f.name.upper(), help=f"{f.metadata['help']} (default: {shown})")
+
+
+def given(cls, args) -> dict:
+    """The fields of `cls` set on the command line (flags made by `add_flags`)."""
+    return {f.name: getattr(args, f.name) for f in fields(cls)
+            if f.metadata["flag"] and getattr(args, f.name, None) is not None}
+
+
+def replace(obj, **changes):
+    """A copy with `changes`, validated."""
+    return dataclasses.replace(obj, **changes)

@@ -1,0 +1,168 @@
+"""The T-maze payloads the pool carries in its envelopes (common/wire/envelope.py).
+
+    kind "ga"        GAChunk -> GAScores             genomes scored on a generation's arrangements
+    kind "episodes"  EpisodeBatch -> EpisodeOutcomes  given episodes, one outcome each
+
+Every payload is bounded (genomes, episodes and the agent-steps an item can ask for), so no
+item a client may send can keep a worker busy or its memory full for long; the clients cut
+their work to fit (`max_units_ga`, `max_units_episodes`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.model.genome import GENOME_LEN, N_IN
+from common.model.params import MAX_POSITIONS, MAX_T_MAX, MAX_TRIALS, ModelParams
+from common.settings import SettingsError, from_mapping, to_mapping
+
+from .codec import MAX_TEXT, ProtocolError, array, count, get, pack, to_bytes, unpack
+
+MAX_ITEM_GENOMES = 10_000  # genomes in one item
+MAX_ITEM_EPISODES = 1_000_000  # episodes one item may run (memory: about 150 bytes each)
+MAX_ITEM_AGENT_STEPS = 2_000_000_000  # episodes x t_max of one item (a few minutes of one core)
+
+
+def max_units_ga(trials: int, t_max: int) -> int:
+    """The most genomes a GA item may hold (each runs up to 3 x trials episodes of t_max)."""
+    per = 3 * trials
+    return max(1, min(MAX_ITEM_GENOMES, MAX_ITEM_EPISODES // per, MAX_ITEM_AGENT_STEPS // (per * t_max)))
+
+
+def max_units_episodes(t_max: int) -> int:
+    return max(1, min(MAX_ITEM_EPISODES, MAX_ITEM_AGENT_STEPS // t_max))
+
+
+def _params(obj: dict) -> ModelParams:
+    raw = get(obj, "params", dict)
+    try:
+        return from_mapping(ModelParams, raw, "model parameters")
+    except SettingsError as exc:
+        raise ProtocolError(f"bad model parameters: {exc}") from None
+
+
+def _maze(obj: dict) -> str | None:
+    maze = obj.get("maze")
+    if maze is not None and (not isinstance(maze, str) or len(maze) > MAX_TEXT):
+        raise ProtocolError("field 'maze' must be text (a maze file) or nil")
+    return maze
+
+
+def _genomes(obj: dict, limit: int = MAX_ITEM_GENOMES) -> np.ndarray:
+    n = count(obj, "n", limit)
+    return array(obj, "genomes", np.float64, (n, GENOME_LEN), finite=True)
+
+
+@dataclass
+class GAChunk:
+    """Genomes of one generation, scored on its arrangements."""
+
+    genomes: np.ndarray  # (n, 360) float64
+    arrangements: dict  # {"task1": (k,), "task2": (k,), "task3": (k, 2)}
+    params: ModelParams
+    maze: str | None = None  # maze file text, None for the default maze
+
+    kind = "ga"
+
+    def encode(self) -> bytes:
+        a = self.arrangements
+        return pack({"n": int(len(self.genomes)), "genomes": to_bytes(self.genomes, np.float64),
+                     "params": to_mapping(self.params), "maze": self.maze,
+                     "k1": len(a["task1"]), "k2": len(a["task2"]), "k3": len(a["task3"]),
+                     "task1": to_bytes(a["task1"], np.int16), "task2": to_bytes(a["task2"], np.int16),
+                     "task3": to_bytes(a["task3"], np.int16)})
+
+    @classmethod
+    def decode(cls, body: bytes) -> "GAChunk":
+        obj = unpack(body, "ga payload")
+        params = _params(obj)
+        genomes = _genomes(obj)
+        k1, k2, k3 = (count(obj, k, MAX_TRIALS) for k in ("k1", "k2", "k3"))
+        arr = {"task1": array(obj, "task1", np.int16, (k1,), lo=1, hi=MAX_POSITIONS).astype(np.int64),
+               "task2": array(obj, "task2", np.int16, (k2,), lo=1, hi=MAX_POSITIONS).astype(np.int64),
+               "task3": array(obj, "task3", np.int16, (k3, 2), lo=1, hi=MAX_POSITIONS).astype(np.int64)}
+        if len(genomes) * (k1 + k2 + k3) > MAX_ITEM_EPISODES or \
+                len(genomes) * (k1 + k2 + k3) * params.t_max > MAX_ITEM_AGENT_STEPS:
+            raise ProtocolError(f"ga item asks for more than {MAX_ITEM_EPISODES} episodes or "
+                                f"{MAX_ITEM_AGENT_STEPS} agent-steps")
+        return cls(genomes, arr, params, _maze(obj))
+
+
+@dataclass
+class GAScores:
+    scores: np.ndarray  # (n, 4) int64: task1, task2, task3, total
+
+    def encode(self) -> bytes:
+        return pack({"n": int(len(self.scores)), "scores": to_bytes(self.scores, np.int64)})
+
+    @classmethod
+    def decode(cls, body: bytes) -> "GAScores":
+        obj = unpack(body, "ga result")
+        n = count(obj, "n", MAX_ITEM_GENOMES)
+        scores = array(obj, "scores", np.int64, (n, 4))
+        if n and not (scores[:, 3] == scores[:, :3].sum(axis=1)).all():
+            raise ProtocolError("result scores: total is not task1 + task2 + task3")
+        return cls(scores)
+
+
+@dataclass
+class EpisodeBatch:
+    """Episodes e = 0..E-1: genome genomes[genome_index[e]], token L at left[e], R at right[e]
+    (0 absent), initial inputs x0[e]."""
+
+    genomes: np.ndarray
+    genome_index: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+    x0: np.ndarray
+    params: ModelParams
+    maze: str | None = None
+
+    kind = "episodes"
+
+    def encode(self) -> bytes:
+        return pack({"n": int(len(self.genomes)), "genomes": to_bytes(self.genomes, np.float64),
+                     "params": to_mapping(self.params), "maze": self.maze, "e": int(len(self.genome_index)),
+                     "gi": to_bytes(self.genome_index, np.int32), "left": to_bytes(self.left, np.int16),
+                     "right": to_bytes(self.right, np.int16), "x0": to_bytes(self.x0, np.float64)})
+
+    @classmethod
+    def decode(cls, body: bytes) -> "EpisodeBatch":
+        obj = unpack(body, "episodes payload")
+        params = _params(obj)
+        genomes = _genomes(obj)
+        e = count(obj, "e", MAX_ITEM_EPISODES)
+        if e * params.t_max > MAX_ITEM_AGENT_STEPS:
+            raise ProtocolError(f"episodes item asks for more than {MAX_ITEM_AGENT_STEPS} agent-steps")
+        n = len(genomes)
+        return cls(genomes,
+                   array(obj, "gi", np.int32, (e,), lo=0, hi=n - 1).astype(np.int64),
+                   array(obj, "left", np.int16, (e,), lo=0, hi=MAX_POSITIONS).astype(np.int64),
+                   array(obj, "right", np.int16, (e,), lo=0, hi=MAX_POSITIONS).astype(np.int64),
+                   array(obj, "x0", np.float64, (e, N_IN), finite=True), params, _maze(obj))
+
+
+@dataclass
+class EpisodeOutcomes:
+    judgment: np.ndarray  # (E,) int8: 0 none, 1 left, 2 right
+    steps: np.ndarray
+    crashes: np.ndarray
+    perceived: np.ndarray  # (E,) int8: bit 0 token L, bit 1 token R
+
+    def encode(self) -> bytes:
+        return pack({"e": int(len(self.judgment)), "judgment": to_bytes(self.judgment, np.int8),
+                     "steps": to_bytes(self.steps, np.int32), "crashes": to_bytes(self.crashes, np.int32),
+                     "perceived": to_bytes(self.perceived, np.int8)})
+
+    @classmethod
+    def decode(cls, body: bytes) -> "EpisodeOutcomes":
+        obj = unpack(body, "episodes result")
+        e = count(obj, "e", MAX_ITEM_EPISODES)
+        return cls(array(obj, "judgment", np.int8, (e,), lo=0, hi=2),
+                   array(obj, "steps", np.int32, (e,), lo=0, hi=MAX_T_MAX),
+                   array(obj, "crashes", np.int32, (e,), lo=0, hi=MAX_T_MAX),
+                   array(obj, "perceived", np.int8, (e,), lo=0, hi=3))
+
+
+PAYLOADS = {GAChunk.kind: GAChunk, EpisodeBatch.kind: EpisodeBatch}

@@ -1,0 +1,1 @@
+"""The genetic algorithm (`ga`), its run loop over the pool (`run`) and the run directory (`rundir`)."""

@@ -1,0 +1,82 @@
+"""`coordinator run`: settings from defaults, then `--config RUN.toml`, then flags."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tomllib
+from pathlib import Path
+
+from common.settings import SettingsError, add_flags, from_mapping, given, to_mapping
+from common.wire.zconfig import ZenohConfigError, add_zenoh_args
+
+from ..errors import CLIError
+from ..pool.server import PoolError
+from ..pool.session import PoolSettings, Transport
+from ..spec import RunSpec, add_spec_flags, given_flat
+from .rundir import RunDirError
+
+
+def read_toml(path: str) -> dict:
+    try:
+        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise CLIError(f"cannot read {path}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise CLIError(f"{path} is not a text file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise CLIError(f"{path} is not valid TOML: {exc}") from None
+
+
+def settings_of(args) -> tuple[RunSpec, PoolSettings]:
+    """The run spec and the pool settings: defaults < the TOML file < flags."""
+    values = read_toml(args.config) if args.config else {}
+    pool_keys = set(to_mapping(PoolSettings()))
+    pool = {k: v for k, v in values.items() if k in pool_keys}
+    where = f"settings in {args.config}"
+    try:
+        spec = RunSpec().with_flat({k: v for k, v in values.items() if k not in pool_keys}, where)
+        spec = spec.with_flat(given_flat(args), "settings")
+        pool = from_mapping(PoolSettings, {**pool, **given(PoolSettings, args)}, where)
+    except SettingsError as exc:
+        raise CLIError(f"bad settings: {exc}") from None
+    return spec, pool
+
+
+def cmd_run(args) -> int:
+    from .run import run
+
+    if args.resume:
+        flags = ["--" + k.replace("_", "-") for k in given_flat(args)] + (["--config"] if args.config else [])
+        if flags:
+            raise CLIError("--resume takes the run's settings from RUN_DIR/settings.json; drop " + ", ".join(flags))
+    spec, pool = settings_of(args)
+    try:
+        tr = Transport.from_args(args, pool)
+        summary = run(spec, tr, out=Path(args.out), resume=Path(args.resume) if args.resume else None,
+                      quiet=args.quiet, jsonl=args.jsonl, stop_after=args.stop_after)
+    except (RunDirError, ZenohConfigError, PoolError, ValueError) as exc:
+        raise CLIError(str(exc)) from None
+    if args.jsonl:
+        print(json.dumps({"summary": summary}), flush=True)
+    else:
+        print(f"run {summary['run_dir']}: {summary['generations']} generations, "
+              f"{summary['agent_steps']:,} agent-steps in {summary['wall_s']:.1f} s "
+              f"({summary['agent_steps_per_s'] / 1e6:.2f} M/s), {summary['workers']} workers, "
+              f"{summary['items']} items, {summary['items_requeued']} requeued", file=sys.stderr)
+    return 0
+
+
+def add_commands(sub) -> None:
+    r = sub.add_parser("run", help="evolve a population with the worker pool (the main job)")
+    r.add_argument("--config", metavar="RUN.toml", help="settings file, flat keys as the flags below (flags override it)")
+    r.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its last checkpoint")
+    r.add_argument("--out", default="runs", help="parent of run directories (default: runs)")
+    r.add_argument("--quiet", action="store_true", help="no progress display")
+    r.add_argument("--jsonl", action="store_true", help="one JSON object per generation on stdout")
+    r.add_argument("--stop-after", type=int, default=None, help=argparse.SUPPRESS)
+    add_spec_flags(r)
+    add_flags(r, PoolSettings, "local pool")
+    add_zenoh_args(r)
+    r.set_defaults(func=cmd_run)
+

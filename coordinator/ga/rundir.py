@@ -1,0 +1,177 @@
+"""The run directory: settings, history, best genomes, checkpoints, events.
+
+    runs/<name>-<seed>/
+        settings.json        the run spec (coordinator/spec.py) with the maze text, and its hash
+        history.csv          one row per generation (deterministic columns only)
+        timing.csv           per generation: wall seconds, agent-steps/s, workers, requeued
+        best/gen_00001.npz   best genome of every generation (docs/MODEL.md section 5 arrays + scores)
+        checkpoint.npz       population of the next generation, written atomically
+        events.jsonl         what happened, with wall-clock times
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common.model.genome import GENOME_LEN, save_genome
+from common.settings import SettingsError
+
+from ..spec import MazeSource, RunSpec
+
+FORMAT = 2  # of settings.json and checkpoint.npz; format 1 (before the run spec) is read, not resumed
+HISTORY_COLUMNS = ("generation", "best_task1", "best_task2", "best_task3", "best_total",
+                   "mean_total", "median_total", "agent_steps")
+TIMING_COLUMNS = ("generation", "wall_s", "agent_steps_per_s", "workers", "items", "requeued")
+
+
+class RunDirError(ValueError):
+    """A run directory or checkpoint that cannot be used, with the reason."""
+
+
+def _legacy_spec(settings: dict) -> RunSpec:
+    """The spec of a run directory of format 1 (flat `config`, `maze_text` beside it)."""
+    cfg = dict(settings.get("config") or {})
+    maze_file = cfg.pop("maze", None)
+    spec = RunSpec().with_flat(cfg, "settings of a format-1 run")
+    return RunSpec(spec.ga, spec.model, MazeSource(maze_file, settings.get("maze_text")))
+
+
+def atomic_write(path: Path, write) -> None:
+    """Write via `write(fh)` into a temporary file, fsync, then rename over `path`."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        write(fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+class RunDir:
+    def __init__(self, path: Path, spec: RunSpec, resumable: bool = True):
+        self.path = Path(path)
+        self.spec = spec
+        self.hash = spec.hash()
+        self.resumable = resumable
+
+    # ------------------------------------------------------------ create / open
+    @classmethod
+    def create(cls, out: Path, spec: RunSpec, runtime: dict | None = None) -> "RunDir":
+        path = Path(out) / spec.run_name
+        if (path / "settings.json").exists():
+            raise RunDirError(f"{path} already holds a run; use --resume {path} or another --name/--seed")
+        (path / "best").mkdir(parents=True, exist_ok=True)
+        rd = cls(path, spec)
+        settings = {"format": FORMAT, "spec": spec.to_json(), "spec_hash": rd.hash, "runtime": runtime or {}}
+        atomic_write(path / "settings.json", lambda fh: fh.write(json.dumps(settings, indent=2).encode()))
+        with open(path / "history.csv", "w", newline="") as fh:
+            csv.writer(fh).writerow(HISTORY_COLUMNS)
+        with open(path / "timing.csv", "w", newline="") as fh:
+            csv.writer(fh).writerow(TIMING_COLUMNS)
+        return rd
+
+    @classmethod
+    def open(cls, path: Path) -> "RunDir":
+        """A run directory as it is on disk: its spec, checked against its hash."""
+        path = Path(path)
+        try:
+            settings = json.loads((path / "settings.json").read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise RunDirError(f"{path} is not a run directory (no settings.json)") from None
+        except (OSError, ValueError) as exc:
+            raise RunDirError(f"{path}/settings.json is unreadable: {exc}") from None
+        fmt = settings.get("format") if isinstance(settings, dict) else None
+        try:
+            if fmt == FORMAT:
+                rd = cls(path, RunSpec.from_json(settings.get("spec")))
+                if settings.get("spec_hash") != rd.hash:
+                    raise RunDirError(f"{path}/settings.json does not match its own hash (edited by hand?)")
+                return rd
+            if fmt == 1:
+                return cls(path, _legacy_spec(settings), resumable=False)
+        except SettingsError as exc:
+            raise RunDirError(f"{path}/settings.json: {exc}") from None
+        raise RunDirError(f"{path}/settings.json has an unknown format {fmt!r}")
+
+    # ------------------------------------------------------------ checkpoint
+    def save_checkpoint(self, generation: int, population: np.ndarray) -> None:
+        def write(fh):
+            np.savez(fh, format=np.int64(FORMAT), spec_hash=np.array(self.hash),
+                     generation=np.int64(generation), seed=np.int64(self.spec.ga.seed),
+                     population=np.ascontiguousarray(population, dtype=np.float64))
+        atomic_write(self.path / "checkpoint.npz", write)
+
+    def load_checkpoint(self) -> tuple[int, np.ndarray]:
+        """(generation to evaluate next, its population); refuses corrupt or foreign files."""
+        p = self.path / "checkpoint.npz"
+        if not self.resumable:
+            raise RunDirError(f"{self.path} was written by an older version: it can be analysed, not resumed")
+        if not p.exists():
+            raise RunDirError(f"{p} does not exist: nothing to resume")
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                fmt = int(z["format"])
+                h = str(z["spec_hash"])
+                gen = int(z["generation"])
+                seed = int(z["seed"])
+                pop = np.array(z["population"], dtype=np.float64)
+        except Exception as exc:  # a torn or foreign file: zipfile, numpy and pickle errors alike
+            raise RunDirError(f"{p} is corrupt or not a checkpoint: {type(exc).__name__}: {exc}") from None
+        if fmt != FORMAT:
+            raise RunDirError(f"{p} has checkpoint format {fmt}, expected {FORMAT}")
+        if h != self.hash or seed != self.spec.ga.seed:
+            raise RunDirError(f"{p} belongs to another run (spec hash {h}, this run {self.hash})")
+        if pop.shape != (self.spec.ga.population, GENOME_LEN) or not np.isfinite(pop).all():
+            raise RunDirError(f"{p} holds a population of shape {pop.shape} or non-finite genes")
+        if not 1 <= gen <= self.spec.ga.generations + 1:
+            raise RunDirError(f"{p} names generation {gen}, outside this run")
+        return gen, pop
+
+    # ------------------------------------------------------------ per generation
+    def best_path(self, generation: int) -> Path:
+        return self.path / "best" / f"gen_{generation:05d}.npz"
+
+    def best_generations(self) -> list[int]:
+        """Generations whose best genome is saved, in order."""
+        gens = []
+        for f in (self.path / "best").glob("gen_*.npz"):
+            try:
+                gens.append(int(f.stem.split("_")[1]))
+            except (IndexError, ValueError):
+                continue
+        return sorted(gens)
+
+    def save_best(self, generation: int, genome: np.ndarray, scores: np.ndarray) -> None:
+        path = self.best_path(generation)
+        atomic_write(path, lambda fh: save_genome(fh, genome, generation=generation,
+                                                   task1=scores[0], task2=scores[1], task3=scores[2],
+                                                   total=scores[3], seed=self.spec.ga.seed))
+
+    def append(self, name: str, row) -> None:
+        with open(self.path / name, "a", newline="") as fh:
+            csv.writer(fh).writerow(row)
+            fh.flush()
+
+    def truncate_rows(self, name: str, before_generation: int) -> None:
+        """Keep the header and rows of generations < before_generation (resume)."""
+        p = self.path / name
+        with open(p, newline="") as fh:
+            rows = list(csv.reader(fh))
+        keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) < before_generation]
+        atomic_write(p, lambda fh: fh.write("".join(",".join(r) + "\r\n" for r in keep).encode()))
+
+    def event(self, kind: str, **fields_) -> None:
+        rec = {"time": round(time.time(), 3), "event": kind, **fields_}
+        with open(self.path / "events.jsonl", "a") as fh:
+            fh.write(json.dumps(rec, default=str) + "\n")
+
+
+def read_history(path: Path) -> dict[str, np.ndarray]:
+    """history.csv as columns."""
+    with open(Path(path), newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return {c: np.array([float(r[c]) for r in rows]) for c in (rows[0].keys() if rows else HISTORY_COLUMNS)}

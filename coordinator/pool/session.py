@@ -1,0 +1,98 @@
+"""How a job reaches its workers: its own Zenoh session (by default a router on a free loopback
+port), a PoolServer on it and, by default, one local worker process per core.  Nothing here
+changes results."""
+from __future__ import annotations
+
+import logging
+import os
+import threading
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from common.settings import check, setting
+from common.wire.keys import DEFAULT_NS, check_ns
+from common.wire.zconfig import free_port, make_config
+
+from .local import start_workers, stop_workers
+from .queue import ChunkPolicy, WorkQueue
+from .server import PoolServer
+
+log = logging.getLogger("coordinator")
+
+
+@dataclass(frozen=True)
+class PoolSettings:
+    """The local side of the pool (flags, or keys of a run's TOML file)."""
+
+    workers: int = setting(-1, "local worker processes (-1: one per core; 0: none, wait for external ones)",
+                           lo=-1, hi=4096)
+    item_seconds: float = setting(0.25, "compute time wanted per work item, in seconds", lo=0.001, hi=600.0)
+
+    def __post_init__(self):
+        check(self)
+
+    def local_workers(self) -> int:
+        return (os.cpu_count() or 1) if self.workers < 0 else self.workers
+
+
+@dataclass
+class Transport:
+    """PoolSettings plus the Zenoh connection flags shared by every command (common/wire/zconfig.py)."""
+
+    pool: PoolSettings = field(default_factory=PoolSettings)
+    listen: list = field(default_factory=list)  # default: a free loopback port, as a router
+    connect: list = field(default_factory=list)  # join an existing Zenoh network instead
+    mode: str | None = None
+    zenoh_config: str | None = None
+    namespace: str = DEFAULT_NS
+
+    @classmethod
+    def from_args(cls, args, pool: PoolSettings) -> "Transport":
+        tr = cls(pool, list(args.listen), list(args.connect), args.mode, args.zenoh_config, args.namespace)
+        check_ns(tr.namespace)
+        return tr
+
+    def session_config(self) -> tuple[zenoh.Config, list[str]]:
+        """The job's Zenoh config and the endpoints local workers should connect to."""
+        listen, connect, mode = list(self.listen), list(self.connect), self.mode
+        if not listen and not connect and not self.zenoh_config:
+            listen = [f"tcp/127.0.0.1:{free_port()}"]
+        if mode is None and not (self.zenoh_config and not listen and not connect):
+            mode = "client" if connect and not listen else "router"  # else: the file decides
+        cfg = make_config(mode=mode, listen=listen, connect=connect, config_file=self.zenoh_config)
+        worker_eps = connect if connect else [ep.replace("0.0.0.0", "127.0.0.1") for ep in listen]
+        return cfg, worker_eps
+
+
+@contextmanager
+def open_pool(transport: Transport, job: str, events=None, log_path: Path | None = None):
+    """A Zenoh session, a PoolServer for `job` and the local workers; all closed on exit."""
+    from common.model.warmup import warm_kernel
+
+    warm_kernel()  # compile once into the on-disk cache before the workers load it
+    zcfg, worker_eps = transport.session_config()
+    opened = threading.Event()
+
+    def warn_unopened():  # zenoh.open waits for ever for a router that refuses or is absent
+        while not opened.wait(10.0):
+            log.warning("still waiting to reach the Zenoh network at %s (check endpoints, TLS, credentials)",
+                        ", ".join(transport.connect) or "the configured endpoints")
+
+    threading.Thread(target=warn_unopened, daemon=True).start()
+    with zenoh.open(zcfg) as session:
+        opened.set()
+        queue = WorkQueue(job, ChunkPolicy(target_s=transport.pool.item_seconds))
+        server = PoolServer(session, transport.namespace, queue, events=events)
+        procs = None
+        n_local = transport.pool.local_workers()
+        try:
+            procs = start_workers(n_local, worker_eps, transport.namespace, transport.zenoh_config, log_path=log_path)
+            if events:
+                events("pool", job=job, local_workers=n_local, endpoints=worker_eps)
+            yield server
+        finally:
+            server.close()  # parked requests get "no work" first, so workers stop at once
+            stop_workers(procs)

@@ -1,0 +1,155 @@
+"""The model tools: `coordinator maze`, `trace`, `evaluate`, `bench` (in-process, no Zenoh)."""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from common.model.genome import N_IN
+from common.settings import SettingsError
+
+from .errors import CLIError
+from .spec import RunSpec, add_spec_flags, given_flat
+
+MODEL = ("model", "maze")  # the spec groups a single-genome tool takes
+
+
+def positions_arg(v: str) -> int:
+    try:
+        p = int(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a Position must be an integer, got {v!r}") from None
+    if p < 1:
+        raise argparse.ArgumentTypeError(f"a Position must be at least 1, got {p}")
+    return p
+
+
+def _init_arg(v: str) -> np.ndarray:
+    try:
+        vals = np.array([float(x) for x in v.split(",")])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--init needs {N_IN} comma-separated numbers, got {v!r}") from None
+    if vals.shape != (N_IN,) or not np.isfinite(vals).all():
+        raise argparse.ArgumentTypeError(f"--init needs {N_IN} finite comma-separated numbers, got {len(vals)}")
+    return vals
+
+
+def model_spec(args) -> RunSpec:
+    """The spec of a single-genome command: the model flags and --maze over the defaults."""
+    try:
+        return RunSpec().with_flat(given_flat(args, MODEL))
+    except SettingsError as exc:
+        raise CLIError(str(exc)) from None
+
+
+def load_genome_arg(path):
+    from common.model.genome import GenomeError, load_genome
+
+    try:
+        return load_genome(path)
+    except GenomeError as exc:
+        raise CLIError(str(exc)) from None
+
+
+def check_position(maze, name, p):
+    if p and not 1 <= p <= maze.positions:
+        raise CLIError(f"--{name} {p} is outside the maze's Positions 1..{maze.positions}")
+
+
+def cmd_maze(args) -> int:
+    maze = model_spec(args).maze.load()
+    check_position(maze, "left", args.left)
+    check_position(maze, "right", args.right)
+    if args.json:
+        print(json.dumps(maze.to_json(args.left, args.right)))
+    else:
+        print("\n".join(maze.render(args.left, args.right)))
+    return 0
+
+
+def cmd_trace(args) -> int:
+    from common.model.evaluate import trace_episode
+
+    spec = model_spec(args)
+    maze = spec.maze.load()
+    check_position(maze, "left", args.left)
+    check_position(maze, "right", args.right)
+    g = load_genome_arg(args.genome)
+    t = trace_episode(g, args.left, args.right, args.init, maze, spec.model)
+    if args.json:
+        print(json.dumps(t))
+        return 0
+    for row in maze.render(args.left, args.right, path=[tuple(p) for p in t["positions"]]):
+        print(row)
+    print(f"judgment {t['judgment']}, {t['steps']} steps, {t['crashes']} crashes, "
+          f"perceived L={t['perceived']['L']} R={t['perceived']['R']}")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from common.model.evaluate import check_arrangements, evaluate_population
+
+    spec = model_spec(args)
+    maze = spec.maze.load()
+    g = load_genome_arg(args.genome)
+    try:
+        arr = json.loads(Path(args.arrangements).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise CLIError(f"cannot read {args.arrangements}: {exc.strerror}") from None
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise CLIError(f"{args.arrangements} is not JSON: {exc}") from None
+    try:
+        arr = check_arrangements(arr, maze.positions)
+    except ValueError as exc:
+        raise CLIError(f"{args.arrangements}: {exc}") from None
+    scores, _ = evaluate_population(g[None, :], arr, maze, spec.model)
+    s = {"task1": int(scores[0, 0]), "task2": int(scores[0, 1]), "task3": int(scores[0, 2]), "total": int(scores[0, 3])}
+    print(json.dumps(s) if args.json else "  ".join(f"{k} {v}" for k, v in s.items()))
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import bench_kernel
+
+    res = bench_kernel(seconds=args.seconds, cores=args.cores)
+    if args.json:
+        print(json.dumps({k: res[k] for k in ("agent_steps_per_s_1core", "agent_steps_per_s_all", "cores")}))
+    else:
+        print(f"machine: {res['machine']}")
+        print(f"workload: {res['workload']}")
+        print(f"1 core : {res['agent_steps_per_s_1core'] / 1e6:8.2f} M agent-steps/s")
+        print(f"{res['cores']} cores: {res['agent_steps_per_s_all'] / 1e6:8.2f} M agent-steps/s")
+    return 0
+
+
+def add_commands(sub) -> None:
+    m = sub.add_parser("maze", help="print the maze (and token cells)")
+    m.add_argument("--left", type=positions_arg, default=0, help="token L Position")
+    m.add_argument("--right", type=positions_arg, default=0, help="token R Position")
+    m.add_argument("--json", action="store_true")
+    add_spec_flags(m, ("maze",))
+    m.set_defaults(func=cmd_maze)
+
+    t = sub.add_parser("trace", help="run one episode in-process and show it")
+    t.add_argument("--genome", required=True, help="genome .npz")
+    t.add_argument("--left", type=positions_arg, default=0, help="token L Position")
+    t.add_argument("--right", type=positions_arg, default=0, help="token R Position")
+    t.add_argument("--init", type=_init_arg, default=None, metavar="x1,...,x12", help="initial inputs")
+    t.add_argument("--json", action="store_true")
+    add_spec_flags(t, MODEL)
+    t.set_defaults(func=cmd_trace)
+
+    e = sub.add_parser("evaluate", help="score one genome on given arrangements")
+    e.add_argument("--genome", required=True)
+    e.add_argument("--arrangements", required=True, metavar="A.json")
+    e.add_argument("--json", action="store_true")
+    add_spec_flags(e, MODEL)
+    e.set_defaults(func=cmd_evaluate)
+
+    b = sub.add_parser("bench", help="time the kernel on one core and on all cores")
+    b.add_argument("--json", action="store_true")
+    b.add_argument("--seconds", type=float, default=3.0, help="minimum seconds per measurement")
+    b.add_argument("--cores", type=int, default=None, help="cores for the all-cores figure (default: all)")
+    b.set_defaults(func=cmd_bench)
