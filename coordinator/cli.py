@@ -13,6 +13,7 @@ def parser() -> argparse.ArgumentParser:
     from . import tools
     from .analysis import commands as analysis
     from .ga import commands as ga
+    from .study import commands as study
 
     p = argparse.ArgumentParser(prog="coordinator", description=__doc__)
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
@@ -20,6 +21,7 @@ def parser() -> argparse.ArgumentParser:
     ga.add_commands(sub)
     tools.add_commands(sub)
     analysis.add_commands(sub)
+    study.add_commands(sub)
     return p
 
 

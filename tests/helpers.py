@@ -142,3 +142,24 @@ def assert_same_run(a: Path, b: Path):
     for name in ba:
         for k in ba[name]:
             assert np.array_equal(ba[name][k], bb[name][k]), f"{name}:{k} differs"
+
+
+def images_loaded_in_chromium(page: Path, tmp: Path) -> tuple[int, int]:
+    """(images loaded, images) of an HTML page opened in headless Chromium (tests/run installs it)."""
+    import re
+    import shutil
+
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    assert chromium, "chromium is needed for this test (tests/run installs the Debian package)"
+    probe = Path(tmp) / "probe.html"
+    script = ("<script>window.addEventListener('load', function () {var ok = 0, imgs = document.images;"
+              "for (var i = 0; i < imgs.length; i++) { if (imgs[i].complete && imgs[i].naturalWidth > 100) ok++; }"
+              "document.title = 'loaded ' + ok + ' of ' + imgs.length;});</script>")
+    probe.write_text(Path(page).read_text().replace("</body>", script + "</body>"))
+    out = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                          "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                          f"--user-data-dir={Path(tmp) / 'profile'}", "--virtual-time-budget=5000", "--dump-dom",
+                          probe.as_uri()], capture_output=True, text=True, timeout=120)
+    m = re.search(r"<title>loaded (\d+) of (\d+)</title>", out.stdout)
+    assert m, f"chromium did not run the probe: {out.stderr[-2000:]}"
+    return int(m.group(1)), int(m.group(2))

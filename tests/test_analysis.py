@@ -2,9 +2,6 @@
 function of (seed, genome, condition); interrupted sweeps reuse their cache; the report loads."""
 import json
 import re
-import shutil
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -13,7 +10,7 @@ from common.model.evaluate import run_episodes
 from common.model.genome import genome_key, random_genomes
 from coordinator.analysis.sweeps import (Condition, Runner, initial_inputs, probabilities, sweep_basin,
                                          sweep_default, sweep_single, sweep_task3)
-from helpers import Procs
+from helpers import Procs, images_loaded_in_chromium
 
 
 @pytest.fixture(scope="module")
@@ -133,23 +130,12 @@ def test_analyze_writes_every_figure_and_table(analyzed):
 
 
 def test_report_loads_every_figure_in_headless_chromium(analyzed, tmp_path):
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
-    assert chromium, "chromium is needed for this test (.ci/run installs the Debian package)"
     html = (analyzed / "report.html").read_text()
     n_img = len(re.findall(r"<img ", html))
     assert n_img == 7 and "http://" not in html and "https://" not in html
-    probe = tmp_path / "probe.html"
-    script = ("<script>window.addEventListener('load', function () {var ok = 0, imgs = document.images;"
-              "for (var i = 0; i < imgs.length; i++) { if (imgs[i].complete && imgs[i].naturalWidth > 100) ok++; }"
-              "document.title = 'loaded ' + ok + ' of ' + imgs.length;});</script>")
-    probe.write_text(html.replace("</body>", script + "</body>"))
-    out = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                          "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                          f"--user-data-dir={tmp_path / 'profile'}", "--virtual-time-budget=5000", "--dump-dom",
-                          probe.as_uri()], capture_output=True, text=True, timeout=120)
-    m = re.search(r"<title>loaded (\d+) of (\d+)</title>", out.stdout)
-    assert m, f"chromium did not run the probe: {out.stderr[-2000:]}"
-    assert m.group(1) == m.group(2) == str(n_img)
+    assert images_loaded_in_chromium(analyzed / "report.html", tmp_path) == (n_img, n_img)
+    settings = json.loads((analyzed / "analysis.json").read_text())  # the page says what it was computed in
+    assert settings["maze"]["name"] in html and f"t_max {settings['model']['t_max']}" in html
 
 
 def test_a_run_is_analysed_in_its_own_maze_and_parameters(tmp_path):

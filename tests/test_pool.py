@@ -23,7 +23,7 @@ class Q(WorkQueue):
         return it.item, start, count
 
 
-def R(q, item, count, batch=7, elapsed=0.01, token=None, kind="ok"):
+def R(q, item, count, batch=1, elapsed=0.01, token=None, kind="ok"):
     """The result of `item` as its holder sends it (or with another token)."""
     return Result("job", item, batch, q.tokens.get(item, bytes(16)) if token is None else token, kind,
                   work=count * 10, elapsed_s=elapsed, body=str(count).encode(), error="boom" if kind == "error" else "")
@@ -38,7 +38,7 @@ def make_batch(n, absorbed):
             raise ValueError("result does not fit its item")
         absorbed.append((start, count))
 
-    return Batch(7, n, "test", body, absorb)
+    return Batch(n, "test", body, absorb)
 
 
 def test_units_are_handed_out_exactly_once_and_batch_finishes():
@@ -94,7 +94,7 @@ def test_results_from_another_batch_or_unknown_items_are_ignored():
     got = []
     q.start(make_batch(10, got))
     it = q.request("a", 0.0)
-    assert not q.result(R(q, it[0], it[2], batch=8), 0.1)  # another batch (generation)
+    assert not q.result(R(q, it[0], it[2], batch=2), 0.1)  # another batch (generation)
     assert not q.result(R(q, 999, 1), 0.1)
     assert q.stats.ignored == 2 and not got
 
@@ -164,4 +164,30 @@ def test_reported_compute_time_is_capped_by_the_coordinators_clock():
     q.workers |= {"a"}
     it = q.request("a", 0.0)
     assert q.result(R(q, it[0], it[2], elapsed=1e6), 0.5)
-    assert q.unit_s <= 0.5 / it[2] and q.stats.compute_s <= 0.5
+    assert q.unit_s["test"] <= 0.5 / it[2] and q.stats.compute_s <= 0.5
+
+
+def test_open_batches_interleave_and_each_unit_is_computed_once():
+    """Runs of a study share one queue: new ranges come from the open batches in turn, so one
+    batch's tail is filled by another's work, and no unit is lost or computed twice."""
+    q = Q()
+    got_a, got_b = [], []
+    a, b = q.start(make_batch(200, got_a)), q.start(make_batch(300, got_b))
+    assert (a.id, b.id) == (1, 2)
+    q.workers |= {"w1", "w2"}
+    owners, t = [], 0.0
+    while not (a.finished and b.finished):
+        for w in ("w1", "w2"):
+            it = q.request(w, t)
+            if it is not None:
+                owners.append(q.leases[it[0]].batch.id)
+                assert q.result(R(q, it[0], it[2], batch=owners[-1]), t)
+        t += 0.01
+    assert set(owners[:4]) == {1, 2}  # interleaved from the start
+    for got, n in ((got_a, 200), (got_b, 300)):
+        covered = np.zeros(n, int)
+        for s, c in got:
+            covered[s:s + c] += 1
+        assert (covered == 1).all()
+    q.close(a)
+    assert list(q.batches) == [2]

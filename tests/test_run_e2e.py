@@ -57,9 +57,9 @@ def test_external_workers_and_a_worker_killed_mid_run(reference, procs, tmp_path
     port = free_port()
     c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
     w1 = procs.worker(port)
-    w2 = procs.worker(port)
-    c.wait_line(lambda l: (generation_of(l) or 0) >= 2)
-    w1.kill()  # SIGKILL, in the middle of a generation
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 2)  # w1 is computing the run
+    procs.worker(port)
+    w1.kill()  # SIGKILL, in the middle of a generation: the second worker finishes the run
     assert c.wait() == 0, c.stderr()
     assert_same_run(reference[0], tmp_path / "runs" / "t-11")
     events = [json.loads(l) for l in (tmp_path / "runs" / "t-11" / "events.jsonl").read_text().splitlines()]

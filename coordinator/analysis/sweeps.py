@@ -112,7 +112,6 @@ class Runner:
         self.job = server.job if server is not None else f"sweep-{uuid.uuid4().hex[:8]}"
         self.episodes_run = 0
         self.agent_steps = 0
-        self._batch = 0
 
     def judgments(self, conds: list[Condition], label: str = "sweep") -> list[np.ndarray]:
         """The judgments (0 none, 1 left, 2 right) of every episode of every condition."""
@@ -148,7 +147,6 @@ class Runner:
     def _pool(self, gi, left, right, x0, judg, owner, left_over, finished, label):
         from ..pool.queue import Batch
 
-        self._batch += 1
         genomes, params, maze = self.genomes, self.spec.model, self.spec.maze.text
 
         def body(start, count):
@@ -167,11 +165,10 @@ class Runner:
             if self.progress is not None:
                 self.progress(label, int((judg >= 0).sum()), len(judg))
 
-        steps0 = self.server.queue.stats.agent_steps
-        self.server.queue.start(Batch(self._batch, len(gi), EpisodeBatch.kind, body, absorb,
-                                      max_units_episodes(params.t_max)))
-        self.server.wait_batch()
-        self.agent_steps += self.server.queue.stats.agent_steps - steps0
+        batch = self.server.queue.start(Batch(len(gi), EpisodeBatch.kind, body, absorb,
+                                              max_units_episodes(params.t_max), stream=f"sweep-{label}"))
+        self.server.wait_batch(batch)
+        self.agent_steps += batch.work
 
 
 def probabilities(judgments: list[np.ndarray]) -> np.ndarray:

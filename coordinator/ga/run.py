@@ -14,7 +14,6 @@ import numpy as np
 from common.wire.tmaze import GAChunk, GAScores, max_units_ga
 
 from ..pool.queue import Batch
-from ..pool.server import PoolServer
 from ..pool.session import Transport, open_pool
 from ..spec import RunSpec
 from .ga import GA, GAState
@@ -104,102 +103,133 @@ def _fmt(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
-def evaluate_generation(server: PoolServer, spec: RunSpec, gen: int, population: np.ndarray, arrangements: dict,
-                        progress=None) -> np.ndarray:
-    """Scores (N, 4) of one generation, computed by the pool."""
-    n = len(population)
-    scores = np.full((n, 4), np.iinfo(np.int64).min, dtype=np.int64)
+class GARun:
+    """One GA run as a client of the pool, one generation at a time: `submit(queue)` opens the
+    batch of the current generation, `finish(batch)` tells the GA its scores and writes the
+    generation's files.  A run alone (`run`) or many at once (a study) drive it the same way."""
 
-    def body(start, count):
-        return GAChunk(population[start:start + count], arrangements, spec.model, spec.maze.text).encode()
+    def __init__(self, rd: RunDir, writer: "Writer"):
+        self.rd, self.spec, self.writer = rd, rd.spec, writer
+        self.ga = GA(self.spec.ga, self.spec.maze.load().positions)
+        self.state: GAState | None = None
+        self.batch: Batch | None = None
+        self.scores: np.ndarray | None = None
+        self.t0 = 0.0
+        self.agent_steps = 0
+        self.generations = 0  # evaluated by this process
+        self.last_best: int | None = None  # best total of the last generation evaluated
 
-    def absorb(start, count, data):
-        got = GAScores.decode(data).scores
-        if len(got) != count:
-            raise ValueError("result does not fit its item")
-        scores[start:start + count] = got
+    @classmethod
+    def create(cls, out: Path, spec: RunSpec, writer: "Writer", runtime: dict | None = None) -> "GARun":
+        r = cls(RunDir.create(out, spec, runtime=runtime), writer)
+        r.rd.event("started", spec=spec.flat())
+        r.state = r.ga.init()
+        r.rd.save_checkpoint(r.state.generation, r.state.population)
+        return r
 
-    server.queue.start(Batch(gen, n, GAChunk.kind, body, absorb, max_units_ga(spec.ga.trials, spec.model.t_max)))
-    server.wait_batch(progress=progress)
-    return scores
+    @classmethod
+    def resume(cls, rd: RunDir, writer: "Writer") -> "GARun":
+        r = cls(rd, writer)
+        gen, population = rd.load_checkpoint()
+        rd.truncate_rows("history.csv", gen)
+        rd.truncate_rows("timing.csv", gen)
+        rd.event("resumed", generation=gen)
+        r.state = GAState(gen, population)
+        return r
+
+    @property
+    def done(self) -> bool:
+        return self.state.generation > self.spec.ga.generations
+
+    def submit(self, queue) -> Batch:
+        """Open the batch that scores the current generation."""
+        pop, arr = self.ga.ask(self.state)
+        spec = self.spec
+        n = len(pop)
+        scores = np.full((n, 4), np.iinfo(np.int64).min, dtype=np.int64)
+
+        def body(start, count):
+            return GAChunk(pop[start:start + count], arr, spec.model, spec.maze.text).encode()
+
+        def absorb(start, count, data):
+            got = GAScores.decode(data).scores
+            if len(got) != count:
+                raise ValueError("result does not fit its item")
+            scores[start:start + count] = got
+
+        self.scores, self.t0 = scores, time.monotonic()
+        self.batch = queue.start(Batch(n, GAChunk.kind, body, absorb, max_units_ga(spec.ga.trials, spec.model.t_max),
+                                       stream=f"ga-{spec.run_name}"))
+        return self.batch
+
+    def finish(self, workers: int) -> dict:
+        """The generation's scores are in: select, write its files (in the background), move on."""
+        g, pop, scores, b = self.state.generation, self.state.population, self.scores, self.batch
+        wall = time.monotonic() - self.t0
+        nxt, order = self.ga.tell(self.state, scores[:, 3])
+        best = order[0]
+        rec = {"generation": g, "best_task1": int(scores[best, 0]), "best_task2": int(scores[best, 1]),
+               "best_task3": int(scores[best, 2]), "best_total": int(scores[best, 3]),
+               "mean_total": float(np.mean(scores[:, 3])), "median_total": float(np.median(scores[:, 3])),
+               "agent_steps": int(b.work)}
+        rd, w = self.rd, self.writer
+        # files of generation g, in order, in the background: best, history, timing, checkpoint
+        w.submit(rd.save_best, g, pop[best].copy(), scores[best].copy())
+        w.submit(rd.append, "history.csv", [g, rec["best_task1"], rec["best_task2"], rec["best_task3"],
+                                            rec["best_total"], f"{rec['mean_total']:.4f}",
+                                            f"{rec['median_total']:.1f}", rec["agent_steps"]])
+        w.submit(rd.append, "timing.csv", [g, f"{wall:.4f}", f"{b.work / wall:.0f}" if wall > 0 else "0",
+                                           workers, b.items, b.requeued])
+        self.state = nxt
+        w.submit(rd.save_checkpoint, nxt.generation, nxt.population)
+        self.agent_steps += b.work
+        self.generations += 1
+        self.last_best = rec["best_total"]
+        self.batch = self.scores = None
+        return {**rec, "wall_s": round(wall, 4), "workers": workers}
 
 
 def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: Path | None = None,
         quiet: bool = False, jsonl: bool = False, stop_after: int | None = None) -> dict:
     """Run (or resume) the GA; returns the summary."""
-    if resume is not None:
-        rd = RunDir.open(resume)
-        spec = rd.spec
-        gen, population = rd.load_checkpoint()
-        rd.truncate_rows("history.csv", gen)
-        rd.truncate_rows("timing.csv", gen)
-        rd.event("resumed", generation=gen)
-    else:
-        rd = RunDir.create(out, spec, runtime={"pool": asdict(transport.pool), "namespace": transport.namespace})
-        gen, population = None, None
-        rd.event("started", spec=spec.flat())
-    ga = GA(spec.ga, spec.maze.load().positions)
-    state = ga.init() if gen is None else GAState(gen, population)
-    if gen is None:
-        rd.save_checkpoint(state.generation, state.population)
-    generations = spec.ga.generations
-
-    job = f"{spec.run_name}-{uuid.uuid4().hex[:8]}"
-    display = Display(quiet, jsonl, generations)
-    t_run = time.monotonic()
-    total_steps = 0
-    eval_wall = 0.0
-    gens_done = 0
-    max_workers = 0
     writer = Writer()
+    if resume is not None:
+        r = GARun.resume(RunDir.open(resume), writer)
+    else:
+        r = GARun.create(out, spec, writer, runtime={"pool": asdict(transport.pool), "namespace": transport.namespace})
+    rd, spec = r.rd, r.spec
+    job = f"{spec.run_name}-{uuid.uuid4().hex[:8]}"
+    display = Display(quiet, jsonl, spec.ga.generations)
+    t_run = time.monotonic()
+    eval_wall = 0.0
+    max_workers = 0
     with open_pool(transport, job, events=lambda kind, **kw: rd.event(kind, **kw),
                    log_path=rd.path / "workers.log") as server:
         queue = server.queue
         try:
-            while state.generation <= generations:
-                g = state.generation
-                t0 = time.monotonic()
-                req0, steps0 = queue.stats.requeued, queue.stats.agent_steps
-                pop, arr = ga.ask(state)
-                scores = evaluate_generation(server, spec, g, pop, arr)
-                wall = time.monotonic() - t0
-                eval_wall += wall
-                nxt, order = ga.tell(state, scores[:, 3])
-                best = order[0]
-                steps = queue.stats.agent_steps - steps0
-                total_steps += steps
-                rec = {"generation": g, "best_task1": int(scores[best, 0]), "best_task2": int(scores[best, 1]),
-                       "best_task3": int(scores[best, 2]), "best_total": int(scores[best, 3]),
-                       "mean_total": float(np.mean(scores[:, 3])), "median_total": float(np.median(scores[:, 3])),
-                       "agent_steps": int(steps)}
+            while not r.done:
+                server.wait_batch(r.submit(queue))
                 workers = len(server.alive)
                 max_workers = max(max_workers, workers)
-                # files of generation g, in order, in the background: best, history, timing, checkpoint
-                writer.submit(rd.save_best, g, pop[best].copy(), scores[best].copy())
-                writer.submit(rd.append, "history.csv", [rec["generation"], rec["best_task1"], rec["best_task2"],
-                                                         rec["best_task3"], rec["best_total"], f"{rec['mean_total']:.4f}",
-                                                         f"{rec['median_total']:.1f}", rec["agent_steps"]])
-                writer.submit(rd.append, "timing.csv", [g, f"{wall:.4f}", f"{steps / wall:.0f}" if wall > 0 else "0",
-                                                        workers, queue.stats.items, queue.stats.requeued - req0])
-                state = nxt
-                writer.submit(rd.save_checkpoint, state.generation, state.population)
-                gens_done += 1
-                display.generation({**rec, "wall_s": round(wall, 4), "workers": workers})
-                if stop_after is not None and gens_done >= stop_after:
+                rec = r.finish(workers)
+                eval_wall += rec["wall_s"]
+                display.generation(rec)
+                if stop_after is not None and r.generations >= stop_after:
                     break
         finally:
             display.close()
             writer.flush()
             writer.close()
     wall = time.monotonic() - t_run
-    summary = {"run_dir": str(rd.path), "generations": gens_done, "last_generation": state.generation - 1,
-               "agent_steps": int(total_steps), "wall_s": round(wall, 3),
-               "agent_steps_per_s": round(total_steps / wall) if wall > 0 else 0,
+    summary = {"run_dir": str(rd.path), "generations": r.generations, "last_generation": r.state.generation - 1,
+               "agent_steps": int(r.agent_steps), "wall_s": round(wall, 3),
+               "agent_steps_per_s": round(r.agent_steps / wall) if wall > 0 else 0,
                "workers": max_workers, "items": queue.stats.items, "items_requeued": queue.stats.requeued,
                "duplicates": queue.stats.duplicates, "ignored_results": queue.stats.ignored,
-               "bad_messages": server.bad_messages, "coordinator_cpu_s": round(_cpu_s(), 3),
+               "refused_results": queue.stats.refused, "bad_messages": server.bad_messages,
+               "coordinator_cpu_s": round(_cpu_s(), 3),
                "worker_compute_s": round(queue.stats.compute_s, 3), "eval_wall_s": round(eval_wall, 3)}
-    rd.event("finished" if state.generation > generations else "stopped", **summary)
+    rd.event("finished" if r.done else "stopped", **summary)
     return summary
 
 
@@ -208,4 +238,3 @@ def _cpu_s() -> float:
 
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
-

@@ -1,8 +1,10 @@
-"""Hand out a batch of work in leased items, balanced by demand (no transport in here).
+"""Hand out batches of work in leased items, balanced by demand (no transport in here).
 
 A batch is `n` units (genomes of a generation, or episodes of a sweep) cut into items when a
-worker asks, sized so each item takes about `target_s` and the end of the batch is split
-finely (guided self-scheduling: never more than remaining / (2 x workers)).  Every item is
+worker asks, sized so each item takes about `target_s` and the end of the work is split
+finely (guided self-scheduling: never more than remaining / (2 x workers)).  Several batches
+may be open at once (the runs of a study, a sweep beside them): their items interleave, new
+ranges taken from the open batches in turn, so one batch's tail is filled by another's work.  Every item is
 leased to one worker with an unguessable token that only that worker receives; a result or an
 error counts only with the token of a lease that is still out.  The lease returns to the queue
 when the worker's liveliness token disappears or the lease times out.  When nothing is left to
@@ -28,6 +30,7 @@ from common.wire.envelope import LEASE_BYTES, Item, Result
 @dataclass
 class Lease:
     item: int
+    batch: "Batch"
     start: int
     count: int
     worker: str
@@ -61,16 +64,22 @@ class BatchStats:
 class Batch:
     """One batch of `n` units of payload `kind`.  `body(start, count) -> bytes` encodes the
     payload of an item; `absorb(start, count, body)` decodes and stores a result body (called
-    once per range) and raises ValueError to refuse it.  Items hold at most `max_units`."""
+    once per range) and raises ValueError to refuse it.  Items hold at most `max_units`.
+    `stream` names the batches whose units cost alike (one run's generations), so that the
+    unit time measured on one sizes the items of the next.  The queue gives the batch its id."""
 
-    def __init__(self, batch_id: int, n: int, kind: str, body: Callable, absorb: Callable,
-                 max_units: int = 100_000):
-        self.id = int(batch_id)
+    def __init__(self, n: int, kind: str, body: Callable, absorb: Callable, max_units: int = 100_000,
+                 stream: str | None = None):
+        self.id = 0
         self.n = n
         self.kind = kind
         self.body = body
         self.absorb = absorb
         self.max_units = max(1, int(max_units))
+        self.stream = stream or kind
+        self.work = 0  # agent-steps of accepted results
+        self.items = 0
+        self.requeued = 0
         self.next_start = 0
         self.retry: list[tuple[int, int]] = []
         self.failures: dict[int, int] = {}  # range start -> times a worker could not compute it
@@ -90,75 +99,104 @@ class WorkQueue:
     def __init__(self, job: str, policy: ChunkPolicy | None = None):
         self.job = job
         self.policy = policy or ChunkPolicy()
-        self.batch: Batch | None = None
+        self.batches: dict[int, Batch] = {}  # open batches by id
         self.leases: dict[int, Lease] = {}
         self.next_item = 1
-        self.unit_s: float | None = None  # measured seconds per unit (moving average)
+        self.next_batch = 1
+        self.unit_s: dict[str, float] = {}  # measured seconds per unit of each stream (moving average)
         self.stats = BatchStats()
         self.workers: set[str] = set()  # alive (liveliness)
+        self._turn = 0  # round robin over open batches
 
     # ----------------------------------------------------------------- batches
-    def start(self, batch: Batch) -> None:
-        self.batch = batch
-        self.leases.clear()
+    def start(self, batch: Batch) -> Batch:
+        """Open `batch` (it gets its id); returns it."""
+        batch.id = self.next_batch
+        self.next_batch += 1
+        self.batches[batch.id] = batch
+        return batch
 
-    def _chunk(self) -> int:
-        """Units for the next item: about `target_s` of work, but never more than
-        remaining / (2 x workers), so the end of a batch is cut finely."""
-        b, p = self.batch, self.policy
-        remaining = b.n - b.next_start
-        share = math.ceil(remaining / (2 * max(1, len(self.workers))))
-        size = share if self.unit_s is None else max(1, int(p.target_s / self.unit_s))
-        return min(max(p.min_units, min(size, share)), b.max_units, remaining)
+    def close(self, batch: Batch) -> None:
+        """Forget `batch` (finished or abandoned) and its leases."""
+        self.batches.pop(batch.id, None)
+        for k in [k for k, v in self.leases.items() if v.batch is batch]:
+            del self.leases[k]
 
-    def _expected_s(self, count: int) -> float:
-        return (self.unit_s or 0.0) * count
+    @property
+    def batch(self) -> Batch | None:
+        """The open batch, when there is exactly one."""
+        return next(iter(self.batches.values())) if len(self.batches) == 1 else None
+
+    def _open(self) -> list[Batch]:
+        """Open batches with work, starting at the one whose turn it is."""
+        bs = [b for b in self.batches.values() if not b.finished and b.error is None]
+        if not bs:
+            return bs
+        k = self._turn % len(bs)
+        return bs[k:] + bs[:k]
+
+    def _chunk(self, b: Batch, fresh: int) -> int:
+        """Units for the next item of `b`: about `target_s` of work, but never more than
+        fresh / (2 x workers) (fresh: units of every open batch not handed out yet), so the
+        end of the work is cut finely."""
+        p = self.policy
+        share = math.ceil(fresh / (2 * max(1, len(self.workers))))
+        unit = self.unit_s.get(b.stream)
+        size = share if unit is None else max(1, int(p.target_s / unit))
+        return min(max(p.min_units, min(size, share)), b.max_units, b.n - b.next_start)
+
+    def _expected_s(self, b: Batch, count: int) -> float:
+        return self.unit_s.get(b.stream, 0.0) * count
 
     def request(self, worker: str, now: float) -> bytes | None:
         """The next item for `worker` (an encoded Item), or None when there is nothing to hand out."""
-        b = self.batch
-        if b is None or b.finished:
+        open_ = self._open()
+        if not open_:
             return None
         self.workers.add(worker)
         copies = 1
-        if b.retry:
+        b = next((b for b in open_ if b.retry), None)
+        if b is not None:
             start, count = b.retry.pop(0)
-        elif b.next_start < b.n:
-            count = self._chunk()
-            start = b.next_start
-            b.next_start += count
         else:
-            lease = self._straggler(now, worker)
-            if lease is None:
-                return None
-            start, count = lease.start, lease.count
-            lease.copies = copies = 2  # neither the original nor the copy is copied again
-            self.stats.duplicates += 1
+            b = next((b for b in open_ if b.next_start < b.n), None)
+            if b is not None:
+                count = self._chunk(b, sum(x.n - x.next_start for x in open_))
+                start = b.next_start
+                b.next_start += count
+                self._turn += 1
+            else:
+                lease = self._straggler(now, worker)
+                if lease is None:
+                    return None
+                b, start, count = lease.batch, lease.start, lease.count
+                lease.copies = copies = 2  # neither the original nor the copy is copied again
+                self.stats.duplicates += 1
         item = self.next_item
         self.next_item += 1
         p = self.policy
         token = secrets.token_bytes(LEASE_BYTES)  # a capability, not a model draw: never seeded
-        self.leases[item] = Lease(item, start, count, worker, token, now,
-                                  now + max(p.lease_min_s, p.lease_factor * self._expected_s(count)), copies)
+        self.leases[item] = Lease(item, b, start, count, worker, token, now,
+                                  now + max(p.lease_min_s, p.lease_factor * self._expected_s(b, count)), copies)
         self.stats.items += 1
+        b.items += 1
         return Item(self.job, item, b.id, token, b.kind, b.body(start, count)).encode()
 
     def _straggler(self, now: float, worker: str) -> Lease | None:
         p = self.policy
         best = None
         for lease in self.leases.values():
-            if lease.copies > 1 or lease.worker == worker or self.batch.done[lease.start]:
+            if lease.copies > 1 or lease.worker == worker or lease.batch.done[lease.start]:
                 continue
-            late = max(p.straggler_min_s, p.straggler_factor * self._expected_s(lease.count))
+            late = max(p.straggler_min_s, p.straggler_factor * self._expected_s(lease.batch, lease.count))
             if now - lease.issued > late and (best is None or lease.issued < best.issued):
                 best = lease
         return best
 
     def _lease_of(self, res: Result) -> Lease | None:
-        """The lease `res` answers, if it carries that lease's token and belongs to this batch."""
+        """The lease `res` answers, if it carries that lease's token and its batch is open."""
         lease = self.leases.get(res.item)
-        b = self.batch
-        if b is None or lease is None or res.batch != b.id:
+        if lease is None or res.batch != lease.batch.id or lease.batch.id not in self.batches:
             self.stats.ignored += 1
             return None
         if not hmac.compare_digest(lease.token, res.lease):
@@ -171,7 +209,7 @@ class WorkQueue:
         lease = self._lease_of(res)
         if lease is None:
             return False
-        b = self.batch
+        b = lease.batch
         rng = slice(lease.start, lease.start + lease.count)
         if b.done[rng].all():
             self.stats.ignored += 1
@@ -186,14 +224,16 @@ class WorkQueue:
         del self.leases[res.item]
         b.done[rng] = True
         b.n_done += lease.count
+        b.work += int(res.work)
         self.stats.agent_steps += int(res.work)
         elapsed = min(float(res.elapsed_s), max(0.0, now - lease.issued))
         self.stats.compute_s += elapsed
         if elapsed > 0 and lease.count:
             per = elapsed / lease.count
-            self.unit_s = per if self.unit_s is None else 0.7 * self.unit_s + 0.3 * per
+            old = self.unit_s.get(b.stream)
+            self.unit_s[b.stream] = per if old is None else 0.7 * old + 0.3 * per
         # copies of the same range still out are now pointless
-        for other in [k for k, v in self.leases.items() if v.start == lease.start]:
+        for other in [k for k, v in self.leases.items() if v.batch is b and v.start == lease.start]:
             del self.leases[other]
         return True
 
@@ -203,7 +243,7 @@ class WorkQueue:
         lease = self._lease_of(res)
         if lease is None:
             return False
-        b = self.batch
+        b = lease.batch
         b.failures[lease.start] = b.failures.get(lease.start, 0) + 1
         if b.failures[lease.start] >= MAX_FAILURES and b.error is None:
             b.error = (f"units {lease.start}..{lease.start + lease.count - 1} failed on workers "
@@ -213,11 +253,13 @@ class WorkQueue:
 
     def _drop_lease(self, item: int, requeue: bool) -> None:
         lease = self.leases.pop(item, None)
-        if lease is None or self.batch is None:
+        if lease is None:
             return
-        others = any(v.start == lease.start for v in self.leases.values())
-        if requeue and not others and not self.batch.done[lease.start]:
-            self.batch.retry.append((lease.start, lease.count))
+        b = lease.batch
+        others = any(v.batch is b and v.start == lease.start for v in self.leases.values())
+        if requeue and not others and not b.done[lease.start]:
+            b.retry.append((lease.start, lease.count))
+            b.requeued += 1
             self.stats.requeued += 1
 
     # ----------------------------------------------------------------- faults

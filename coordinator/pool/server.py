@@ -183,13 +183,20 @@ class PoolServer:
             self._reply(query, NoWork(self.job, retry_ms=0 if req.wait else 5, accepted=accepted).encode())
 
     # ------------------------------------------------------------------ helpers
-    def wait_batch(self, no_worker_warn_s: float = 5.0, progress=None) -> None:
-        """Poll until the current batch is finished; warn while no worker is connected."""
+    def wait_batch(self, batch, no_worker_warn_s: float = 5.0, progress=None) -> None:
+        """Poll until `batch` is finished, then close it; warn while no worker is connected."""
+        self.wait(lambda: batch.finished, [batch], no_worker_warn_s, progress)
+        self.queue.close(batch)
+
+    def wait(self, done, batches=None, no_worker_warn_s: float = 5.0, progress=None) -> None:
+        """Poll until `done()`; raise PoolError when one of `batches` (default: every open
+        batch) has failed; warn while no worker is connected."""
         warned_at = None
         t_start = time.monotonic()
-        while not self.queue.batch.finished:
-            if self.queue.batch.error:
-                raise PoolError(self.queue.batch.error)
+        while not done():
+            for b in batches if batches is not None else list(self.queue.batches.values()):
+                if b.error:
+                    raise PoolError(b.error)
             self.poll()
             now = time.monotonic()
             if not self.alive and now - max(self.last_request, t_start) > no_worker_warn_s:

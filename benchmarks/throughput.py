@@ -1,0 +1,68 @@
+"""How much of the machine the pool delivers: the kernel alone, one run, and a study, measured
+in one sitting so that the three figures share one machine state.
+
+    python benchmarks/throughput.py [--workers 2] [--generations 40] [--runs 4]
+
+1. `coordinator bench`: agent-steps/s of the kernel on one core (K).
+2. `coordinator run` (1000 genomes) with W local workers: agent-steps/s over generations 2..G
+   from timing.csv, against W x K.
+3. `coordinator study` of R runs in flight (1000 genomes, G generations each) with W local
+   workers: the study's agent-steps/s over its evaluation time (fingerprints included),
+   against W x K.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def coordinator(*args) -> str:
+    out = subprocess.run([sys.executable, "-m", "coordinator", *args], capture_output=True, text=True, cwd=ROOT)
+    if out.returncode != 0:
+        sys.exit(f"coordinator {' '.join(args)} failed:\n{out.stderr[-3000:]}")
+    return out.stdout
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--generations", type=int, default=40)
+    ap.add_argument("--runs", type=int, default=4, help="runs of the study, all in flight at once")
+    args = ap.parse_args(argv)
+    from coordinator.bench import machine
+
+    bench = json.loads(coordinator("bench", "--json", "--seconds", "3"))
+    k = bench["agent_steps_per_s_1core"]
+    ideal = args.workers * k
+    print(f"machine: {machine()}")
+    print(f"kernel, 1 core: {k / 1e6:.2f} M agent-steps/s; {args.workers} x that: {ideal / 1e6:.2f} M/s")
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        coordinator("run", "--out", str(tmp), "--name", "one", "--generations", str(args.generations),
+                    "--workers", str(args.workers), "--quiet")
+        with open(tmp / f"one-1" / "timing.csv") as fh:
+            rows = [r for r in csv.DictReader(fh) if int(r["generation"]) >= 2]
+        with open(tmp / f"one-1" / "history.csv") as fh:
+            steps = {int(r["generation"]): int(r["agent_steps"]) for r in csv.DictReader(fh)}
+        wall = sum(float(r["wall_s"]) for r in rows)
+        rate = sum(steps[int(r["generation"])] for r in rows) / wall
+        print(f"one run, generations 2-{args.generations}: {rate / 1e6:.2f} M agent-steps/s = "
+              f"{100 * rate / ideal:.0f} % of {args.workers} x kernel")
+        toml = tmp / "bench.toml"
+        toml.write_text(f'name = "bench"\nseeds = "1-{args.runs}"\n[settings]\ngenerations = {args.generations}\n')
+        summary = json.loads(coordinator("study", str(toml), "--out", str(tmp / "study"), "--workers",
+                                         str(args.workers), "--concurrency", str(args.runs), "--quiet", "--json"))
+        rate = summary["agent_steps_per_s"]
+        print(f"study, {args.runs} runs in flight: {rate / 1e6:.2f} M agent-steps/s = "
+              f"{100 * rate / ideal:.0f} % of {args.workers} x kernel ({summary['wall_s']:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,95 @@
+"""The paper's claims, decided per run with fixed thresholds, then counted across seeds.
+
+Each claim is a rule on one run (its history and its agents' fingerprints); a cell's verdict on
+a claim is the number of runs where it holds, with a Wilson 95 % interval on the fraction.
+The verdict words follow a rule fixed before any number was seen (`verdict`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.model.constants import LEFT, RIGHT
+
+from .fingerprint import Fingerprint, regions
+
+Z95 = 1.959963984540054  # the 97.5 % quantile of the standard normal
+
+
+def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of k successes in n trials (0, 1 for n = 0)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def verdict(k: int, n: int) -> str:
+    """Stated before the numbers: "reproduced" when the interval's lower end is above 0.5,
+    "not reproduced" when its upper end is below 0.5, "undecided" otherwise."""
+    lo, hi = wilson(k, n)
+    return "reproduced" if lo > 0.5 else ("not reproduced" if hi < 0.5 else "undecided")
+
+
+@dataclass(frozen=True)
+class Claim:
+    id: str
+    text: str  # the claim, as the paper makes it
+    rule: str  # when it holds for one run
+
+
+CLAIMS = (
+    Claim("C1", "evolution reaches the maximum", "best total is the maximum (4500) in the last generation"),
+    Claim("C2", "Agent 2 judges single tokens correctly", "60 of 60 single-token judgments correct without noise"),
+    Claim("C3", "Agent 1 is half-trained, Position-dependent", "Agent 1's single-token accuracy without noise in 0.6..0.9"),
+    Claim("C4", "Agent 1's side preference falls with noise",
+          "P(Agent 1's noiseless default judgment) at noise 0.5 at least 0.2 below noise 0"),
+    Claim("C5", "Agent 2's side preference is unchanged by noise", "the same falls by at most 0.05 for Agent 2"),
+    Claim("C6", "Agent 2 follows the first token", "at least 0.9 of the unequal task-3 pairs judged by the token met first"),
+    Claim("C7", "Agent 1 goes by distance in task 3",
+          "Agent 1's P(left) at least 0.8 for |d| <= 8 and P(right) at least 0.8 for |d| >= 27 (noise 0)"),
+    Claim("C8", "task-3 basins are convoluted",
+          "a 41 x 41 basin of Agent 1 at one of the paper's task-3 arrangements has at least 3 regions"),
+    Claim("C9", "Agent 1 crashes against the walls on its way (Fig. 4a)",
+          "Agent 1 crashes at least once in the default condition without noise"),
+    Claim("C10", "Agent 2 reaches its arm without crashing (Fig. 4b)",
+          "Agent 2 crashes zero times in the default condition without noise"),
+    Claim("C11", "Agent 2 shows the same pattern whenever the token is presented (Fig. 4b)",
+          "Agent 2's task-1 episodes take the same number of steps once the token is in view: steps + Position "
+          "is one value over all Positions (noise 0)"),
+)
+IDS = tuple(c.id for c in CLAIMS)
+
+
+def _distance_rule(fp: Fingerprint) -> bool:
+    p = fp.positions
+    pl, pr = np.meshgrid(np.arange(1, p + 1), np.arange(1, p + 1), indexing="ij")
+    d = np.abs(pr - pl)
+    near, far = d <= 8, d >= 27
+    if not far.any():
+        return False
+    return fp.task3_p(LEFT, near) >= 0.8 and fp.task3_p(RIGHT, far) >= 0.8
+
+
+def decide(best_total_last: int, max_total: int, agent1: Fingerprint, agent2: Fingerprint,
+           basins1: dict) -> dict[str, bool]:
+    """Every claim for one run."""
+    steps_plus_p = agent2.single_steps[0] + np.arange(1, agent2.positions + 1)
+    return {
+        "C1": best_total_last >= max_total,
+        "C2": agent2.single_accuracy() == 1.0,
+        "C3": 0.6 <= agent1.single_accuracy() <= 0.9,
+        "C4": agent1.preferred_fall() >= 0.2,
+        "C5": agent2.preferred_fall() <= 0.05,
+        "C6": agent2.first_token_fraction() >= 0.9,
+        "C7": _distance_rule(agent1),
+        "C8": any(regions(b) >= 3 for b in basins1.values()),
+        "C9": agent1.default_crashes >= 1,
+        "C10": agent2.default_crashes == 0,
+        "C11": bool((steps_plus_p == steps_plus_p[0]).all()),
+    }

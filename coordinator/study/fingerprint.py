@@ -1,0 +1,223 @@
+"""Behavioural fingerprints: what a genome does without noise in every single-token and task-3
+condition, and how noise moves its default judgment; the strategy class that follows from them.
+
+A fingerprint is one batch of episodes on the pool (about 1,000 per genome): the default
+condition without noise, tasks 1 and 2 at every Position, task 3 at every pair, and the default
+condition at noise 0.5 over 100 episodes (noise drawn as `coordinator analyze` draws it, seed
+0).  Agent 1 also gets its basins of judgment at the paper's four task-3 arrangements.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from common.model.constants import LEFT, NONE, RIGHT, X_INIT
+from common.model.genome import N_IN, genome_key
+from common.wire.tmaze import EpisodeBatch, EpisodeOutcomes, max_units_episodes
+
+from ..analysis.sweeps import Condition, initial_inputs
+from ..pool.queue import Batch
+
+NOISE_LEVEL = 0.5  # the paper's highest noise level
+NOISE_EPISODES = 100  # [paper]
+NOISE_SEED = 0  # the default seed of `coordinator analyze`
+BASIN_ARRANGEMENTS = ((25, 30), (23, 28), (9, 22), (21, 30))  # the paper's task-3 basins (L, R)
+BASIN_INPUTS = (0, 1)
+BASIN_GRID = 41
+
+# Strategy classes and their thresholds (data, stated in docs/REPLICATION.md and study.html)
+CLASS_RULES = {
+    "discriminates": 0.95,  # single-token accuracy at least this
+    "follows-first-token": 0.9,  # of the unequal task-3 pairs, judged by the token met first
+    "any-L-left": 0.9,  # task-3 P(left) at least this
+}
+FINGERPRINTS = "fingerprints.npz"  # in each run directory of a study
+CLASSES = ("always-left", "always-right", "no-judgment", "partial", "follows-first-token", "any-L-left", "other")
+
+
+@dataclass
+class Fingerprint:
+    """Noise-0 outcomes of one genome in every condition, and its default judgments at noise 0.5."""
+
+    default: int  # judgment, no token
+    default_crashes: int
+    single: np.ndarray  # (2, P) judgments: task 1 (token L at p), task 2 (token R at p)
+    single_steps: np.ndarray  # (2, P)
+    task3: np.ndarray  # (P, P) judgments, [L - 1, R - 1]
+    noisy: np.ndarray  # (3,) P(none), P(left), P(right), default condition at NOISE_LEVEL
+
+    @property
+    def positions(self) -> int:
+        return self.single.shape[1]
+
+    def single_accuracy(self) -> float:
+        return float(((self.single[0] == LEFT).sum() + (self.single[1] == RIGHT).sum()) / self.single.size)
+
+    def first_token_fraction(self) -> float:
+        """Of the unequal task-3 pairs, the fraction judged by the token met first (the agent
+        starts at the bottom: the larger Position is met first)."""
+        p = self.positions
+        pl, pr = np.meshgrid(np.arange(1, p + 1), np.arange(1, p + 1), indexing="ij")
+        unequal = pl != pr
+        first = np.where(pl > pr, LEFT, RIGHT)
+        return float((self.task3[unequal] == first[unequal]).mean())
+
+    def task3_p(self, judgment: int, mask=None) -> float:
+        t = self.task3 if mask is None else self.task3[mask]
+        return float((t == judgment).mean()) if t.size else float("nan")
+
+    def preferred_fall(self) -> float:
+        """How far P(the noiseless default judgment) falls at noise 0.5 (from 1 at noise 0)."""
+        return 1.0 - float(self.noisy[self.default])
+
+    def strategy(self) -> str:
+        s = self.single.ravel()
+        if (s == s[0]).all():
+            return {LEFT: "always-left", RIGHT: "always-right", NONE: "no-judgment"}[int(s[0])]
+        if self.single_accuracy() < CLASS_RULES["discriminates"]:
+            return "partial"
+        if self.first_token_fraction() >= CLASS_RULES["follows-first-token"]:
+            return "follows-first-token"
+        if self.task3_p(LEFT) >= CLASS_RULES["any-L-left"]:
+            return "any-L-left"
+        return "other"
+
+
+def _conditions(positions: int) -> tuple[np.ndarray, np.ndarray]:
+    """(left, right) of the noiseless episodes of one fingerprint, in order: default, task 1 at
+    1..P, task 2 at 1..P, task 3 at every (L, R)."""
+    p = np.arange(1, positions + 1)
+    pl, pr = np.meshgrid(p, p, indexing="ij")
+    left = np.concatenate([[0], p, np.zeros(positions, int), pl.ravel()])
+    right = np.concatenate([[0], np.zeros(positions, int), p, pr.ravel()])
+    return left.astype(np.int64), right.astype(np.int64)
+
+
+def basin_inputs() -> np.ndarray:
+    """(grid * grid, 12) initial inputs of a basin, as `coordinator sweep basin` builds them:
+    row e2, column e1 of input BASIN_INPUTS[1] and [0]."""
+    e = np.linspace(-X_INIT, X_INIT, BASIN_GRID)
+    x = np.full((BASIN_GRID * BASIN_GRID, N_IN), X_INIT)
+    e2, e1 = np.meshgrid(e, e, indexing="ij")
+    x[:, BASIN_INPUTS[0]] += e1.ravel()
+    x[:, BASIN_INPUTS[1]] += e2.ravel()
+    return x
+
+
+class FingerprintJob:
+    """One batch: the fingerprints of `genomes` (and the basins of genome `basin_of`, if any)."""
+
+    def __init__(self, genomes: np.ndarray, spec, basin_of: int | None = None, stream: str = "fingerprint"):
+        self.genomes = np.ascontiguousarray(genomes, dtype=np.float64)
+        self.positions = spec.maze.load().positions
+        self.basin_of = basin_of
+        left, right = _conditions(self.positions)
+        self.per = len(left) + NOISE_EPISODES
+        gi, ls, rs, xs = [], [], [], []
+        for g in range(len(self.genomes)):
+            cond = Condition(g, 0, 0, NOISE_LEVEL, NOISE_EPISODES)
+            noisy = initial_inputs(NOISE_SEED, genome_key(self.genomes[g]), cond)
+            gi.append(np.full(self.per, g))
+            ls.append(np.concatenate([left, np.zeros(NOISE_EPISODES, np.int64)]))
+            rs.append(np.concatenate([right, np.zeros(NOISE_EPISODES, np.int64)]))
+            xs.append(np.concatenate([np.full((len(left), N_IN), X_INIT), noisy]))
+        self.basins_at = [(a, b) for a, b in BASIN_ARRANGEMENTS if max(a, b) <= self.positions] \
+            if basin_of is not None else []
+        bx = basin_inputs()
+        for a, b in self.basins_at:
+            gi.append(np.full(len(bx), basin_of))
+            ls.append(np.full(len(bx), a))
+            rs.append(np.full(len(bx), b))
+            xs.append(bx)
+        self.gi, self.left, self.right = (np.concatenate(v).astype(np.int64) for v in (gi, ls, rs))
+        self.x0 = np.concatenate(xs)
+        n = len(self.gi)
+        self.judgment = np.full(n, -1, np.int8)
+        self.steps = np.zeros(n, np.int64)
+        self.crashes = np.zeros(n, np.int64)
+        params, maze = spec.model, spec.maze.text
+
+        def body(start, count):
+            sl = slice(start, start + count)
+            return EpisodeBatch(self.genomes, self.gi[sl], self.left[sl], self.right[sl], self.x0[sl],
+                                params, maze).encode()
+
+        def absorb(start, count, data):
+            res = EpisodeOutcomes.decode(data)
+            if len(res.judgment) != count:
+                raise ValueError("result does not fit its item")
+            sl = slice(start, start + count)
+            self.judgment[sl], self.steps[sl], self.crashes[sl] = res.judgment, res.steps, res.crashes
+
+        self.batch = Batch(n, EpisodeBatch.kind, body, absorb, max_units_episodes(params.t_max), stream=stream)
+
+    def run_here(self, spec) -> None:
+        """Compute in this process instead of on the pool (tests, small studies)."""
+        from common.model.evaluate import run_episodes
+
+        res = run_episodes(self.genomes, self.gi, self.left, self.right, self.x0, spec.maze.load(), spec.model)
+        self.judgment[:], self.steps[:], self.crashes[:] = res.judgment, res.steps, res.crashes
+
+    def fingerprints(self) -> list[Fingerprint]:
+        p = self.positions
+        out = []
+        for g in range(len(self.genomes)):
+            j = self.judgment[g * self.per:(g + 1) * self.per]
+            st = self.steps[g * self.per:(g + 1) * self.per]
+            noisy = j[-NOISE_EPISODES:]
+            out.append(Fingerprint(int(j[0]), int(self.crashes[g * self.per]),
+                                   j[1:1 + 2 * p].reshape(2, p).astype(np.int64),
+                                   st[1:1 + 2 * p].reshape(2, p).astype(np.int64),
+                                   j[1 + 2 * p:1 + 2 * p + p * p].reshape(p, p).astype(np.int64),
+                                   np.bincount(noisy, minlength=3)[:3] / len(noisy)))
+        return out
+
+    def basins(self) -> dict[tuple[int, int], np.ndarray]:
+        """(L, R) -> (grid, grid) judgments (rows e2, columns e1) of the basin genome."""
+        start = len(self.genomes) * self.per
+        size = BASIN_GRID * BASIN_GRID
+        return {ab: self.judgment[start + k * size:start + (k + 1) * size].reshape(BASIN_GRID, BASIN_GRID).astype(np.int64)
+                for k, ab in enumerate(self.basins_at)}
+
+
+def regions(grid: np.ndarray) -> int:
+    """Connected regions of equal judgment (4-neighbour) in a basin."""
+    g = np.asarray(grid)
+    seen = np.zeros(g.shape, bool)
+    count = 0
+    h, w = g.shape
+    for r0 in range(h):
+        for c0 in range(w):
+            if seen[r0, c0]:
+                continue
+            count += 1
+            v = g[r0, c0]
+            stack = [(r0, c0)]
+            seen[r0, c0] = True
+            while stack:
+                r, c = stack.pop()
+                for rr, cc in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
+                    if 0 <= rr < h and 0 <= cc < w and not seen[rr, cc] and g[rr, cc] == v:
+                        seen[rr, cc] = True
+                        stack.append((rr, cc))
+    return count
+
+
+def load_fingerprints(path: Path) -> dict | None:
+    """A run's saved fingerprints, or None if there are none (or a torn file)."""
+    p = Path(path) / FINGERPRINTS
+    if not p.exists():
+        return None
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            d = {k: z[k].copy() for k in z.files}
+    except Exception:
+        return None
+    fps = {int(g): Fingerprint(int(d["default"][k]), int(d["default_crashes"][k]), d["single"][k],
+                               d["single_steps"][k], d["task3"][k], d["noisy"][k])
+           for k, g in enumerate(d["generations"])}
+    basins = {tuple(int(v) for v in ab): d["basins"][k] for k, ab in enumerate(d["basin_at"])}
+    return {"spec_hash": str(d["spec_hash"]), "fingerprints": fps, "agent1": int(d["agent1"]),
+            "agent2": int(d["agent2"]), "basins": basins}

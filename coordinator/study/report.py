@@ -1,0 +1,199 @@
+"""A study's tables and page: metrics.csv, run_claims.csv, claims.csv and study.html.
+
+Everything is computed from the run directories (history.csv, fingerprints.npz), so the tables
+of a resumed study equal those of one never interrupted.
+"""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from ..analysis import figures as F
+from ..analysis.report import write_report
+from ..ga.rundir import read_history
+from .claims import CLAIMS, IDS, decide, verdict, wilson
+from .fingerprint import CLASS_RULES, CLASSES, load_fingerprints
+from .spec import StudySpec
+
+METRICS = ("cell", "seed", "generation", "agent", "best_total", "strategy", "single_accuracy",
+           "first_token_fraction", "task3_p_left", "default_judgment", "default_preference_fall")
+
+
+def _write_csv(path: Path, header, rows) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+
+
+def collect(study: StudySpec, out: Path) -> list[dict]:
+    """Every finished run: its cell, seed, history and fingerprints."""
+    runs = []
+    for cell, seed in study.runs():
+        spec = cell.run_spec(seed)
+        path = out / "runs" / spec.run_name
+        saved = load_fingerprints(path)
+        if saved is None or saved["spec_hash"] != spec.hash():
+            continue
+        runs.append({"cell": cell.name, "seed": seed, "spec": spec, "history": read_history(path / "history.csv"),
+                     **saved})
+    return runs
+
+
+def _max_total(spec) -> int:
+    m = spec.model
+    return 3 * spec.ga.trials * (m.perceive_points + m.goal_points)
+
+
+def write_study(study: StudySpec, out: Path) -> Path:
+    out = Path(out)
+    runs = collect(study, out)
+    metrics, per_run = [], []
+    for r in runs:
+        best = dict(zip(r["history"]["generation"].astype(int), r["history"]["best_total"].astype(int)))
+        for g, fp in sorted(r["fingerprints"].items()):
+            agent = "+".join(a for a, ag in (("agent1", r["agent1"]), ("agent2", r["agent2"])) if ag == g)
+            metrics.append([r["cell"], r["seed"], g, agent, best[g], fp.strategy(), f"{fp.single_accuracy():.4f}",
+                            f"{fp.first_token_fraction():.4f}", f"{fp.task3_p(1):.4f}", fp.default,
+                            f"{fp.preferred_fall():.2f}"])
+        last = int(r["history"]["best_total"][-1])
+        held = decide(last, _max_total(r["spec"]), r["fingerprints"][r["agent1"]], r["fingerprints"][r["agent2"]],
+                      r["basins"])
+        r["claims"] = held
+        per_run.append([r["cell"], r["seed"], r["agent1"], r["agent2"], *[int(held[c]) for c in IDS]])
+    _write_csv(out / "metrics.csv", METRICS, metrics)
+    _write_csv(out / "run_claims.csv", ["cell", "seed", "agent1", "agent2", *IDS], per_run)
+    table = []
+    for cell in study.cells:
+        rs = [r for r in runs if r["cell"] == cell.name]
+        for c in CLAIMS:
+            k, n = sum(r["claims"][c.id] for r in rs), len(rs)
+            lo, hi = wilson(k, n)
+            table.append([cell.name, c.id, k, n, f"{k / n:.3f}" if n else "", f"{lo:.3f}", f"{hi:.3f}", verdict(k, n)])
+    _write_csv(out / "claims.csv", ["cell", "claim", "holds", "runs", "fraction", "wilson_lo", "wilson_hi", "verdict"],
+               table)
+    figs = []
+    if runs:
+        figs.append(("Claims across seeds: the fraction of runs in which each claim holds, with its Wilson 95 % "
+                     "interval (one colour per cell).", _forest(study, table, out)))
+        figs.append(("Strategy class of the best genome of every measured generation, one row per seed, "
+                     "one panel per cell.", _classes(study, runs, out)))
+        figs.append(("Left: the first generation whose best total is the maximum. Right: the first generation "
+                     "from which the run's final strategy class holds to the end.", _firsts(study, runs, out)))
+    numbers = [(f"{row[0]}: {row[1]} {next(c.text for c in CLAIMS if c.id == row[1])}",
+                f"{row[2]} of {row[3]} runs ({row[4] or '-'}; 95 % CI {row[5]}..{row[6]}): {row[7]}") for row in table]
+    numbers += [("verdict words (stated before the numbers)", "reproduced: the interval's lower end is above 0.5; "
+                 "not reproduced: its upper end is below 0.5; undecided otherwise")]
+    numbers += [(f"rule {c.id}", c.rule) for c in CLAIMS]
+    numbers += [("strategy classes", "always-left / always-right / no-judgment: one judgment for all single-token "
+                 f"conditions; partial: single-token accuracy below {CLASS_RULES['discriminates']}; discriminating: "
+                 f"follows-first-token (at least {CLASS_RULES['follows-first-token']} of unequal task-3 pairs judged by "
+                 f"the token met first), any-L-left (task-3 P(left) at least {CLASS_RULES['any-L-left']}), other")]
+    numbers += [("agents", f"Agent 1: {study.agent1}; Agent 2: {study.agent2}"),
+                ("runs finished", f"{len(runs)} of {len(study.runs())}")]
+    return write_report(out, figs, numbers, title=f"Study {study.name}", notes=(
+        f"{len(runs)} finished runs in {len(study.cells)} cells ({', '.join(c.name for c in study.cells)}). "
+        "Every number comes from the run directories under runs/ (metrics.csv, run_claims.csv, claims.csv).")
+    ).rename(out / "study.html")
+
+
+def _forest(study, table, out: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    cells = [c.name for c in study.cells]
+    with plt.rc_context(F.STYLE):
+        fig, ax = plt.subplots(figsize=(7.2, 0.32 * len(CLAIMS) * max(1, len(cells)) + 1.2), layout="constrained")
+        y = 0
+        ticks, labels = [], []
+        colors = plt.get_cmap("tab10")
+        for c in CLAIMS:
+            for k, cell in enumerate(cells):
+                row = next(r for r in table if r[0] == cell and r[1] == c.id)
+                if row[3]:
+                    frac, lo, hi = float(row[4]), float(row[5]), float(row[6])
+                    ax.errorbar(frac, y, xerr=[[frac - lo], [hi - frac]], fmt="o", color=colors(k % 10), ms=4,
+                                capsize=2, label=cell if c is CLAIMS[0] else None)
+                y -= 1
+            ticks.append(y + (len(cells) + 1) / 2)
+            labels.append(f"{c.id} {c.text}")
+            y -= 0.6
+        ax.axvline(0.5, color="#888888", lw=0.8, ls=":")
+        ax.set_yticks(ticks)
+        ax.set_yticklabels(labels, fontsize=7.5)
+        ax.set_xlim(-0.02, 1.02)
+        ax.set_xlabel("fraction of runs where the claim holds (Wilson 95 % interval)")
+        if len(cells) > 1:
+            ax.legend(loc="lower right", frameon=False)
+        F.save_figure(fig, out, "claims_forest")
+    return out / "claims_forest.png"
+
+
+def _classes(study, runs, out: Path) -> Path:
+    import matplotlib.pyplot as plt
+    from matplotlib import colors as mcolors
+    from matplotlib.patches import Patch
+
+    palette = ["#1f5fbf", "#d62728", "#8c8c8c", "#e8c15a", "#2ca02c", "#9467bd", "#17becf"]
+    cmap = mcolors.ListedColormap(palette)
+    cells = [c for c in study.cells if any(r["cell"] == c.name for r in runs)]
+    with plt.rc_context(F.STYLE):
+        fig, axes = plt.subplots(len(cells), 1, figsize=(7.2, 1.0 + 0.9 * len(cells)), squeeze=False,
+                                 layout="constrained")
+        for ax, cell in zip(axes[:, 0], cells):
+            rs = [r for r in runs if r["cell"] == cell.name]
+            gens = sorted({g for r in rs for g in r["fingerprints"]})
+            img = np.full((len(rs), len(gens)), np.nan)
+            for i, r in enumerate(rs):
+                for j, g in enumerate(gens):
+                    if g in r["fingerprints"]:
+                        img[i, j] = CLASSES.index(r["fingerprints"][g].strategy())
+            ax.imshow(np.ma.masked_invalid(img), aspect="auto", interpolation="nearest", cmap=cmap,
+                      vmin=-0.5, vmax=len(CLASSES) - 0.5, extent=(gens[0], gens[-1], len(rs) - 0.5, -0.5))
+            ax.set_yticks(range(len(rs)))
+            ax.set_yticklabels([f"seed {r['seed']}" for r in rs], fontsize=7)
+            ax.set_title(f"cell {cell.name}", loc="left")
+        axes[-1, 0].set_xlabel("generation")
+        fig.legend(handles=[Patch(color=palette[k], label=c) for k, c in enumerate(CLASSES)],
+                   loc="outside lower center", ncol=4, frameon=False, fontsize=7.5)
+        F.save_figure(fig, out, "strategy_classes")
+    return out / "strategy_classes.png"
+
+
+def first_maximum(r) -> int | None:
+    best = r["history"]["best_total"]
+    hit = np.flatnonzero(best >= _max_total(r["spec"]))
+    return int(r["history"]["generation"][hit[0]]) if hit.size else None
+
+
+def final_strategy_since(r) -> int:
+    """The first measured generation from which the run's last strategy class holds to the end."""
+    gens = sorted(r["fingerprints"])
+    classes = [r["fingerprints"][g].strategy() for g in gens]
+    k = len(classes) - 1
+    while k > 0 and classes[k - 1] == classes[-1]:
+        k -= 1
+    return gens[k]
+
+
+def _firsts(study, runs, out: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    with plt.rc_context(F.STYLE):
+        fig, (a, b) = plt.subplots(1, 2, figsize=(7.2, 2.8), layout="constrained")
+        for k, cell in enumerate(study.cells):
+            rs = [r for r in runs if r["cell"] == cell.name]
+            first = [g for g in (first_maximum(r) for r in rs) if g is not None]
+            since = [final_strategy_since(r) for r in rs]
+            a.plot(sorted(first), np.arange(1, len(first) + 1) / max(1, len(rs)), drawstyle="steps-post",
+                   marker="o", ms=3, label=cell.name)
+            b.plot(sorted(since), np.arange(1, len(since) + 1) / max(1, len(rs)), drawstyle="steps-post",
+                   marker="o", ms=3, label=cell.name)
+        for ax, t in ((a, "first generation at the maximum"), (b, "final strategy from generation")):
+            ax.set_xlabel(t)
+            ax.set_ylabel("fraction of runs")
+            ax.set_ylim(0, 1.05)
+        a.legend(frameon=False)
+        F.save_figure(fig, out, "first_generations")
+    return out / "first_generations.png"

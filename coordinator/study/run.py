@@ -1,0 +1,224 @@
+"""`coordinator study`: a grid of GA runs on one worker pool, each run's behaviour measured.
+
+K runs are in flight at once, each one generation (one batch) at a time; their batches are
+open together on one queue, so one run's generation barrier is filled by another's work.  When
+a run's last generation is in, its fingerprints (one batch of episodes) are computed on the
+same pool and written beside it.  Every run is an ordinary run directory; running the study
+again resumes: finished runs are kept, interrupted ones continue from their checkpoints.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+import uuid
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from common.model.genome import load_genome
+
+from ..ga.rundir import RunDir, RunDirError, atomic_write, read_history
+from ..ga.run import GARun, Writer
+from ..pool.session import Transport, open_pool
+from .fingerprint import FINGERPRINTS, FingerprintJob, load_fingerprints
+from .spec import Cell, StudySpec
+
+log = logging.getLogger("coordinator.study")
+
+class StudyError(ValueError):
+    """A study that cannot go on (a run directory of other settings in the way), with the reason."""
+
+
+def measured_generations(last: int, every: int) -> list[int]:
+    return sorted({g for g in range(every, last + 1, every)} | {last})
+
+
+class StudyRun:
+    """One (cell, seed) of a study: its GA, then its fingerprints."""
+
+    def __init__(self, study: StudySpec, cell: Cell, seed: int, runs_dir: Path, writer: Writer):
+        self.study, self.cell, self.seed = study, cell, seed
+        self.spec = cell.run_spec(seed)
+        self.path = runs_dir / self.spec.run_name
+        self.writer = writer
+        self.ga: GARun | None = None
+        self.fp: FingerprintJob | None = None
+        self.fp_gens: list[int] = []
+        self.agents: tuple[int, int] = (0, 0)
+        self.batch = None
+
+    @property
+    def name(self) -> str:
+        return self.spec.run_name
+
+    def finished(self) -> bool:
+        """Fingerprints saved for this very spec: nothing left to do."""
+        saved = load_fingerprints(self.path)
+        return saved is not None and saved["spec_hash"] == self.spec.hash()
+
+    def generations_done(self) -> int:
+        if self.ga is not None:
+            return self.ga.state.generation - 1
+        try:
+            return max(0, RunDir.open(self.path).load_checkpoint()[0] - 1)
+        except RunDirError:
+            return 0
+
+    def start(self, queue) -> None:
+        """Create or resume the GA run, and open its first batch."""
+        if (self.path / "settings.json").exists():
+            rd = RunDir.open(self.path)
+            if rd.hash != self.spec.hash():
+                raise StudyError(f"{self.path} holds a run with other settings than cell {self.cell.name!r} "
+                                 f"of this study; move it away or rename the cell")
+            self.ga = GARun.resume(rd, self.writer)
+        else:
+            self.ga = GARun.create(self.path.parent, self.spec, self.writer, runtime={"study": self.study.name})
+        self._next(queue)
+
+    def _next(self, queue) -> None:
+        if not self.ga.done:
+            self.batch = self.ga.submit(queue)
+            return
+        self.writer.flush()  # the best genomes on disk before they are read
+        h = read_history(self.path / "history.csv")
+        gens, best = h["generation"].astype(int), h["best_total"].astype(int)
+        a1, a2 = self.study.agent1.pick(gens, best), self.study.agent2.pick(gens, best)
+        self.agents = (a1, a2)
+        self.fp_gens = sorted(set(measured_generations(int(gens[-1]), self.study.fingerprint_every)) | {a1, a2})
+        rd = self.ga.rd
+        genomes = np.stack([load_genome(rd.best_path(g)) for g in self.fp_gens])
+        self.fp = FingerprintJob(genomes, self.spec, basin_of=self.fp_gens.index(a1), stream="fingerprint")
+        self.batch = queue.start(self.fp.batch)
+
+    def advance(self, queue, workers: int) -> bool:
+        """The open batch is done: go on.  True when the run is finished."""
+        queue.close(self.batch)
+        if self.fp is None:
+            self.ga.finish(workers)
+            self._next(queue)
+            return False
+        self._save()
+        self.batch = None
+        return True
+
+    def _save(self) -> None:
+        fps = self.fp.fingerprints()
+        basins = self.fp.basins()
+        arrays = {"generations": np.array(self.fp_gens), "default": np.array([f.default for f in fps]),
+                  "default_crashes": np.array([f.default_crashes for f in fps]),
+                  "single": np.stack([f.single for f in fps]), "single_steps": np.stack([f.single_steps for f in fps]),
+                  "task3": np.stack([f.task3 for f in fps]), "noisy": np.stack([f.noisy for f in fps]),
+                  "basins": np.stack(list(basins.values())) if basins else np.zeros((0, 1, 1), np.int64),
+                  "basin_at": np.array(list(basins), dtype=np.int64).reshape(-1, 2),
+                  "agent1": np.int64(self.agents[0]), "agent2": np.int64(self.agents[1]),
+                  "spec_hash": np.array(self.spec.hash())}
+        atomic_write(self.path / FINGERPRINTS, lambda fh: np.savez(fh, **arrays))
+        self.ga.rd.event("fingerprinted", generations=len(self.fp_gens), agents=list(self.agents))
+
+    def status(self) -> str:
+        if self.fp is not None:
+            return f"{self.name:<24} fingerprints ({len(self.fp_gens)} genomes)"
+        g = self.ga.state.generation
+        total = self.spec.ga.generations
+        last = self.ga.last_best if self.ga.last_best is not None else "-"
+        return f"{self.name:<24} gen {g:>5}/{total}  best {last}"
+
+
+class Progress:
+    """One line per run in flight plus the study's total and ETA (redrawn on a terminal, every
+    30 s otherwise); nothing with --quiet."""
+
+    def __init__(self, quiet: bool, total_gens: int, done_gens: int):
+        self.quiet, self.total, self.start_done = quiet, total_gens, done_gens
+        self.tty = sys.stderr.isatty()
+        self.t0 = self.last = time.monotonic()
+        self.lines = 0
+
+    def show(self, slots, done_gens: int, runs_done: int, runs: int, force: bool = False) -> None:
+        if self.quiet:
+            return
+        now = time.monotonic()
+        if not force and now - self.last < (0.5 if self.tty else 30.0):
+            return
+        self.last = now
+        rate = (done_gens - self.start_done) / max(1e-9, now - self.t0)
+        eta = (self.total - done_gens) / rate if rate > 0 else float("nan")
+        from ..ga.run import _fmt
+
+        text = [s.status() for s in slots]
+        text.append(f"study: {runs_done}/{runs} runs done, {done_gens}/{self.total} generations, "
+                    f"{rate:.2f} gen/s, ETA {_fmt(eta)}")
+        if self.tty:
+            up = f"\x1b[{self.lines}F" if self.lines else ""
+            print(up + "\n".join(t.ljust(78) + "\x1b[K" for t in text), file=sys.stderr, flush=True)
+            self.lines = len(text)
+        else:
+            print(" | ".join(text), file=sys.stderr, flush=True)
+
+
+def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: int | None = None,
+              quiet: bool = False) -> dict:
+    """Run (or resume) every run of the study, then write its tables and page; returns a summary."""
+    from .report import write_study  # the page needs matplotlib: loaded only when written
+
+    out = Path(out)
+    runs_dir = out / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    writer = Writer()
+    todo = [StudyRun(study, c, s, runs_dir, writer) for c, s in study.runs()]
+    pending = [r for r in todo if not r.finished()]
+    workers = transport.pool.local_workers()
+    k = concurrency or max(2, 2 + workers // 16)
+    total_gens = sum(r.spec.ga.generations for r in todo)
+    done_gens = sum(r.spec.ga.generations for r in todo if r not in pending) + \
+        sum(r.generations_done() for r in pending)
+    progress = Progress(quiet, total_gens, done_gens)
+    job = f"study-{study.name}-{uuid.uuid4().hex[:8]}"
+    events = out / "events.jsonl"
+
+    def event(kind, **kw):
+        with open(events, "a") as fh:
+            fh.write(json.dumps({"time": round(time.time(), 3), "event": kind, **kw}, default=str) + "\n")
+
+    t0 = time.monotonic()  # reset once the pool is up: the figure is over evaluation time
+    work = 0
+    runs_done = already = len(todo) - len(pending)
+    slots: list[StudyRun] = []
+    event("study_started", runs=len(todo), pending=len(pending), concurrency=k, pool=asdict(transport.pool))
+    if pending:
+        with open_pool(transport, job, events=event, log_path=out / "workers.log") as server:
+            q = server.queue
+            t0 = time.monotonic()
+            try:
+                while pending or slots:
+                    while pending and len(slots) < k:
+                        r = pending.pop(0)
+                        r.start(q)
+                        slots.append(r)
+                    server.wait(lambda: any(s.batch.finished for s in slots),
+                                progress=lambda: progress.show(slots, done_gens, runs_done, len(todo)))
+                    for s in [s for s in slots if s.batch.finished]:
+                        work += s.batch.work
+                        was_fp = s.fp is not None
+                        if s.advance(q, len(server.alive)):
+                            slots.remove(s)
+                            runs_done += 1
+                            event("run_finished", run=s.name)
+                        elif not was_fp:
+                            done_gens += 1
+                    progress.show(slots, done_gens, runs_done, len(todo))
+            finally:
+                writer.flush()
+                writer.close()
+        progress.show([], done_gens, runs_done, len(todo), force=True)
+    wall = time.monotonic() - t0
+    page = write_study(study, out)
+    summary = {"study": str(out), "runs": len(todo), "computed": runs_done - already,
+               "agent_steps": int(work), "wall_s": round(wall, 3),
+               "agent_steps_per_s": round(work / wall) if wall > 0 and work else 0, "page": str(page)}
+    event("study_finished", **summary)
+    return summary

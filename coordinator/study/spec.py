@@ -1,0 +1,179 @@
+"""The study file: a grid of GA runs (cells x seeds) and how to pick each run's two agents.
+
+    name = "paper"                 # output directory: studies/paper/ (or --out DIR)
+    seeds = [1, 2, 3]              # or "1-10"
+    [settings]                     # any run setting (the flat keys of `coordinator run`), every cell
+    generations = 1500
+    [agents]
+    agent1 = "generation:100"      # also "first-total-at-least:SCORE" and "last"
+    agent2 = "last"
+    [[cell]]
+    name = "default"
+    [[cell]]
+    name = "elites-1"
+    elites = 1                     # any run setting
+    seeds = [1, 2, 3, 4, 5]        # a cell may name its own seeds
+
+An unknown key, a bad value or a duplicate cell name is a SettingsError (one line) before
+anything runs.  A cell's run directories are ordinary ones: `runs/<cell>-<seed>/`.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from common.settings import SettingsError
+from common.wire.keys import check_chunk
+
+from ..spec import RunSpec
+
+TOP_KEYS = {"name", "seeds", "settings", "agents", "cell", "fingerprint_every"}
+CELL_KEYS = {"name", "seeds"}
+MAX_SEEDS = 10_000
+
+
+def parse_seeds(v, where: str) -> tuple[int, ...]:
+    """[1, 2, 3] or "1-10" (inclusive)."""
+    if isinstance(v, str):
+        m = re.fullmatch(r"\s*(\d+)\s*-\s*(\d+)\s*", v)
+        if not m or int(m.group(1)) > int(m.group(2)):
+            raise SettingsError(f"{where}: seeds must be a list of integers or a range like \"1-10\", got {v!r}")
+        lo, hi = int(m.group(1)), int(m.group(2))
+        if hi - lo >= MAX_SEEDS:
+            raise SettingsError(f"{where}: at most {MAX_SEEDS} seeds")
+        return tuple(range(lo, hi + 1))
+    if not isinstance(v, list) or not v or not all(type(s) is int and s >= 0 for s in v):
+        raise SettingsError(f"{where}: seeds must be a non-empty list of non-negative integers or a range like \"1-10\"")
+    if len(set(v)) != len(v):
+        raise SettingsError(f"{where}: seeds are repeated")
+    if len(v) > MAX_SEEDS:
+        raise SettingsError(f"{where}: at most {MAX_SEEDS} seeds")
+    return tuple(v)
+
+
+@dataclass(frozen=True)
+class AgentRule:
+    """Which generation's best genome is an agent: "generation:G", "first-total-at-least:S"
+    (the first generation whose best total reaches S; the last if none does) or "last"."""
+
+    kind: str
+    value: int = 0
+
+    @classmethod
+    def parse(cls, text, where: str) -> "AgentRule":
+        if not isinstance(text, str):
+            raise SettingsError(f"{where} must be text such as \"generation:100\"")
+        if text == "last":
+            return cls("last")
+        m = re.fullmatch(r"(generation|first-total-at-least):(-?\d+)", text)
+        if not m or (m.group(1) == "generation" and int(m.group(2)) < 1):
+            raise SettingsError(f"{where}: {text!r} is not \"generation:G\", \"first-total-at-least:SCORE\" or \"last\"")
+        return cls(m.group(1), int(m.group(2)))
+
+    def pick(self, generations: np.ndarray, best_total: np.ndarray) -> int:
+        """The generation this rule picks, from a run's history."""
+        last = int(generations[-1])
+        if self.kind == "last":
+            return last
+        if self.kind == "generation":
+            return min(self.value, last)
+        hit = np.flatnonzero(best_total >= self.value)
+        return int(generations[hit[0]]) if hit.size else last
+
+    def __str__(self) -> str:
+        return self.kind if self.kind == "last" else f"{self.kind}:{self.value}"
+
+
+@dataclass(frozen=True)
+class Cell:
+    name: str
+    spec: RunSpec  # the cell's settings; ga.name is the cell name, ga.seed set per run
+    seeds: tuple[int, ...]
+
+    def run_spec(self, seed: int) -> RunSpec:
+        return self.spec.with_flat({"seed": seed})
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    name: str
+    cells: tuple[Cell, ...]
+    agent1: AgentRule
+    agent2: AgentRule
+    fingerprint_every: int = 10
+
+    def runs(self) -> list[tuple[Cell, int]]:
+        """Every (cell, seed), seeds first: the first seeds of every cell finish first."""
+        n = max(len(c.seeds) for c in self.cells)
+        return [(c, c.seeds[k]) for k in range(n) for c in self.cells if k < len(c.seeds)]
+
+
+def load_study(path: Path) -> StudySpec:
+    import tomllib
+
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise SettingsError(f"cannot read {path}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise SettingsError(f"{path} is not a text file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SettingsError(f"{path} is not valid TOML: {exc}") from None
+    return parse_study(data, str(path))
+
+
+def parse_study(data: dict, where: str = "study") -> StudySpec:
+    unknown = sorted(set(data) - TOP_KEYS)
+    if unknown:
+        raise SettingsError(f"{where}: unknown keys {', '.join(unknown)} (known: {', '.join(sorted(TOP_KEYS))})")
+    name = data.get("name")
+    if not isinstance(name, str):
+        raise SettingsError(f"{where}: the study needs a name")
+    try:
+        check_chunk(name, "study name")
+    except ValueError as exc:
+        raise SettingsError(f"{where}: {exc}") from None
+    settings = data.get("settings", {})
+    if not isinstance(settings, dict):
+        raise SettingsError(f"{where}: [settings] must be a table")
+    for k in ("name", "seed"):
+        if k in settings:
+            raise SettingsError(f"{where}: [settings] cannot set {k!r} (cells name the runs, seeds number them)")
+    base = RunSpec().with_flat(settings, f"settings in {where}")
+    seeds = parse_seeds(data["seeds"], f"{where}: seeds") if "seeds" in data else None
+    agents = data.get("agents", {})
+    if not isinstance(agents, dict) or set(agents) - {"agent1", "agent2"}:
+        raise SettingsError(f"{where}: [agents] holds agent1 and agent2 only")
+    a1 = AgentRule.parse(agents.get("agent1", "generation:100"), f"{where}: agent1")
+    a2 = AgentRule.parse(agents.get("agent2", "last"), f"{where}: agent2")
+    every = data.get("fingerprint_every", 10)
+    if type(every) is not int or every < 1:
+        raise SettingsError(f"{where}: fingerprint_every must be a positive integer")
+    raw_cells = data.get("cell", [{"name": "default"}])
+    if not isinstance(raw_cells, list) or not raw_cells:
+        raise SettingsError(f"{where}: the study needs at least one [[cell]]")
+    cells, names = [], set()
+    for k, c in enumerate(raw_cells):
+        cw = f"{where}: cell {k + 1}"
+        if not isinstance(c, dict) or not isinstance(c.get("name"), str):
+            raise SettingsError(f"{cw} needs a name")
+        cname = c["name"]
+        try:
+            check_chunk(cname, "cell name")
+        except ValueError as exc:
+            raise SettingsError(f"{cw}: {exc}") from None
+        if cname in names:
+            raise SettingsError(f"{where}: duplicate cell name {cname!r}")
+        names.add(cname)
+        own = {key: v for key, v in c.items() if key not in CELL_KEYS}
+        if "seed" in own:
+            raise SettingsError(f"{cw}: a cell names its seeds with seeds = [...]")
+        spec = base.with_flat({**own, "name": cname}, f"settings of cell {cname!r}")
+        cseeds = parse_seeds(c["seeds"], f"{cw}: seeds") if "seeds" in c else seeds
+        if cseeds is None:
+            raise SettingsError(f"{cw}: no seeds (give seeds at the top or in the cell)")
+        cells.append(Cell(cname, spec, cseeds))
+    return StudySpec(name, tuple(cells), a1, a2, every)
