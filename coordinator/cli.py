@@ -10,7 +10,7 @@ from .errors import CLIError
 
 
 def parser() -> argparse.ArgumentParser:
-    from . import tools
+    from . import status, tools
     from .analysis import commands as analysis
     from .ga import commands as ga
     from .study import commands as study
@@ -22,6 +22,7 @@ def parser() -> argparse.ArgumentParser:
     tools.add_commands(sub)
     analysis.add_commands(sub)
     study.add_commands(sub)
+    status.add_commands(sub)
     return p
 
 

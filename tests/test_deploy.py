@@ -485,3 +485,33 @@ def test_user_password_and_access_control(reference, procs, tmp_path):
                 break
             time.sleep(0.3)
         assert answers == {b"real"}
+
+
+def test_status_through_a_user_password_router(procs, tmp_path):
+    """`coordinator status` with the monitor's credentials sees the job and its worker; with a
+    worker's credentials the access rules hide every job's status."""
+    creds = tmp_path / "credentials.txt"
+    shutil.copy(ROOT / "deploy/usrpwd/credentials.example.txt", creds)
+    port = free_port()
+    router_conf = _from_template(ROOT / "deploy/usrpwd/router.json5", tmp_path / "router.json5",
+                                 {"deploy/usrpwd/credentials.txt": str(creds),
+                                  "tcp/0.0.0.0:7447": f"tcp/127.0.0.1:{port}"})
+    conf = {r: ROOT / f"deploy/usrpwd/{r}.json5" for r in ("coordinator", "worker", "monitor")}
+    _router(procs, None, "--zenoh-config", str(router_conf))
+    ep = f"tcp/127.0.0.1:{port}"
+    c = procs.coordinator(tmp_path / "runs", "--name", "secure", "--seed", "1", "--population", "100",
+                          "--generations", "100000", "--workers", "0", "--connect", ep,
+                          "--zenoh-config", str(conf["coordinator"]))
+    _worker(procs, ep, "--zenoh-config", str(conf["worker"]))
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 2)
+
+    def status(role):
+        out = subprocess.run([sys.executable, "-m", "coordinator", "status", "--json", "--connect", ep,
+                              "--zenoh-config", str(conf[role])], capture_output=True, text=True, timeout=60, cwd=ROOT)
+        assert out.returncode == 0, out.stderr
+        return json.loads(out.stdout)
+
+    got = status("monitor")
+    assert [j["name"] for j in got["jobs"]] == ["secure"] and len(got["workers"]) == 1
+    assert got["workers"][0]["items"] > 0
+    assert status("worker") == {"jobs": [], "workers": []}

@@ -21,6 +21,60 @@ DELIVER_TIMEOUT_S = 10.0
 DELIVER_TRIES = 3
 MAX_IDLE_SLEEP_S = 0.5
 NO_JOB_WARN_S = 15.0  # warn when no job has answered for this long
+QUIET_S = 60.0  # refused or malformed replies are logged at most once a minute
+
+
+class Limited:
+    """A log line at most once per `every_s` seconds, with the count of those held back."""
+
+    def __init__(self, every_s: float = QUIET_S):
+        self.every_s = every_s
+        self.last = -float("inf")
+        self.held = 0
+
+    def __call__(self, level, fmt: str, *args) -> None:
+        now = time.monotonic()
+        if now - self.last < self.every_s:
+            self.held += 1
+            return
+        more = f" ({self.held} more like it since the last)" if self.held else ""
+        log.log(level, fmt + more, *args)
+        self.last, self.held = now, 0
+
+
+_refused = Limited()
+
+
+class Jobs:
+    """One line when the worker joins a job (its first item) and when it leaves it (it serves
+    another job, or has had nothing to do for `leave_s`: a generation barrier is not leaving),
+    with the items done."""
+
+    def __init__(self, leave_s: float = 10.0):
+        self.job: str | None = None
+        self.items = 0
+        self.leave_s = leave_s
+        self.idle_since: float | None = None
+
+    def serving(self, job: str) -> None:
+        self.idle_since = None
+        if job != self.job:
+            self.left()
+            log.info("joined job %s", job)
+            self.job, self.items = job, 0
+        self.items += 1
+
+    def idle(self) -> None:
+        now = time.monotonic()
+        if self.idle_since is None:
+            self.idle_since = now
+        elif now - self.idle_since >= self.leave_s:
+            self.left()
+
+    def left(self) -> None:
+        if self.job is not None:
+            log.info("left job %s after %d items", self.job, self.items)
+            self.job = None
 
 
 class NoJobWatch:
@@ -97,16 +151,19 @@ def _collect(handler, key: str, watch: NoJobWatch | None = None) -> tuple[list[I
     for reply in handler:
         if reply.ok is None:
             text = _text(reply.err.payload)
-            (log.debug if text == "Timeout" else log.warning)("error reply on %s: %r", key, text)
+            if text == "Timeout":
+                log.debug("error reply on %s: %r", key, text)
+            else:
+                _refused(logging.WARNING, "error reply on %s: %r", key, text)
             continue
         try:
             msg = decode_reply(reply.ok.payload.to_bytes())
         except ProtocolError as exc:
-            log.warning("dropped a malformed reply from %s: %s", reply.ok.key_expr, exc)
+            _refused(logging.WARNING, "dropped a malformed reply from %s: %s", reply.ok.key_expr, exc)
             continue
         replier = keys.job_of(prefix, str(reply.ok.key_expr))
         if replier is None or msg.job != replier or (job != "*" and replier != job):
-            log.warning("dropped a reply from unexpected key %s (job %r)", reply.ok.key_expr, msg.job)
+            _refused(logging.WARNING, "dropped a reply from unexpected key %s (job %r)", reply.ok.key_expr, msg.job)
             continue
         (items if isinstance(msg, Item) else idle).append(msg)
     if watch is not None and (items or idle):
@@ -121,7 +178,7 @@ def run_item(compute, item: Item) -> Result:
     try:
         body, work = compute(item.kind, item.body)
     except Exception as exc:
-        log.error("item %s/%s cannot be computed: %s", item.job, item.item, exc)
+        _refused(logging.ERROR, "item %s/%s cannot be computed: %s", item.job, item.item, exc)
         return Result(item.job, item.item, item.batch, item.lease, "error", error=f"{type(exc).__name__}: {exc}")
     return Result(item.job, item.item, item.batch, item.lease, "ok", work=int(work),
                   elapsed_s=min(time.perf_counter() - t0, 86_400.0), body=body)
@@ -147,6 +204,7 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, compute, stop: thread
     sleep = 0.005
     result = None  # the last result, not yet delivered
     result_job = None
+    jobs = Jobs()
     try:
         while not stop.is_set() and (max_items is None or done < max_items):
             if not queue:
@@ -161,6 +219,7 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, compute, stop: thread
                                      POLL_TIMEOUT_S, watch)
                 queue.extend(items)
                 if not items:
+                    jobs.idle()
                     retry = min((w.retry_ms for w in idle), default=None)
                     sleep = retry / 1000.0 if retry is not None else min(max(sleep, 0.005) * 2, MAX_IDLE_SLEEP_S)
                     stop.wait(sleep)
@@ -168,6 +227,7 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, compute, stop: thread
                     sleep = 0.005
                 continue
             item = queue.popleft()
+            jobs.serving(item.job)
             # ask for the next item (and hand in the previous result) before computing this one
             key = keys.job_work(ns, item.job)
             if result is not None and result_job != item.job:
@@ -187,6 +247,7 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, compute, stop: thread
         if result is not None and not stop.is_set():
             _deliver(session, ns, worker_id, result, result_job, stop, watch)
     finally:
+        jobs.left()
         token.undeclare()
         if own_watch:
             watch.stop()

@@ -100,8 +100,8 @@ def load_genome(path: str | Path) -> np.ndarray:
             arrays = {name: data[name] for name, _ in LAYOUT if name in data.files}
     except FileNotFoundError:
         raise GenomeError(f"genome file {p} does not exist") from None
-    except (OSError, ValueError, EOFError) as exc:
-        raise GenomeError(f"genome file {p} is not a readable .npz file ({exc})") from None
+    except Exception as exc:  # a torn, flipped or foreign file: zipfile, zlib, numpy and OS errors alike
+        raise GenomeError(f"genome file {p} is not a readable .npz file ({type(exc).__name__}: {exc})") from None
     try:
         return join(arrays)
     except GenomeError as exc:

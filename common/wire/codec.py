@@ -19,14 +19,14 @@ def pack(obj: dict) -> bytes:
     return msgpack.packb(obj, use_bin_type=True)
 
 
-def unpack(data: bytes, what: str = "message") -> dict:
-    """A msgpack map of bounded size (a huge map or string is refused before it is built)."""
+def unpack(data: bytes, what: str = "message", max_array: int = MAX_MAP_KEYS) -> dict:
+    """A msgpack map of bounded size (a huge map, list or string is refused before it is built)."""
     data = bytes(data)
     if len(data) > MAX_MESSAGE_BYTES:
         raise ProtocolError(f"{what} of {len(data)} bytes is larger than {MAX_MESSAGE_BYTES}")
     try:
         obj = msgpack.unpackb(data, raw=False, strict_map_key=True, max_map_len=MAX_MAP_KEYS,
-                              max_array_len=MAX_MAP_KEYS, max_str_len=MAX_TEXT, max_bin_len=MAX_MESSAGE_BYTES,
+                              max_array_len=max_array, max_str_len=MAX_TEXT, max_bin_len=MAX_MESSAGE_BYTES,
                               max_ext_len=0)
     except Exception as exc:  # msgpack raises several types for garbage, truncation and limits
         raise ProtocolError(f"not a valid msgpack {what} ({type(exc).__name__})") from None
@@ -35,9 +35,9 @@ def unpack(data: bytes, what: str = "message") -> dict:
     return obj
 
 
-def framed(data: bytes, types: tuple[str, ...]) -> dict:
+def framed(data: bytes, types: tuple[str, ...], max_array: int = MAX_MAP_KEYS) -> dict:
     """A top-level message: a map with our version `v` and one of the expected types `t`."""
-    obj = unpack(data)
+    obj = unpack(data, max_array=max_array)
     v = obj.get("v")
     if type(v) is not int or v != VERSION:
         raise ProtocolError(f"unsupported message version {v!r} (this side speaks {VERSION})")

@@ -3,6 +3,8 @@
     {ns}/job/{job}/work     queryable of one job (a GA run or a sweep); workers query it for
                             the next item, sending the previous item's result with the query
     {ns}/job/*/work         what an idle worker queries: every job with work can answer
+    {ns}/job/{job}/status   queryable of one job's status (read-only; `coordinator status`)
+    {ns}/job/*/status       what `coordinator status` queries: every job answers
     {ns}/worker/{worker}    a worker's liveliness token, watched by every job
 """
 from __future__ import annotations
@@ -33,6 +35,14 @@ def job_work(ns: str, job: str) -> str:
 
 def any_work(ns: str) -> str:
     return f"{ns}/job/*/work"
+
+
+def job_status(ns: str, job: str) -> str:
+    return f"{ns}/job/{job}/status"
+
+
+def any_status(ns: str) -> str:
+    return f"{ns}/job/*/status"
 
 
 def worker_token(ns: str, worker: str) -> str:

@@ -28,13 +28,20 @@ class Progress:
         self.label = None
         self.t0 = time.monotonic()
         self.last = 0.0
+        self.done = self.total = 0
+
+    def eta(self) -> float | None:
+        from ..progress import eta_s
+
+        return eta_s(self.t0, 0, self.done, self.total)
 
     def __call__(self, label: str, done: int, total: int) -> None:
-        if self.quiet:
-            return
         now = time.monotonic()
         if label != self.label:
             self.label, self.t0 = label, now
+        self.done, self.total = done, total
+        if self.quiet:
+            return
         if now - self.last < 0.2 and done < total:
             return
         self.last = now
@@ -142,6 +149,9 @@ def _runner(args, genomes: dict[str, np.ndarray], spec: RunSpec, out: Path):
     except (ValueError, ZenohConfigError) as exc:
         raise CLIError(str(exc)) from None
     with open_pool(tr, f"sweep-{uuid.uuid4().hex[:8]}", log_path=out / "workers.log") as server:
+        server.describe = lambda: {"kind": "sweep", "name": f"{progress.label or 'sweep'}: {', '.join(genomes)}",
+                                   "seed": args.seed, "done": progress.done, "total": progress.total,
+                                   "unit": "episode", "eta_s": progress.eta()}
         yield Runner(g, args.seed, spec, cache_dir=cache, server=server, progress=progress)
 
 

@@ -15,6 +15,7 @@ from common.wire.tmaze import GAChunk, GAScores, max_units_ga
 
 from ..pool.queue import Batch
 from ..pool.session import Transport, open_pool
+from ..progress import eta_s, fmt_duration
 from ..spec import RunSpec
 from .ga import GA, GAState
 from .rundir import RunDir
@@ -83,9 +84,9 @@ class Display:
         done = rec["generation"] - self.first_gen + 1
         el = time.monotonic() - self.t0
         rate = done / el if el > 0 else 0.0
-        eta = (self.total - rec["generation"]) / rate if rate > 0 else float("nan")
+        eta = eta_s(self.t0, self.first_gen - 1, rec["generation"], self.total)
         line = (f"gen {rec['generation']}/{self.total}  best {rec['best_total']}  mean {rec['mean_total']:.1f}  "
-                f"{rate:.2f} gen/s  {rec['workers']} workers  ETA {_fmt(eta)}")
+                f"{rate:.2f} gen/s  {rec['workers']} workers  ETA {fmt_duration(eta)}")
         if self.tty:
             print("\r" + line.ljust(100), end="", file=sys.stderr, flush=True)
         elif rec["generation"] % 50 == 0 or rec["generation"] == self.total or done == 1:
@@ -94,13 +95,6 @@ class Display:
     def close(self):
         if self.tty and not self.quiet:
             print(file=sys.stderr)
-
-
-def _fmt(s: float) -> str:
-    if not np.isfinite(s):
-        return "?"
-    s = int(s)
-    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
 class GARun:
@@ -202,15 +196,17 @@ def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: P
     display = Display(quiet, jsonl, spec.ga.generations)
     t_run = time.monotonic()
     eval_wall = 0.0
-    max_workers = 0
+    gen0 = r.state.generation - 1
     with open_pool(transport, job, events=lambda kind, **kw: rd.event(kind, **kw),
                    log_path=rd.path / "workers.log") as server:
         queue = server.queue
+        server.describe = lambda: {"kind": "run", "name": spec.ga.name, "seed": spec.ga.seed,
+                                   "done": r.state.generation - 1, "total": spec.ga.generations, "unit": "generation",
+                                   "eta_s": eta_s(t_run, gen0, r.state.generation - 1, spec.ga.generations)}
         try:
             while not r.done:
                 server.wait_batch(r.submit(queue))
-                workers = len(server.alive)
-                max_workers = max(max_workers, workers)
+                workers = server.computed()
                 rec = r.finish(workers)
                 eval_wall += rec["wall_s"]
                 display.generation(rec)
@@ -224,7 +220,7 @@ def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: P
     summary = {"run_dir": str(rd.path), "generations": r.generations, "last_generation": r.state.generation - 1,
                "agent_steps": int(r.agent_steps), "wall_s": round(wall, 3),
                "agent_steps_per_s": round(r.agent_steps / wall) if wall > 0 else 0,
-               "workers": max_workers, "items": queue.stats.items, "items_requeued": queue.stats.requeued,
+               "workers": server.computed(), "items": queue.stats.items, "items_requeued": queue.stats.requeued,
                "duplicates": queue.stats.duplicates, "ignored_results": queue.stats.ignored,
                "refused_results": queue.stats.refused, "bad_messages": server.bad_messages,
                "coordinator_cpu_s": round(_cpu_s(), 3),

@@ -1,8 +1,10 @@
-"""The Zenoh side of a job: a queryable workers pull items from, and a liveliness watch.
+"""The Zenoh side of a job: a queryable workers pull items from, a status queryable, and a
+liveliness watch.
 
 Queries and liveliness changes are taken from channel handlers in our own loop (`poll`), never
 in zenoh callbacks.  Every request is validated; a malformed one is answered with an error
-reply, logged (rate-limited) and dropped: a bad message never stops the job.
+reply, logged (rate-limited) and dropped: a bad message never stops the job.  Workers are
+counted from their requests and accepted results, not from liveliness tokens alone.
 """
 from __future__ import annotations
 
@@ -10,11 +12,14 @@ import logging
 import queue as queue_mod
 import threading
 import time
+from collections import deque
+from dataclasses import dataclass, field
 
 import zenoh
 
 from common.wire import keys
 from common.wire.envelope import NoWork, ProtocolError, Request
+from common.wire.status import MAX_WORKERS, JobStatus, WorkerStatus
 
 from .queue import WorkQueue
 
@@ -23,6 +28,27 @@ log = logging.getLogger("coordinator")
 
 class PoolError(RuntimeError):
     """The pool cannot finish a batch (an item fails on every worker)."""
+
+
+RATE_WINDOW_S = 60.0  # agent-steps per second are measured over the last minute
+
+
+@dataclass
+class _Worker:
+    """What one worker has done for this job."""
+
+    items: int = 0
+    work: int = 0
+    errors: int = 0
+    last_seen: float = 0.0
+    recent: deque = field(default_factory=deque)  # (time, agent-steps) of recent results
+
+
+def _rate(recent: deque, now: float, since: float) -> float:
+    while recent and recent[0][0] < now - RATE_WINDOW_S:
+        recent.popleft()
+    span = min(RATE_WINDOW_S, max(1e-9, now - since))
+    return sum(w for _, w in recent) / span
 
 
 class PoolServer:
@@ -34,30 +60,39 @@ class PoolServer:
         self.events = events or (lambda kind, **kw: None)
         self.key = keys.job_work(ns, self.job)
         self.queryable = session.declare_queryable(self.key)
+        self.status_key = keys.job_status(ns, self.job)
+        self.status_queryable = session.declare_queryable(self.status_key)
         self.live = session.liveliness().declare_subscriber(keys.workers(ns), history=True)
-        # a thread blocks on the queryable's channel (no busy polling); queries are handled here
+        # threads block on the queryables' channels (no busy polling); queries are handled here
         self.inbox: queue_mod.Queue = queue_mod.Queue()
         self.parked: list = []  # (query, worker, since, accepted): requests waiting for work
         self.hold_s = 1.0  # how long a request may wait for work before "no work, ask again"
         self._closed = False
-        threading.Thread(target=self._receive, daemon=True, name="pool-receiver").start()
+        for name, qa in (("work", self.queryable), ("status", self.status_queryable)):
+            threading.Thread(target=self._receive, args=(name, qa), daemon=True, name=f"pool-{name}").start()
         self.alive: set[str] = set()
         self.bad_messages = 0
-        self.last_request = time.monotonic()
+        self.started = self.last_request = time.monotonic()
         self._last_bad_log = 0.0
+        self.workers: dict[str, _Worker] = {}  # every worker that asked for work
+        self.recent: deque = deque()  # (time, agent-steps) of recent accepted results
+        self.items_done = 0
+        # the client's description of the job for its status: kind, name, seed, done, total, unit, eta_s
+        self.describe = lambda: {"kind": "run", "name": self.job, "seed": None, "done": 0, "total": 0,
+                                 "unit": "batch", "eta_s": None}
 
-    def _receive(self) -> None:
+    def _receive(self, name: str, queryable) -> None:
         while not self._closed:
             try:
-                q = self.queryable.recv()
+                q = queryable.recv()
             except Exception:  # the queryable was undeclared
                 return
-            self.inbox.put(q)
+            self.inbox.put((name, q))
 
     def close(self) -> None:
         self._closed = True
         self.release_parked()
-        for h in (self.queryable, self.live):
+        for h in (self.queryable, self.status_queryable, self.live):
             try:
                 h.undeclare()
             except Exception:
@@ -78,16 +113,20 @@ class PoolServer:
             self.events("lease_expired", items=n)
         self._serve_parked()
         try:
-            query = self.inbox.get(timeout=timeout) if timeout > 0 else self.inbox.get_nowait()
+            got = self.inbox.get(timeout=timeout) if timeout > 0 else self.inbox.get_nowait()
         except queue_mod.Empty:
             return 0
-        while query is not None:
+        while got is not None:
             handled += 1
-            self._handle(query)
+            kind, query = got
+            if kind == "work":
+                self._handle(query)
+            else:
+                self._status(query)
             try:
-                query = self.inbox.get_nowait()
+                got = self.inbox.get_nowait()
             except queue_mod.Empty:
-                query = None
+                got = None
         return handled
 
     def _serve_parked(self) -> None:
@@ -161,6 +200,7 @@ class PoolServer:
             return
         now = time.monotonic()
         self.last_request = now
+        w = self._worker(req.worker, now)
         accepted = True
         if req.result is not None:
             res = req.result
@@ -170,10 +210,17 @@ class PoolServer:
             elif res.kind == "error":
                 accepted = self.queue.fail(res)
                 if accepted:
+                    w.errors += 1
                     log.error("worker %s could not compute item %d: %s", req.worker, res.item, res.error)
                     self.events("item_failed", worker=req.worker, item=res.item, error=res.error)
             else:
                 accepted = self.queue.result(res, now)
+                if accepted:
+                    w.items += 1
+                    w.work += res.work
+                    w.recent.append((now, res.work))
+                    self.recent.append((now, res.work))
+                    self.items_done += 1
         item = self.queue.request(req.worker, now)
         if item is not None:
             self._reply(query, item)
@@ -181,6 +228,45 @@ class PoolServer:
             self.parked.append((query, req.worker, now, accepted))
         else:
             self._reply(query, NoWork(self.job, retry_ms=0 if req.wait else 5, accepted=accepted).encode())
+
+    def _worker(self, worker: str, now: float) -> _Worker:
+        w = self.workers.get(worker)
+        if w is None:
+            if len(self.workers) >= MAX_WORKERS:  # forget the one silent longest
+                del self.workers[min(self.workers, key=lambda k: self.workers[k].last_seen)]
+            w = self.workers[worker] = _Worker()
+        w.last_seen = now
+        return w
+
+    def computed(self) -> int:
+        """How many workers had results accepted."""
+        return sum(1 for w in self.workers.values() if w.items)
+
+    def status(self) -> JobStatus:
+        now = time.monotonic()
+        d = self.describe()
+        q = self.queue
+        leases: dict[str, int] = {}
+        for lease in q.leases.values():
+            leases[lease.worker] = leases.get(lease.worker, 0) + 1
+        queued = sum(b.n - b.next_start + sum(c for _, c in b.retry) for b in q.batches.values())
+        rows = [WorkerStatus(wid, wid.rsplit("-", 2)[0] if wid.count("-") >= 2 else "", w.items, w.work,
+                             round(_rate(w.recent, now, self.started), 1), round(now - w.last_seen, 2), w.errors,
+                             leases.get(wid, 0))
+                for wid, w in sorted(self.workers.items())]
+        return JobStatus(self.job, d["kind"], str(d["name"])[:200], d["seed"], int(d["done"]), int(d["total"]),
+                         d["unit"], self.items_done, len(q.leases), int(queued), q.stats.requeued,
+                         round(_rate(self.recent, now, self.started), 1), d["eta_s"], round(now - self.started, 2),
+                         rows)
+
+    def _status(self, query) -> None:
+        """Answer a status query (read-only: no genomes, nothing changes)."""
+        try:
+            query.reply(self.status_key, self.status().encode())
+        except Exception as exc:
+            log.debug("status reply failed: %s", exc)
+        finally:
+            query.drop()
 
     # ------------------------------------------------------------------ helpers
     def wait_batch(self, batch, no_worker_warn_s: float = 5.0, progress=None) -> None:

@@ -23,6 +23,7 @@ from common.model.genome import load_genome
 from ..ga.rundir import RunDir, RunDirError, atomic_write, read_history
 from ..ga.run import GARun, Writer
 from ..pool.session import Transport, open_pool
+from ..progress import eta_s, fmt_duration
 from .fingerprint import FINGERPRINTS, FingerprintJob, load_fingerprints
 from .spec import Cell, StudySpec
 
@@ -138,6 +139,9 @@ class Progress:
         self.t0 = self.last = time.monotonic()
         self.lines = 0
 
+    def eta(self, done_gens: int) -> float | None:
+        return eta_s(self.t0, self.start_done, done_gens, self.total)
+
     def show(self, slots, done_gens: int, runs_done: int, runs: int, force: bool = False) -> None:
         if self.quiet:
             return
@@ -146,12 +150,9 @@ class Progress:
             return
         self.last = now
         rate = (done_gens - self.start_done) / max(1e-9, now - self.t0)
-        eta = (self.total - done_gens) / rate if rate > 0 else float("nan")
-        from ..ga.run import _fmt
-
         text = [s.status() for s in slots]
         text.append(f"study: {runs_done}/{runs} runs done, {done_gens}/{self.total} generations, "
-                    f"{rate:.2f} gen/s, ETA {_fmt(eta)}")
+                    f"{rate:.2f} gen/s, ETA {fmt_duration(self.eta(done_gens))}")
         if self.tty:
             up = f"\x1b[{self.lines}F" if self.lines else ""
             print(up + "\n".join(t.ljust(78) + "\x1b[K" for t in text), file=sys.stderr, flush=True)
@@ -193,6 +194,8 @@ def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: in
         with open_pool(transport, job, events=event, log_path=out / "workers.log") as server:
             q = server.queue
             t0 = time.monotonic()
+            server.describe = lambda: {"kind": "study", "name": study.name, "seed": None, "done": done_gens,
+                                       "total": total_gens, "unit": "generation", "eta_s": progress.eta(done_gens)}
             try:
                 while pending or slots:
                     while pending and len(slots) < k:

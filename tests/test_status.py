@@ -1,0 +1,125 @@
+"""`coordinator status`: every job (a run, a study, a sweep) answers with its progress and the
+workers that computed for it; the page redraws in a terminal."""
+import json
+import os
+import pty
+import select
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from common.wire.status import JobStatus, WorkerStatus
+from helpers import ROOT, Procs, free_port, generation_of
+
+LONG = ["--name", "st", "--seed", "4", "--population", "120", "--generations", "100000"]
+
+
+@pytest.fixture
+def procs(tmp_path):
+    ps = Procs(tmp_path)
+    yield ps
+    ps.close()
+
+
+def status(port, *args, timeout=60):
+    out = subprocess.run([sys.executable, "-m", "coordinator", "status", "--connect", f"tcp/127.0.0.1:{port}", *args],
+                         capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+def wait_status(port, pred, *args, seconds=60.0):
+    end = time.time() + seconds
+    while time.time() < end:
+        got = json.loads(status(port, "--json", *args))
+        if pred(got):
+            return got
+        time.sleep(0.5)
+    raise AssertionError(f"status never matched: {got}")
+
+
+def test_status_message_round_trips_and_refuses_garbage():
+    st = JobStatus("j-1", "run", "tmaze", 3, 12, 1500, "generation", 40, 2, 900, 1, 1.5e7, 30.0, 5.0,
+                   [WorkerStatus("host-1-abc", "host", 20, 10**6, 1e6, 0.2, 0, 1)])
+    assert JobStatus.decode(st.encode()) == st
+    from common.wire.codec import ProtocolError, pack
+
+    for bad in (dict(st.to_obj(), rate=float("nan")), dict(st.to_obj(), kind="bogus"), dict(st.to_obj(), seed=-1)):
+        with pytest.raises(ProtocolError):
+            JobStatus.decode(pack({"v": 2, "t": "status", **bad}))
+
+
+def test_status_lists_the_run_its_generation_and_both_workers(procs, tmp_path):
+    port = free_port()
+    c = procs.coordinator(tmp_path / "runs", *LONG, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    procs.worker(port)
+    procs.worker(port)
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 3)
+    got = wait_status(port, lambda s: len(s["workers"]) == 2 and all(w["items"] > 0 for w in s["workers"]))
+    (job,) = got["jobs"]
+    assert job["kind"] == "run" and job["name"] == "st" and job["seed"] == 4 and job["unit"] == "generation"
+    assert job["done"] >= 3 and job["total"] == 100000 and job["items_done"] > 0
+    assert {w["job"] for w in got["workers"]} == {job["job"]}
+    assert all(w["agent_steps"] > 0 and w["errors"] == 0 for w in got["workers"])
+    text = status(port)
+    assert job["job"] in text and "worker" in text and "generation" in text
+    procs.start(["-m", "coordinator", "run", "--out", str(tmp_path / "r2"), "--name", "idle", "--workers", "0",
+                 "--connect", f"tcp/127.0.0.1:{port}", "--quiet"], "second")  # a second job on the network
+    got = wait_status(port, lambda s: len(s["jobs"]) == 2)
+    assert {j["name"] for j in got["jobs"]} == {"st", "idle"}
+    c.stop()  # the router goes with it: status says so in one line
+    out = subprocess.run([sys.executable, "-m", "coordinator", "status", "--connect", f"tcp/127.0.0.1:{port}",
+                          "--connect-timeout", "1"], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert out.returncode == 2 and "cannot reach the Zenoh network" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_a_study_and_a_sweep_answer_too(procs, tmp_path):
+    port = free_port()
+    toml = tmp_path / "s.toml"
+    toml.write_text('name = "stat"\nseeds = [1]\n[settings]\npopulation = 60\ngenerations = 100000\n')
+    procs.start(["-m", "coordinator", "study", str(toml), "--out", str(tmp_path / "study"), "--quiet",
+                 "--workers", "1", "--listen", f"tcp/127.0.0.1:{port}"], "study")
+    got = wait_status(port, lambda s: any(j["kind"] == "study" and j["done"] > 0 for j in s["jobs"]))
+    assert got["jobs"][0]["name"] == "stat" and got["jobs"][0]["unit"] == "generation"
+    g = tmp_path / "g.npz"
+    from common.model.genome import random_genomes, save_genome
+
+    save_genome(g, random_genomes(np.random.default_rng(1), 1)[0])
+    procs.start(["-m", "coordinator", "sweep", "task3", "--genome", str(g), "--levels", "0,0.5", "--episodes", "200",
+                 "--quiet", "--workers", "0", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "an")],
+                "sweep")
+    got = wait_status(port, lambda s: any(j["kind"] == "sweep" for j in s["jobs"]))
+    sweep = next(j for j in got["jobs"] if j["kind"] == "sweep")
+    assert sweep["unit"] == "episode" and "g" in sweep["name"]
+
+
+def test_watch_redraws_the_page_in_a_terminal(procs, tmp_path):
+    port = free_port()
+    c = procs.coordinator(tmp_path / "runs", *LONG, "--workers", "1", "--listen", f"tcp/127.0.0.1:{port}")
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 2)
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: `coordinator status --watch` on a terminal
+        os.chdir(ROOT)
+        os.execv(sys.executable, [sys.executable, "-m", "coordinator", "status", "--watch",
+                                  "--connect", f"tcp/127.0.0.1:{port}"])
+    screen = b""
+    try:
+        end = time.time() + 30
+        while time.time() < end and screen.count(b"coordinator status") < 3:
+            if select.select([fd], [], [], 0.5)[0]:
+                try:
+                    screen += os.read(fd, 65536)
+                except OSError:
+                    break
+        os.kill(pid, signal.SIGINT)
+        _, code = os.waitpid(pid, 0)
+    finally:
+        os.close(fd)
+    text = screen.decode(errors="replace")
+    assert text.count("coordinator status") >= 3, text[-2000:]  # redrawn every second
+    assert "\x1b[2J" in text and "generation" in text and "worker" in text
+    assert os.WIFEXITED(code) and os.WEXITSTATUS(code) == 0  # Ctrl-C ends it cleanly
