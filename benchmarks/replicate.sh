@@ -1,28 +1,31 @@
 #!/usr/bin/env bash
-# Regenerate the runs, analyses and figures behind docs/REPLICATION.md, from scratch.
-#   bash benchmarks/replicate.sh            # seed 1 (the report's main run), seed 2, and the token experiment
-# Each paper-scale run takes about 9 minutes on the 2-core test machine, its analysis under a minute.
+# Regenerate everything behind docs/REPLICATION.md, from scratch or resuming what is there.
+#   bash benchmarks/replicate.sh
+# 1. the study (studies/paper.toml: 10 seeds of the defaults, 5 of the ablation), about an hour
+#    on the 2-core test machine; it resumes when run again;
+# 2. the paper's figures for one run of it (seed 1), in its own analysis directory;
+# 3. the token-geometry experiment (one run in benchmarks/mazes/tokens-apart.maze), analysed in
+#    its own maze.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-runs}
-run() {  # name seed [extra flags]
-  local name=$1 seed=$2; shift 2
-  [ -f "$OUT/$name-$seed/checkpoint.npz" ] && [ -f "$OUT/$name-$seed/best/gen_01500.npz" ] || {
-    rm -rf "$OUT/$name-$seed"
-    coordinator run --name "$name" --seed "$seed" --out "$OUT" --quiet --jsonl "$@" > "$OUT/$name-$seed.jsonl"
-  }
-  coordinator analyze "$OUT/$name-$seed" --quiet
-  python benchmarks/replication_summary.py "$OUT/$name-$seed" > "$OUT/$name-$seed.summary.json"
-}
+coordinator study studies/paper.toml --quiet
+coordinator analyze studies/paper/runs/default-1 --quiet
+python benchmarks/replication_summary.py studies/paper/runs/default-1 > studies/paper/default-1.summary.json
 mkdir -p "$OUT"
-run tmaze 1
-run tmaze 2
-run apart 1 --maze benchmarks/mazes/tokens-apart.maze
+if [ ! -f "$OUT/apart-1/best/gen_01500.npz" ]; then
+  rm -rf "$OUT/apart-1"
+  coordinator run --name apart --seed 1 --out "$OUT" --quiet --maze benchmarks/mazes/tokens-apart.maze
+fi
+coordinator analyze "$OUT/apart-1" --quiet
+python benchmarks/replication_summary.py "$OUT/apart-1" > "$OUT/apart-1.summary.json"
 mkdir -p docs/img
-for f in fig3_history fig4_traces fig5_default fig6_single fig7_task3 fig8_basins fig9_choice; do
-  cp "$OUT/tmaze-1/analysis/$f.png" docs/img/
+for f in claims_forest strategy_classes first_generations; do
+  cp "studies/paper/$f.png" "docs/img/study_$f.png"
 done
-
-cp "$OUT/tmaze-2/analysis/fig9_choice.png" docs/img/fig9_choice_seed2.png
-cp "$OUT/tmaze-2/analysis/fig7_task3.png" docs/img/fig7_task3_seed2.png
-echo "summaries: $OUT/*.summary.json; figures: docs/img/"
+mkdir -p docs/study
+cp studies/paper/claims.csv studies/paper/run_claims.csv studies/paper/metrics.csv docs/study/
+for f in fig3_history fig4_traces fig5_default fig6_single fig7_task3 fig8_basins fig9_choice; do
+  cp "studies/paper/runs/default-1/analysis/$f.png" docs/img/
+done
+echo "study: studies/paper/study.html; tables: docs/study/; figures: docs/img/"

@@ -515,3 +515,13 @@ def test_status_through_a_user_password_router(procs, tmp_path):
     assert [j["name"] for j in got["jobs"]] == ["secure"] and len(got["workers"]) == 1
     assert got["workers"][0]["items"] > 0
     assert status("worker") == {"jobs": [], "workers": []}
+    # a monitor can read the status but never take work (so it can hold no lease to forge results for)
+    import zenoh
+
+    from common.wire.envelope import Request
+    from common.wire.zconfig import make_config
+
+    with zenoh.open(make_config(connect=[ep], config_file=conf["monitor"])) as s:
+        replies = [r for _ in range(3) for r in s.get("tmaze/job/*/work", payload=Request("m").encode(), timeout=2)
+                   if r.ok is not None]
+    assert replies == []

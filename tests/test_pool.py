@@ -131,13 +131,31 @@ def test_a_range_failing_on_workers_is_requeued_then_given_up():
     q = Q()
     got = []
     q.start(make_batch(10, got))
-    for k in range(MAX_FAILURES):
-        it = q.request("a", float(k))
+    for k in range(MAX_FAILURES):  # the same range fails on three different workers
+        it = q.request(f"w{k}", float(k))
         assert it is not None and (it[1], it[2]) == (0, q.leases[it[0]].count)
         assert q.fail(R(q, it[0], it[2], kind="error"))
         assert (q.batch.error is not None) == (k == MAX_FAILURES - 1)
     assert "boom" in q.batch.error and not got
     assert not q.fail(R(q, 12345, 1, kind="error"))
+
+
+def test_a_worker_whose_items_keep_failing_is_dropped_not_the_batch():
+    from coordinator.pool.queue import MAX_WORKER_ERRORS
+
+    q = Q()
+    got = []
+    q.start(make_batch(100, got))
+    q.workers |= {"bad", "good"}
+    for k in range(MAX_WORKER_ERRORS):
+        it = q.request("bad", float(k))
+        assert it is not None and q.fail(R(q, it[0], it[2], kind="error"))
+    assert q.request("bad", 10.0) is None and "bad" in q.dropped and q.batch.error is None
+    t = 11.0
+    while not q.batch.finished:
+        it = q.request("good", t)
+        assert q.result(R(q, it[0], it[2]), t)
+        t += 0.01
 
 
 def test_results_and_errors_without_the_lease_token_are_refused():

@@ -278,8 +278,8 @@ def test_sweep_sharing_the_pool_with_a_run_mixes_nothing(reference, procs, tmp_p
 
 
 def test_an_item_that_fails_everywhere_stops_the_run_with_its_error(procs, tmp_path):
-    """Workers report items they cannot compute; the coordinator requeues them and, after
-    three failures of the same range, stops with the workers' error instead of looping."""
+    """Workers report items they cannot compute; the coordinator requeues them and, after the
+    same range failed on three different workers, stops with the workers' error instead of looping."""
     import zenoh
 
     from common.wire.envelope import Item, Request, Result, decode_reply
@@ -292,8 +292,10 @@ def test_an_item_that_fails_everywhere_stops_the_run_with_its_error(procs, tmp_p
         token = s.liveliness().declare_token("tmaze/worker/broken-1")
         pending = None
         end = time.time() + 60
+        k = 0
         while c.p.poll() is None and time.time() < end:
-            for reply in s.get("tmaze/job/*/work", payload=Request("broken-1", pending).encode(), timeout=5):
+            k += 1  # three broken workers: one alone would only be dropped, not stop the run
+            for reply in s.get("tmaze/job/*/work", payload=Request(f"broken-{k % 3}", pending).encode(), timeout=5):
                 pending = None
                 if reply.ok is not None:
                     msg = decode_reply(reply.ok.payload.to_bytes())

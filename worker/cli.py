@@ -48,6 +48,17 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True) -> None:
     from .compute import compute
     from .loop import NoJobWatch, serve
 
+    def interruptible(kind, body):
+        """compute, during which SIGTERM (and, outside a worker group, Ctrl-C) ends the process at
+        once: the kernel cannot be interrupted, and the job requeues what a dead worker held."""
+        saved = {s: signal.signal(s, signal.SIG_DFL) for s in (signal.SIGTERM, signal.SIGINT)
+                 if s == signal.SIGTERM or signal.getsignal(s) is signal.default_int_handler}
+        try:
+            return compute(kind, body)
+        finally:
+            for s, h in saved.items():
+                signal.signal(s, h)
+
     warm_kernel()
     worker_id = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
     cfg = config_from_args(args)
@@ -57,7 +68,7 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True) -> None:
         with zenoh.open(cfg) as session:
             signal.signal(signal.SIGTERM, lambda *_: stop.set())
             logging.getLogger("worker").info("worker %s serving namespace %s", worker_id, args.namespace)
-            serve(session, args.namespace, worker_id, compute, stop, args.max_items, watch)
+            serve(session, args.namespace, worker_id, interruptible, stop, args.max_items, watch)
     finally:
         watch.stop()
 
@@ -105,6 +116,9 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             pass
         return 0
+    from common.model.warmup import warm_kernel
+
+    warm_kernel()  # compile once into numba's on-disk cache, so that the processes only load it
     ctx = mp.get_context("spawn")
     stopping = threading.Event()
 

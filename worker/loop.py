@@ -127,11 +127,17 @@ class NoJobWatch:
                        f"{keys.any_work(self.ns)} from this worker)")
 
 
+def query(session: zenoh.Session, key: str, payload: bytes, timeout: float):
+    """A get whose replies arrive as they come (no consolidation): a late replier on the same
+    key (a rogue queryable) cannot hold back the job's own answer."""
+    return session.get(key, payload=payload, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE)
+
+
 def ask(session: zenoh.Session, key: str, payload: bytes, timeout: float,
-        watch: NoJobWatch | None = None) -> tuple[list[Item], list[NoWork], int]:
+        watch: NoJobWatch | None = None, owners: dict | None = None) -> tuple[list[Item], list[NoWork], int]:
     """One query; returns (items, no-work answers, number of replies).  Malformed replies are
     logged and dropped."""
-    return _collect(session.get(key, payload=payload, timeout=timeout), key, watch)
+    return _collect(query(session, key, payload, timeout), key, watch, owners)
 
 
 def _text(z) -> str:
@@ -141,10 +147,18 @@ def _text(z) -> str:
         return "<binary>"
 
 
-def _collect(handler, key: str, watch: NoJobWatch | None = None) -> tuple[list[Item], list[NoWork], int]:
-    """The replies of a query sent earlier (blocks until the query is finished).  Returns
-    (items, no-work answers, number of valid answers): error replies, such as zenoh's own
-    "Timeout", and malformed ones do not count as answers."""
+def _replier(reply) -> str:
+    rid = getattr(reply, "replier_id", None)
+    return str(getattr(rid, "zid", rid))
+
+
+def _collect(handler, key: str, watch: NoJobWatch | None = None,
+             owners: dict | None = None) -> tuple[list[Item], list[NoWork], int]:
+    """The replies of a query sent earlier.  Returns (items, no-work answers, number of valid
+    answers): error replies, such as zenoh's own "Timeout", and malformed ones do not count as
+    answers.  A query to one job ends with that job's first valid answer; `owners` pins each
+    job to the session that first answered for it, so that another session replying on the
+    job's key is ignored."""
     items, idle = [], []
     prefix, job = key.rsplit("/job/", 1)
     job = job[: -len("/work")]
@@ -165,7 +179,16 @@ def _collect(handler, key: str, watch: NoJobWatch | None = None) -> tuple[list[I
         if replier is None or msg.job != replier or (job != "*" and replier != job):
             _refused(logging.WARNING, "dropped a reply from unexpected key %s (job %r)", reply.ok.key_expr, msg.job)
             continue
+        if owners is not None:
+            session = _replier(reply)
+            if owners.setdefault(msg.job, session) != session:
+                _refused(logging.WARNING, "dropped a reply for job %s from another session (%s)", msg.job, session)
+                continue
+            if len(owners) > 10_000:
+                owners.pop(next(iter(owners)))
         (items if isinstance(msg, Item) else idle).append(msg)
+        if job != "*":
+            break  # the job has answered: nothing else is awaited
     if watch is not None and (items or idle):
         watch.answered()
     return items, idle, len(items) + len(idle)
@@ -205,18 +228,19 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, compute, stop: thread
     result = None  # the last result, not yet delivered
     result_job = None
     jobs = Jobs()
+    owners: dict[str, str] = {}  # job -> the session that answers for it
     try:
         while not stop.is_set() and (max_items is None or done < max_items):
             if not queue:
                 if result is not None:
                     # deliver (answered at once) and take whatever comes back
-                    items, idle, n = _deliver(session, ns, worker_id, result, result_job, stop, watch)
+                    items, idle, n = _deliver(session, ns, worker_id, result, result_job, stop, watch, owners)
                     result = None
                     queue.extend(items)
                     if queue:
                         continue
                 items, idle, n = ask(session, keys.any_work(ns), Request(worker_id, wait=True).encode(),
-                                     POLL_TIMEOUT_S, watch)
+                                     POLL_TIMEOUT_S, watch, owners)
                 queue.extend(items)
                 if not items:
                     jobs.idle()
@@ -231,21 +255,21 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, compute, stop: thread
             # ask for the next item (and hand in the previous result) before computing this one
             key = keys.job_work(ns, item.job)
             if result is not None and result_job != item.job:
-                queue.extend(_deliver(session, ns, worker_id, result, result_job, stop, watch)[0])
+                queue.extend(_deliver(session, ns, worker_id, result, result_job, stop, watch, owners)[0])
                 result = None
-            pending = session.get(key, payload=Request(worker_id, result).encode(), timeout=DELIVER_TIMEOUT_S)
+            pending = query(session, key, Request(worker_id, result).encode(), DELIVER_TIMEOUT_S)
             delivered = result
             result = None
             res = run_item(compute, item)
-            items, idle, n = _collect(pending, key, watch)
+            items, idle, n = _collect(pending, key, watch, owners)
             queue.extend(items)
             if delivered is not None and not n:  # the job did not answer: send the result again
-                items, idle, n = _deliver(session, ns, worker_id, delivered, item.job, stop, watch)
+                items, idle, n = _deliver(session, ns, worker_id, delivered, item.job, stop, watch, owners)
                 queue.extend(items)
             done += res.kind != "error"
             result, result_job = res, item.job
         if result is not None and not stop.is_set():
-            _deliver(session, ns, worker_id, result, result_job, stop, watch)
+            _deliver(session, ns, worker_id, result, result_job, stop, watch, owners)
     finally:
         jobs.left()
         token.undeclare()
@@ -254,11 +278,11 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, compute, stop: thread
     return done
 
 
-def _deliver(session, ns, worker_id, result, job, stop, watch=None):
+def _deliver(session, ns, worker_id, result, job, stop, watch=None, owners=None):
     """Send a result with retries; returns the items the job answered with."""
     payload = Request(worker_id, result).encode()
     for attempt in range(DELIVER_TRIES):
-        items, idle, n = ask(session, keys.job_work(ns, job), payload, DELIVER_TIMEOUT_S, watch)
+        items, idle, n = ask(session, keys.job_work(ns, job), payload, DELIVER_TIMEOUT_S, watch, owners)
         if n:
             return items, idle, n
         log.warning("job %s did not answer (try %d of %d)", job, attempt + 1, DELIVER_TRIES)

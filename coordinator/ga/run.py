@@ -18,7 +18,7 @@ from ..pool.session import Transport, open_pool
 from ..progress import eta_s, fmt_duration
 from ..spec import RunSpec
 from .ga import GA, GAState
-from .rundir import RunDir
+from .rundir import RunDir, RunDirError
 
 log = logging.getLogger("coordinator")
 
@@ -124,9 +124,7 @@ class GARun:
     @classmethod
     def resume(cls, rd: RunDir, writer: "Writer") -> "GARun":
         r = cls(rd, writer)
-        gen, population = rd.load_checkpoint()
-        rd.truncate_rows("history.csv", gen)
-        rd.truncate_rows("timing.csv", gen)
+        gen, population = rd.resume()
         rd.event("resumed", generation=gen)
         r.state = GAState(gen, population)
         return r
@@ -185,37 +183,61 @@ class GARun:
 
 def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: Path | None = None,
         quiet: bool = False, jsonl: bool = False, stop_after: int | None = None) -> dict:
-    """Run (or resume) the GA; returns the summary."""
+    """Run (or resume) the GA; returns the summary.  A new run directory is created only once
+    the pool is up, so a start-up that fails leaves nothing behind."""
     writer = Writer()
+    r = None
     if resume is not None:
         r = GARun.resume(RunDir.open(resume), writer)
-    else:
-        r = GARun.create(out, spec, writer, runtime={"pool": asdict(transport.pool), "namespace": transport.namespace})
-    rd, spec = r.rd, r.spec
+        spec = r.spec
+    elif (Path(out) / spec.run_name / "settings.json").exists():
+        raise RunDirError(f"{Path(out) / spec.run_name} already holds a run; use --resume it or another --name/--seed")
+    early: list = []  # pool events before the run directory exists
+
+    def event(kind, **kw):
+        if r is None:
+            early.append((kind, kw))
+        else:
+            r.rd.event(kind, **kw)
+
     job = f"{spec.run_name}-{uuid.uuid4().hex[:8]}"
     display = Display(quiet, jsonl, spec.ga.generations)
     t_run = time.monotonic()
     eval_wall = 0.0
-    gen0 = r.state.generation - 1
-    with open_pool(transport, job, events=lambda kind, **kw: rd.event(kind, **kw),
-                   log_path=rd.path / "workers.log") as server:
-        queue = server.queue
-        server.describe = lambda: {"kind": "run", "name": spec.ga.name, "seed": spec.ga.seed,
-                                   "done": r.state.generation - 1, "total": spec.ga.generations, "unit": "generation",
-                                   "eta_s": eta_s(t_run, gen0, r.state.generation - 1, spec.ga.generations)}
-        try:
-            while not r.done:
-                server.wait_batch(r.submit(queue))
-                workers = server.computed()
-                rec = r.finish(workers)
-                eval_wall += rec["wall_s"]
-                display.generation(rec)
-                if stop_after is not None and r.generations >= stop_after:
-                    break
-        finally:
-            display.close()
-            writer.flush()
-            writer.close()
+
+    def ready() -> Path:  # the session is open: now the run directory may be made
+        nonlocal r
+        if r is None:
+            r = GARun.create(out, spec, writer, runtime={"pool": asdict(transport.pool),
+                                                           "namespace": transport.namespace})
+            for kind, kw in early:
+                r.rd.event(kind, **kw)
+        return r.rd.path / "workers.log"
+
+    try:
+        with open_pool(transport, job, events=event, log_path=ready) as server:
+            rd = r.rd
+            queue = server.queue
+            gen0 = r.state.generation - 1
+            server.describe = lambda: {"kind": "run", "name": spec.ga.name, "seed": spec.ga.seed,
+                                       "done": r.state.generation - 1, "total": spec.ga.generations,
+                                       "unit": "generation",
+                                       "eta_s": eta_s(t_run, gen0, r.state.generation - 1, spec.ga.generations)}
+            try:
+                while not r.done:
+                    server.wait_batch(r.submit(queue))
+                    rec = r.finish(server.computed())
+                    eval_wall += rec["wall_s"]
+                    display.generation(rec)
+                    if stop_after is not None and r.generations >= stop_after:
+                        break
+            finally:
+                display.close()
+                writer.flush()
+                writer.close()
+    finally:
+        if r is not None:
+            r.rd.unlock()
     wall = time.monotonic() - t_run
     summary = {"run_dir": str(rd.path), "generations": r.generations, "last_generation": r.state.generation - 1,
                "agent_steps": int(r.agent_steps), "wall_s": round(wall, 3),

@@ -11,6 +11,8 @@
 from __future__ import annotations
 
 import csv
+import fcntl
+import hashlib
 import json
 import os
 import time
@@ -51,12 +53,45 @@ def atomic_write(path: Path, write) -> None:
     os.replace(tmp, path)
 
 
+def _row_text(row) -> bytes:
+    return (",".join(map(str, row)) + "\n").encode()
+
+
 class RunDir:
+    """A run directory.  A coordinator that writes it holds its lock (`lock()`) for as long as
+    it runs; the checkpoint records the run's spec hash and the digest of history.csv up to it,
+    so that a resume refuses a directory whose files belong to different runs."""
+
     def __init__(self, path: Path, spec: RunSpec, resumable: bool = True):
         self.path = Path(path)
         self.spec = spec
         self.hash = spec.hash()
         self.resumable = resumable
+        self._lock = None
+        self._history = hashlib.sha256()  # digest of the history rows written so far
+
+    # ------------------------------------------------------------ the lock
+    def lock(self) -> "RunDir":
+        """Take the directory's exclusive lock, or raise RunDirError naming who holds it."""
+        fh = open(self.path / ".lock", "a+")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.seek(0)
+            holder = fh.read().strip() or "another process"
+            fh.close()
+            raise RunDirError(f"{self.path} is in use by {holder}; one coordinator per run directory") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"coordinator pid {os.getpid()}")
+        fh.flush()
+        self._lock = fh
+        return self
+
+    def unlock(self) -> None:
+        if self._lock is not None:
+            self._lock.close()  # closing the file releases the lock
+            self._lock = None
 
     # ------------------------------------------------------------ create / open
     @classmethod
@@ -65,7 +100,10 @@ class RunDir:
         if (path / "settings.json").exists():
             raise RunDirError(f"{path} already holds a run; use --resume {path} or another --name/--seed")
         (path / "best").mkdir(parents=True, exist_ok=True)
-        rd = cls(path, spec)
+        rd = cls(path, spec).lock()
+        if (path / "settings.json").exists():  # another coordinator got here first
+            rd.unlock()
+            raise RunDirError(f"{path} already holds a run; use --resume {path} or another --name/--seed")
         settings = {"format": FORMAT, "spec": spec.to_json(), "spec_hash": rd.hash, "runtime": runtime or {}}
         atomic_write(path / "settings.json", lambda fh: fh.write(json.dumps(settings, indent=2).encode()))
         with open(path / "history.csv", "w", newline="") as fh:
@@ -99,10 +137,12 @@ class RunDir:
 
     # ------------------------------------------------------------ checkpoint
     def save_checkpoint(self, generation: int, population: np.ndarray) -> None:
+        history = self._history.hexdigest()  # of the rows of generations < generation
+
         def write(fh):
             np.savez(fh, format=np.int64(FORMAT), spec_hash=np.array(self.hash),
                      generation=np.int64(generation), seed=np.int64(self.spec.ga.seed),
-                     population=np.ascontiguousarray(population, dtype=np.float64))
+                     history_sha=np.array(history), population=np.ascontiguousarray(population, dtype=np.float64))
         atomic_write(self.path / "checkpoint.npz", write)
 
     def load_checkpoint(self) -> tuple[int, np.ndarray]:
@@ -118,6 +158,7 @@ class RunDir:
                 h = str(z["spec_hash"])
                 gen = int(z["generation"])
                 seed = int(z["seed"])
+                self._checkpoint_history = str(z["history_sha"])
                 pop = np.array(z["population"], dtype=np.float64)
         except Exception as exc:  # a torn or foreign file: zipfile, numpy and pickle errors alike
             raise RunDirError(f"{p} is corrupt or not a checkpoint: {type(exc).__name__}: {exc}") from None
@@ -129,6 +170,27 @@ class RunDir:
             raise RunDirError(f"{p} holds a population of shape {pop.shape} or non-finite genes")
         if not 1 <= gen <= self.spec.ga.generations + 1:
             raise RunDirError(f"{p} names generation {gen}, outside this run")
+        return gen, pop
+
+    def resume(self) -> tuple[int, np.ndarray]:
+        """Lock the directory, load the checkpoint, check that history.csv is the one the
+        checkpoint was written after, and only then cut history.csv and timing.csv back to it."""
+        self.lock()
+        try:
+            gen, pop = self.load_checkpoint()
+            rows = [r for r in self._rows("history.csv")[1:] if r and int(r[0]) < gen]
+            digest = hashlib.sha256()
+            for r in rows:
+                digest.update(_row_text(r))
+            if len(rows) != gen - 1 or digest.hexdigest() != self._checkpoint_history:
+                raise RunDirError(f"{self.path}: history.csv does not belong to checkpoint.npz (a mix of runs?); "
+                                  "refusing to resume, nothing was changed")
+            self._history = digest
+            self.truncate_rows("history.csv", gen)
+            self.truncate_rows("timing.csv", gen)
+        except BaseException:
+            self.unlock()
+            raise
         return gen, pop
 
     # ------------------------------------------------------------ per generation
@@ -155,12 +217,25 @@ class RunDir:
         with open(self.path / name, "a", newline="") as fh:
             csv.writer(fh).writerow(row)
             fh.flush()
+        if name == "history.csv":
+            self._history.update(_row_text(row))
+
+    def _rows(self, name: str) -> list[list[str]]:
+        p = self.path / name
+        try:
+            with open(p, newline="", encoding="utf-8") as fh:
+                rows = list(csv.reader(fh))
+            for r in rows[1:]:
+                if r:
+                    int(r[0])
+            return rows if rows else [[]]
+        except (OSError, ValueError, csv.Error) as exc:
+            raise RunDirError(f"{p} is unreadable ({type(exc).__name__}: {exc})") from None
 
     def truncate_rows(self, name: str, before_generation: int) -> None:
         """Keep the header and rows of generations < before_generation (resume)."""
         p = self.path / name
-        with open(p, newline="") as fh:
-            rows = list(csv.reader(fh))
+        rows = self._rows(name)
         keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) < before_generation]
         atomic_write(p, lambda fh: fh.write("".join(",".join(r) + "\r\n" for r in keep).encode()))
 

@@ -82,8 +82,8 @@ class Batch:
         self.requeued = 0
         self.next_start = 0
         self.retry: list[tuple[int, int]] = []
-        self.failures: dict[int, int] = {}  # range start -> times a worker could not compute it
-        self.error: str | None = None  # set when a range failed MAX_FAILURES times
+        self.failures: dict[int, set] = {}  # range start -> the workers that could not compute it
+        self.error: str | None = None  # set when a range failed on MAX_FAILURES different workers
         self.done = np.zeros(n, dtype=bool)
         self.n_done = 0
 
@@ -92,7 +92,8 @@ class Batch:
         return self.n_done == self.n
 
 
-MAX_FAILURES = 3
+MAX_FAILURES = 3  # different workers failing on one range: the range itself is bad, give up
+MAX_WORKER_ERRORS = 3  # errors from one worker without a success in between: that worker is bad, drop it
 
 
 class WorkQueue:
@@ -106,6 +107,8 @@ class WorkQueue:
         self.unit_s: dict[str, float] = {}  # measured seconds per unit of each stream (moving average)
         self.stats = BatchStats()
         self.workers: set[str] = set()  # alive (liveliness)
+        self.errors: dict[str, int] = {}  # worker -> errors since its last accepted result
+        self.dropped: set[str] = set()  # workers whose items failed repeatedly: they get no more
         self._turn = 0  # round robin over open batches
 
     # ----------------------------------------------------------------- batches
@@ -151,7 +154,7 @@ class WorkQueue:
     def request(self, worker: str, now: float) -> bytes | None:
         """The next item for `worker` (an encoded Item), or None when there is nothing to hand out."""
         open_ = self._open()
-        if not open_:
+        if not open_ or worker in self.dropped:
             return None
         self.workers.add(worker)
         copies = 1
@@ -225,6 +228,7 @@ class WorkQueue:
         b.done[rng] = True
         b.n_done += lease.count
         b.work += int(res.work)
+        self.errors.pop(lease.worker, None)
         self.stats.agent_steps += int(res.work)
         elapsed = min(float(res.elapsed_s), max(0.0, now - lease.issued))
         self.stats.compute_s += elapsed
@@ -238,18 +242,29 @@ class WorkQueue:
         return True
 
     def fail(self, res: Result) -> bool:
-        """The lease holder could not compute its item: requeue it, and give the batch up after
-        MAX_FAILURES failures of the same range.  False if the error is not the holder's."""
+        """The lease holder could not compute its item: requeue it.  A worker that fails
+        MAX_WORKER_ERRORS times in a row is dropped (it gets no more items); the batch is given
+        up only when one range has failed on MAX_FAILURES different workers.  False if the
+        error is not the holder's."""
         lease = self._lease_of(res)
         if lease is None:
             return False
         b = lease.batch
-        b.failures[lease.start] = b.failures.get(lease.start, 0) + 1
-        if b.failures[lease.start] >= MAX_FAILURES and b.error is None:
+        failed = b.failures.setdefault(lease.start, set())
+        failed.add(lease.worker)
+        if len(failed) >= MAX_FAILURES and b.error is None:
             b.error = (f"units {lease.start}..{lease.start + lease.count - 1} failed on workers "
                        f"{MAX_FAILURES} times; last error: {res.error}")
+        self.errors[lease.worker] = self.errors.get(lease.worker, 0) + 1
         self._drop_lease(res.item, requeue=True)
+        if self.errors[lease.worker] >= MAX_WORKER_ERRORS:
+            self.drop_worker(lease.worker)
         return True
+
+    def drop_worker(self, worker: str) -> None:
+        """No more items for `worker`; its leases go back to the queue."""
+        self.dropped.add(worker)
+        self.worker_gone(worker)
 
     def _drop_lease(self, item: int, requeue: bool) -> None:
         lease = self.leases.pop(item, None)

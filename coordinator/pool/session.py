@@ -18,7 +18,7 @@ from common.wire.zconfig import free_port, make_config
 
 from .local import start_workers, stop_workers
 from .queue import ChunkPolicy, WorkQueue
-from .server import PoolServer
+from .server import PoolError, PoolServer
 
 log = logging.getLogger("coordinator")
 
@@ -67,12 +67,33 @@ class Transport:
         return cfg, worker_eps
 
 
-@contextmanager
-def open_pool(transport: Transport, job: str, events=None, log_path: Path | None = None):
-    """A Zenoh session, a PoolServer for `job` and the local workers; all closed on exit."""
-    from common.model.warmup import warm_kernel
+def _open(cfg: zenoh.Config) -> zenoh.Session:
+    """zenoh.open on a helper thread: it may wait for ever for an absent router, and a signal
+    (Ctrl-C, SIGTERM) must still stop the command meanwhile."""
+    box: dict = {}
+    done = threading.Event()
 
-    warm_kernel()  # compile once into the on-disk cache before the workers load it
+    def target():
+        try:
+            box["session"] = zenoh.open(cfg)
+        except BaseException as exc:
+            box["error"] = exc
+        finally:
+            done.set()
+
+    threading.Thread(target=target, daemon=True, name="zenoh-open").start()
+    while not done.wait(0.2):  # signal handlers run between these waits
+        pass
+    if "error" in box:
+        raise box["error"]
+    return box["session"]
+
+
+@contextmanager
+def open_pool(transport: Transport, job: str, events=None, log_path=None):
+    """A Zenoh session, a PoolServer for `job` and the local workers; all closed on exit.
+    `log_path` (the local workers' log) may be a function, called once the session is open:
+    a client can then create its files only after start-up has succeeded."""
     zcfg, worker_eps = transport.session_config()
     opened = threading.Event()
 
@@ -82,13 +103,22 @@ def open_pool(transport: Transport, job: str, events=None, log_path: Path | None
                         ", ".join(transport.connect) or "the configured endpoints")
 
     threading.Thread(target=warn_unopened, daemon=True).start()
-    with zenoh.open(zcfg) as session:
+    try:
+        session = _open(zcfg)
+    except PoolError:
+        raise
+    except Exception as exc:  # e.g. --listen on a port in use
+        raise PoolError(f"cannot open the Zenoh session: {exc}") from None
+    finally:
         opened.set()
+    with session:
         queue = WorkQueue(job, ChunkPolicy(target_s=transport.pool.item_seconds))
         server = PoolServer(session, transport.namespace, queue, events=events)
         procs = None
         n_local = transport.pool.local_workers()
         try:
+            if callable(log_path):
+                log_path = log_path()
             procs = start_workers(n_local, worker_eps, transport.namespace, transport.zenoh_config, log_path=log_path)
             if events:
                 events("pool", job=job, local_workers=n_local, endpoints=worker_eps)
