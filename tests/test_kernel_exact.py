@@ -110,3 +110,23 @@ def test_batch_results_do_not_depend_on_batch_composition(workload):
     for k in range(0, len(sel), 15):
         alone = run_episodes(g, gi[k:k + 1], left[k:k + 1], right[k:k + 1], x0[k:k + 1])
         assert alone.steps[0] == together.steps[k] and alone.crashes[0] == together.crashes[k]
+
+
+def test_the_vector_width_chosen_is_the_one_that_runs():
+    """Where the CPU has AVX-512 the kernel is compiled for 512-bit vectors (zmm registers in
+    the machine code that ran); elsewhere for the narrower width of the machine."""
+    import llvmlite.binding as ll
+
+    from common.model import kernel
+    from common.model.jit import simd_bits
+
+    from common.model.jit import njit
+
+    run_episodes(random_genomes(np.random.default_rng(0), 2), [0, 1], [3, 0], [0, 4])  # compiled, run
+    sig = kernel._run.signatures[0]
+    fresh = njit(error_model="numpy")(kernel._run.py_func)  # the same code, compiled here (cached code hides its asm)
+    fresh.compile(sig)
+    asm = fresh.inspect_asm(sig)
+    has_512 = bool(ll.get_host_cpu_features().get("avx512f"))
+    assert simd_bits() == (512 if has_512 else 256)
+    assert ("zmm" in asm) == (simd_bits() == 512)

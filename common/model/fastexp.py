@@ -10,9 +10,11 @@ loops that call it (libm's exp is a call and does not vectorise).
 """
 from __future__ import annotations
 
-from llvmlite import ir
-from numba import njit, types
-from numba.core.extending import intrinsic
+from .jit import njit  # first: it chooses the vector width before numba is configured
+
+from llvmlite import ir  # noqa: E402
+from numba import types  # noqa: E402
+from numba.core.extending import intrinsic  # noqa: E402
 
 LOG2E = 1.4426950408889634
 LN2_HI = 6.93147180369123816490e-01  # low bits zero: k * LN2_HI is exact for |k| < 2**11

@@ -22,8 +22,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from .jit import njit
 from ._step import CODE0, GENOME0, LANES, O0, ROWS, X0, lanes_step
 from .constants import LEFT, NONE, RIGHT, SEEN_L, SEEN_R
 from .genome import GENOME_LEN, N_IN
