@@ -45,19 +45,8 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True) -> None:
     from common.model.warmup import warm_kernel
     from common.wire.zconfig import config_from_args
 
-    from .compute import compute
-    from .loop import NoJobWatch, serve
-
-    def interruptible(kind, body):
-        """compute, during which SIGTERM (and, outside a worker group, Ctrl-C) ends the process at
-        once: the kernel cannot be interrupted, and the job requeues what a dead worker held."""
-        saved = {s: signal.signal(s, signal.SIG_DFL) for s in (signal.SIGTERM, signal.SIGINT)
-                 if s == signal.SIGTERM or signal.getsignal(s) is signal.default_int_handler}
-        try:
-            return compute(kind, body)
-        finally:
-            for s, h in saved.items():
-                signal.signal(s, h)
+    from .compute import prepare
+    from .loop import NoJobWatch, OverBudget, serve
 
     warm_kernel()
     worker_id = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
@@ -68,7 +57,12 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True) -> None:
         with zenoh.open(cfg) as session:
             signal.signal(signal.SIGTERM, lambda *_: stop.set())
             logging.getLogger("worker").info("worker %s serving namespace %s", worker_id, args.namespace)
-            serve(session, args.namespace, worker_id, interruptible, stop, args.max_items, watch)
+            try:
+                serve(session, args.namespace, worker_id, prepare, stop, args.max_items, watch)
+            except OverBudget:
+                logging.getLogger("worker").error("an item ran over its time budget; this process exits so that "
+                                                  "a fresh one takes over (the kernel cannot be interrupted)")
+                os._exit(3)
     finally:
         watch.stop()
 

@@ -1,5 +1,7 @@
 """The T-maze compute function the worker loop serves: a pure function of one item's payload
-(no state between items except a small cache of parsed mazes)."""
+(no state between items except a small cache of parsed mazes).  `prepare` decodes and checks
+an item and says how many agent-steps it can take at most (its time budget follows from it);
+the returned function computes it."""
 from __future__ import annotations
 
 from functools import lru_cache
@@ -14,15 +16,30 @@ def _maze(text: str | None):
     return maze_arrays(None if text is None else parse_maze(text, "item maze"))
 
 
-def compute(kind: str, body: bytes) -> tuple[bytes, int]:
-    """(result body, agent-steps) of one item.  Raises ValueError (ProtocolError, MazeError) on
-    an item that cannot be run."""
+def prepare(kind: str, body: bytes):
+    """(run, most agent-steps) of one item; `run()` returns (result body, agent-steps).
+    Raises ValueError (ProtocolError, MazeError) on an item that cannot be run."""
     if kind not in PAYLOADS:
         raise ValueError(f"unknown payload kind {kind!r}")
     p = PAYLOADS[kind].decode(body)
     m = _maze(p.maze)
     if isinstance(p, GAChunk):
-        scores, steps = evaluate_population(p.genomes, p.arrangements, m, p.params)
-        return GAScores(scores).encode(), steps
-    res = run_episodes(p.genomes, p.genome_index, p.left, p.right, p.x0, m, p.params)
-    return EpisodeOutcomes(res.judgment, res.steps, res.crashes, res.perceived).encode(), res.agent_steps
+        trials = sum(len(a) for a in p.arrangements.values())
+
+        def run_ga():
+            scores, steps = evaluate_population(p.genomes, p.arrangements, m, p.params)
+            return GAScores(scores).encode(), steps
+
+        return run_ga, len(p.genomes) * trials * p.params.t_max
+
+    def run_episodes_():
+        res = run_episodes(p.genomes, p.genome_index, p.left, p.right, p.x0, m, p.params)
+        return EpisodeOutcomes(res.judgment, res.steps, res.crashes, res.perceived).encode(), res.agent_steps
+
+    return run_episodes_, len(p.genome_index) * p.params.t_max
+
+
+def compute(kind: str, body: bytes) -> tuple[bytes, int]:
+    """(result body, agent-steps) of one item, here and now."""
+    run, _ = prepare(kind, body)
+    return run()

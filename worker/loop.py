@@ -5,6 +5,7 @@ means is the business of the `compute(kind, body) -> (result body, work)` functi
 from __future__ import annotations
 
 import logging
+import signal
 import threading
 import time
 from collections import deque
@@ -194,22 +195,70 @@ def _collect(handler, key: str, watch: NoJobWatch | None = None,
     return items, idle, len(items) + len(idle)
 
 
-def run_item(compute, item: Item) -> Result:
-    """The Result of one item: compute's answer, or an error result if it raised (a bad item
-    must not kill the worker; its job is told)."""
+BUDGET_BASE_S = 60.0  # every item's time budget: this...
+BUDGET_MIN_RATE = 1e6  # ...plus its most agent-steps at this rate (about a tenth of a core's)
+
+
+class OverBudget(Exception):
+    """An item ran over its time budget: its computation cannot be stopped, so the process
+    must go (its job has been told)."""
+
+
+def run_item(prepare, item: Item, base_s: float = BUDGET_BASE_S, rate: float = BUDGET_MIN_RATE) -> Result:
+    """The Result of one item, or an error result if it cannot be computed (a bad item must not
+    kill the worker; its job is told).  `prepare(kind, body) -> (run, most agent-steps)`: the item
+    is decoded here and computed on a helper thread, for at most base_s + steps / rate seconds.
+    Meanwhile SIGTERM (and an unhandled Ctrl-C) end the process at once: the kernel cannot be
+    interrupted, and the job requeues a dead worker's items.  Raises OverBudget, with the error
+    result to deliver, when the time is up."""
     t0 = time.perf_counter()
+
+    def error(text):
+        _refused(logging.ERROR, "item %s/%s cannot be computed: %s", item.job, item.item, text)
+        return Result(item.job, item.item, item.batch, item.lease, "error", error=text)
+
     try:
-        body, work = compute(item.kind, item.body)
+        run, steps = prepare(item.kind, item.body)
     except Exception as exc:
-        _refused(logging.ERROR, "item %s/%s cannot be computed: %s", item.job, item.item, exc)
-        return Result(item.job, item.item, item.batch, item.lease, "error", error=f"{type(exc).__name__}: {exc}")
+        return error(f"{type(exc).__name__}: {exc}")
+    budget = base_s + steps / rate
+    box: dict = {}
+    done = threading.Event()
+
+    def target():
+        try:
+            box["out"] = run()
+        except BaseException as exc:
+            box["err"] = exc
+        finally:
+            done.set()
+
+    saved = {}
+    if threading.current_thread() is threading.main_thread():
+        saved = {s: signal.signal(s, signal.SIG_DFL) for s in (signal.SIGTERM, signal.SIGINT)
+                 if s == signal.SIGTERM or signal.getsignal(s) is signal.default_int_handler}
+    try:
+        threading.Thread(target=target, daemon=True, name="kernel").start()
+        finished = done.wait(budget)
+    finally:
+        for s, h in saved.items():
+            signal.signal(s, h)
+    if not finished:
+        raise OverBudget(error(f"the item ran over its time budget of {budget:.0f} s "
+                               f"({steps:,} agent-steps at most)"))
+    if "err" in box:
+        exc = box["err"]
+        return error(f"{type(exc).__name__}: {exc}")
+    body, work = box["out"]
     return Result(item.job, item.item, item.batch, item.lease, "ok", work=int(work),
                   elapsed_s=min(time.perf_counter() - t0, 86_400.0), body=body)
 
 
-def serve(session: zenoh.Session, ns: str, worker_id: str, compute, stop: threading.Event | None = None,
+def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: threading.Event | None = None,
           max_items: int | None = None, watch: NoJobWatch | None = None) -> int:
     """Serve until `stop` is set (or `max_items` items are done); returns the items done.
+    `prepare(kind, body) -> (run, most agent-steps)` is the compute function (see run_item);
+    an item over its time budget is reported to its job and raises OverBudget.
 
     Pipelined: while computing an item the worker has already asked for the next one, and
     each request carries the result before it, so neither the round trip nor the result
@@ -260,7 +309,12 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, compute, stop: thread
             pending = query(session, key, Request(worker_id, result).encode(), DELIVER_TIMEOUT_S)
             delivered = result
             result = None
-            res = run_item(compute, item)
+            try:
+                res = run_item(prepare, item)
+            except OverBudget as over:  # tell the job, then let a fresh process take over
+                _collect(pending, key, watch, owners)
+                _deliver(session, ns, worker_id, over.args[0], item.job, stop, watch, owners)
+                raise
             items, idle, n = _collect(pending, key, watch, owners)
             queue.extend(items)
             if delivered is not None and not n:  # the job did not answer: send the result again

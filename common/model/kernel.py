@@ -195,7 +195,7 @@ def _motor(o0, o1, o2):
     return m
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)  # nogil: a worker's other thread keeps watch meanwhile
 def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
     """Run episodes 0..n_ep-1 (and, with a gate, the task-3 episodes it appends).
     Returns (agent-steps simulated, episodes run)."""
