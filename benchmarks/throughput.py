@@ -47,9 +47,9 @@ def main(argv=None) -> None:
         tmp = Path(tmp)
         coordinator("run", "--out", str(tmp), "--name", "one", "--generations", str(args.generations),
                     "--workers", str(args.workers), "--quiet")
-        with open(tmp / f"one-1" / "timing.csv") as fh:
+        with open(tmp / "one-1" / "timing.csv") as fh:
             rows = [r for r in csv.DictReader(fh) if int(r["generation"]) >= 2]
-        with open(tmp / f"one-1" / "history.csv") as fh:
+        with open(tmp / "one-1" / "history.csv") as fh:
             steps = {int(r["generation"]): int(r["agent_steps"]) for r in csv.DictReader(fh)}
         wall = sum(float(r["wall_s"]) for r in rows)
         rate = sum(steps[int(r["generation"])] for r in rows) / wall

@@ -162,6 +162,21 @@ def given(cls, args) -> dict:
             if f.metadata["flag"] and getattr(args, f.name, None) is not None}
 
 
+def load_toml(path) -> dict:
+    """A TOML file as a dict, or SettingsError (unreadable, not text, not TOML) in one line."""
+    import tomllib
+    from pathlib import Path
+
+    try:
+        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise SettingsError(f"cannot read {path}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise SettingsError(f"{path} is not a text file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SettingsError(f"{path} is not valid TOML: {exc}") from None
+
+
 def replace(obj, **changes):
     """A copy with `changes`, validated."""
     return dataclasses.replace(obj, **changes)

@@ -115,6 +115,18 @@ class Procs:
             p.stop()
 
 
+def undisturbed_run(tmp: Path, run: list[str]) -> tuple[Path, dict]:
+    """A run with one local worker, nothing done to it: (run directory, summary)."""
+    ps = Procs(tmp)
+    try:
+        c = ps.coordinator(tmp / "runs", *run, "--workers", "1")
+        assert c.wait() == 0, c.stderr()
+        summary = json.loads(c.all_lines[-1])["summary"]
+    finally:
+        ps.close()
+    return Path(summary["run_dir"]), summary
+
+
 def generation_of(line: str) -> int | None:
     try:
         obj = json.loads(line)

@@ -288,13 +288,6 @@ def test_dockerfile_installs_the_project_like_the_readme():
 
 # ----------------------------------------------------------------------------- on loopback
 
-@pytest.fixture
-def procs(tmp_path):
-    ps = Procs(tmp_path)
-    yield ps
-    ps.close()
-
-
 def _wait_for(proc, text: str, timeout: float = 60.0) -> None:
     end = time.time() + timeout
     while text not in proc.stderr():
@@ -442,22 +435,27 @@ def test_tls_on_loopback_and_plain_tcp_refused(reference, procs, tmp_path):
     assert "serving namespace" in w.stderr()
 
 
-def test_user_password_and_access_control(reference, procs, tmp_path):
-    import zenoh
-
-    from common.wire.zconfig import make_config
-
+def _usrpwd_router(procs, tmp_path) -> tuple[str, dict]:
+    """deploy/usrpwd/router.json5 with the example credentials, on a free loopback port:
+    (endpoint, {role: client config})."""
     creds = tmp_path / "credentials.txt"
     shutil.copy(ROOT / "deploy/usrpwd/credentials.example.txt", creds)
     port = free_port()
     router_conf = _from_template(ROOT / "deploy/usrpwd/router.json5", tmp_path / "router.json5",
                                  {"deploy/usrpwd/credentials.txt": str(creds),
                                   "tcp/0.0.0.0:7447": f"tcp/127.0.0.1:{port}"})
-    conf = {r: ROOT / f"deploy/usrpwd/{r}.json5" for r in ("coordinator", "worker")}
+    _router(procs, None, "--zenoh-config", str(router_conf))
+    return f"tcp/127.0.0.1:{port}", {r: ROOT / f"deploy/usrpwd/{r}.json5" for r in ("coordinator", "worker", "monitor")}
+
+
+def test_user_password_and_access_control(reference, procs, tmp_path):
+    import zenoh
+
+    from common.wire.zconfig import make_config
+
+    ep, conf = _usrpwd_router(procs, tmp_path)
     wrong = _from_template(conf["worker"], tmp_path / "wrong.json5",
                            {"change-me-worker-password": "not-the-password"})
-    _router(procs, None, "--zenoh-config", str(router_conf))
-    ep = f"tcp/127.0.0.1:{port}"
     c = _coordinator(procs, tmp_path / "runs", ep, "--zenoh-config", str(conf["coordinator"]))
     w = _worker(procs, ep, "--zenoh-config", str(conf["worker"]))
     intruder = _worker(procs, ep, "--zenoh-config", str(wrong), "--warn-after", "2")
@@ -490,15 +488,7 @@ def test_user_password_and_access_control(reference, procs, tmp_path):
 def test_status_through_a_user_password_router(procs, tmp_path):
     """`coordinator status` with the monitor's credentials sees the job and its worker; with a
     worker's credentials the access rules hide every job's status."""
-    creds = tmp_path / "credentials.txt"
-    shutil.copy(ROOT / "deploy/usrpwd/credentials.example.txt", creds)
-    port = free_port()
-    router_conf = _from_template(ROOT / "deploy/usrpwd/router.json5", tmp_path / "router.json5",
-                                 {"deploy/usrpwd/credentials.txt": str(creds),
-                                  "tcp/0.0.0.0:7447": f"tcp/127.0.0.1:{port}"})
-    conf = {r: ROOT / f"deploy/usrpwd/{r}.json5" for r in ("coordinator", "worker", "monitor")}
-    _router(procs, None, "--zenoh-config", str(router_conf))
-    ep = f"tcp/127.0.0.1:{port}"
+    ep, conf = _usrpwd_router(procs, tmp_path)
     c = procs.coordinator(tmp_path / "runs", "--name", "secure", "--seed", "1", "--population", "100",
                           "--generations", "100000", "--workers", "0", "--connect", ep,
                           "--zenoh-config", str(conf["coordinator"]))

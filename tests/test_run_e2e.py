@@ -7,30 +7,15 @@ import time
 import numpy as np
 import pytest
 
-from helpers import Procs, assert_same_run, free_port, generation_of, run_outcome
+from helpers import assert_same_run, free_port, generation_of, run_outcome, undisturbed_run
 
 RUN = ["--name", "t", "--seed", "11", "--population", "120", "--generations", "10"]
-
-
-@pytest.fixture
-def procs(tmp_path):
-    ps = Procs(tmp_path)
-    yield ps
-    ps.close()
 
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     """The undisturbed run, with one local worker."""
-    tmp = tmp_path_factory.mktemp("ref")
-    ps = Procs(tmp)
-    try:
-        c = ps.coordinator(tmp / "runs", *RUN, "--workers", "1")
-        assert c.wait() == 0, c.stderr()
-        summary = json.loads(c.all_lines[-1])["summary"]
-    finally:
-        ps.close()
-    return tmp / "runs" / "t-11", summary
+    return undisturbed_run(tmp_path_factory.mktemp("ref"), RUN)
 
 
 def test_reference_run_is_complete(reference):

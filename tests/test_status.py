@@ -13,16 +13,9 @@ import numpy as np
 import pytest
 
 from common.wire.status import JobStatus, WorkerStatus
-from helpers import ROOT, Procs, free_port, generation_of
+from helpers import ROOT, free_port, generation_of
 
 LONG = ["--name", "st", "--seed", "4", "--population", "120", "--generations", "100000"]
-
-
-@pytest.fixture
-def procs(tmp_path):
-    ps = Procs(tmp_path)
-    yield ps
-    ps.close()
 
 
 def status(port, *args, timeout=60):

@@ -1,7 +1,6 @@
 """`coordinator study`: a grid of runs on one pool whose runs equal standalone runs, which
 resumes after a kill to the same tables, and whose claims and classes follow their rules."""
 import json
-import shutil
 import subprocess
 import sys
 import time

@@ -13,7 +13,6 @@ import hashlib
 import json
 import logging
 import os
-import time
 import uuid
 import zlib
 from dataclasses import dataclass

@@ -4,10 +4,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tomllib
 from pathlib import Path
 
-from common.settings import SettingsError, add_flags, from_mapping, given, to_mapping
+from common.settings import SettingsError, add_flags, from_mapping, given, load_toml, to_mapping
 from common.wire.zconfig import ZenohConfigError, add_zenoh_args
 
 from ..errors import CLIError
@@ -17,20 +16,12 @@ from ..spec import RunSpec, add_spec_flags, given_flat
 from .rundir import RunDirError
 
 
-def read_toml(path: str) -> dict:
-    try:
-        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise CLIError(f"cannot read {path}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise CLIError(f"{path} is not a text file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CLIError(f"{path} is not valid TOML: {exc}") from None
-
-
 def settings_of(args) -> tuple[RunSpec, PoolSettings]:
     """The run spec and the pool settings: defaults < the TOML file < flags."""
-    values = read_toml(args.config) if args.config else {}
+    try:
+        values = load_toml(args.config) if args.config else {}
+    except SettingsError as exc:
+        raise CLIError(str(exc)) from None
     pool_keys = set(to_mapping(PoolSettings()))
     pool = {k: v for k, v in values.items() if k in pool_keys}
     where = f"settings in {args.config}"

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.settings import SettingsError
+from common.settings import SettingsError, load_toml
 from common.wire.keys import check_chunk
 
 from ..spec import RunSpec
@@ -112,17 +112,7 @@ class StudySpec:
 
 
 def load_study(path: Path) -> StudySpec:
-    import tomllib
-
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise SettingsError(f"cannot read {path}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise SettingsError(f"{path} is not a text file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SettingsError(f"{path} is not valid TOML: {exc}") from None
-    return parse_study(data, str(path))
+    return parse_study(load_toml(path), str(path))
 
 
 def parse_study(data: dict, where: str = "study") -> StudySpec:

@@ -1,0 +1,50 @@
+"""The tables of docs/REPLICATION.md, in Markdown, from a finished study directory.
+
+    python benchmarks/replication_tables.py studies/paper
+"""
+from __future__ import annotations
+
+import csv
+import sys
+from collections import Counter
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from coordinator.study.claims import CLAIMS  # noqa: E402
+
+
+def main(study: Path) -> None:
+    claims = list(csv.DictReader(open(study / "claims.csv")))
+    cells = list(dict.fromkeys(r["cell"] for r in claims))
+    print("| claim | rule (per run) | " + " | ".join(cells) + " |")
+    print("|---|---|" + "---|" * len(cells))
+    for c in CLAIMS:
+        row = [f"**{c.id}** {c.text}", c.rule]
+        for cell in cells:
+            r = next(x for x in claims if x["cell"] == cell and x["claim"] == c.id)
+            row.append(f"{r['holds']}/{r['runs']} [{float(r['wilson_lo']):.2f}, {float(r['wilson_hi']):.2f}] "
+                       f"{r['verdict']}")
+        print("| " + " | ".join(row) + " |")
+    print()
+    metrics = list(csv.DictReader(open(study / "metrics.csv")))
+    runs = list(csv.DictReader(open(study / "run_claims.csv")))
+    print("| run | Agent 1 (gen) | its class, accuracy | Agent 2 class, first-token fraction | first gen at max |")
+    print("|---|---|---|---|---|")
+    for r in runs:
+        rows = [m for m in metrics if m["cell"] == r["cell"] and m["seed"] == r["seed"]]
+        a1 = next(m for m in rows if "agent1" in m["agent"])
+        a2 = next(m for m in rows if "agent2" in m["agent"])
+        hist = list(csv.DictReader(open(study / "runs" / f"{r['cell']}-{r['seed']}" / "history.csv")))
+        first = next((h["generation"] for h in hist if int(h["best_total"]) >= 4500), "never")
+        print(f"| {r['cell']}-{r['seed']} | {r['agent1']} | {a1['strategy']}, {float(a1['single_accuracy']):.2f} | "
+              f"{a2['strategy']}, {float(a2['first_token_fraction']):.2f} | {first} |")
+    print()
+    for cell in cells:
+        finals = Counter(next(m for m in metrics if m["cell"] == cell and m["seed"] == r["seed"] and "agent2" in m["agent"])
+                         ["strategy"] for r in runs if r["cell"] == cell)
+        print(f"{cell}: Agent 2 classes {dict(finals)}")
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1] if len(sys.argv) > 1 else "studies/paper"))
