@@ -78,9 +78,9 @@ def main(argv=None):
             server.poll(0.01)
         n = len(genomes)
         body = lambda start, count: GAChunk(genomes[start:start + count], arr, ModelParams()).encode()
-        q.start(Batch(1, n, GAChunk.kind, body, lambda s, c, data: GAScores.decode(data), max_units=args.genomes))
+        batch = q.start(Batch(n, GAChunk.kind, body, lambda s, c, data: GAScores.decode(data), max_units=args.genomes))
         t0 = time.monotonic()
-        server.wait_batch()
+        server.wait_batch(batch)
         dt = time.monotonic() - t0
         done.set()
         server.close()

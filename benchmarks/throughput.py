@@ -38,11 +38,13 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     from coordinator.bench import machine
 
-    bench = json.loads(coordinator("bench", "--json", "--seconds", "3"))
+    bench = json.loads(coordinator("bench", "--json", "--seconds", "3", "--cores", str(args.workers)))
     k = bench["agent_steps_per_s_1core"]
     ideal = args.workers * k
+    together = bench["agent_steps_per_s_all"]
     print(f"machine: {machine()}")
-    print(f"kernel, 1 core: {k / 1e6:.2f} M agent-steps/s; {args.workers} x that: {ideal / 1e6:.2f} M/s")
+    print(f"kernel, 1 core: {k / 1e6:.2f} M agent-steps/s; {args.workers} x that: {ideal / 1e6:.2f} M/s; "
+          f"{args.workers} kernels at once: {together / 1e6:.2f} M/s")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         coordinator("run", "--out", str(tmp), "--name", "one", "--generations", str(args.generations),
@@ -54,14 +56,16 @@ def main(argv=None) -> None:
         wall = sum(float(r["wall_s"]) for r in rows)
         rate = sum(steps[int(r["generation"])] for r in rows) / wall
         print(f"one run, generations 2-{args.generations}: {rate / 1e6:.2f} M agent-steps/s = "
-              f"{100 * rate / ideal:.0f} % of {args.workers} x kernel")
+              f"{100 * rate / ideal:.0f} % of {args.workers} x kernel, {100 * rate / together:.0f} % of "
+              f"{args.workers} kernels at once")
         toml = tmp / "bench.toml"
         toml.write_text(f'name = "bench"\nseeds = "1-{args.runs}"\n[settings]\ngenerations = {args.generations}\n')
         summary = json.loads(coordinator("study", str(toml), "--out", str(tmp / "study"), "--workers",
                                          str(args.workers), "--concurrency", str(args.runs), "--quiet", "--json"))
         rate = summary["agent_steps_per_s"]
         print(f"study, {args.runs} runs in flight: {rate / 1e6:.2f} M agent-steps/s = "
-              f"{100 * rate / ideal:.0f} % of {args.workers} x kernel ({summary['wall_s']:.0f} s)")
+              f"{100 * rate / ideal:.0f} % of {args.workers} x kernel, {100 * rate / together:.0f} % of "
+              f"{args.workers} kernels at once ({summary['wall_s']:.0f} s)")
 
 
 if __name__ == "__main__":

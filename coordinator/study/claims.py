@@ -52,7 +52,7 @@ CLAIMS = (
     Claim("C5", "Agent 2's side preference is unchanged by noise", "the same falls by at most 0.05 for Agent 2"),
     Claim("C6", "Agent 2 follows the first token", "at least 0.9 of the unequal task-3 pairs judged by the token met first"),
     Claim("C7", "Agent 1 goes by distance in task 3",
-          "Agent 1's P(left) at least 0.8 for |d| <= 8 and P(right) at least 0.8 for |d| >= 27 (noise 0)"),
+          "Agent 1's P(left) at least 0.8 for abs(d) <= 8 and P(right) at least 0.8 for abs(d) >= 27 (noise 0)"),
     Claim("C8", "task-3 basins are convoluted",
           "a 41 x 41 basin of Agent 1 at one of the paper's task-3 arrangements has at least 3 regions"),
     Claim("C9", "Agent 1 crashes against the walls on its way (Fig. 4a)",

@@ -123,7 +123,7 @@ def _forest(study, table, out: Path) -> Path:
         ax.set_yticks(ticks)
         ax.set_yticklabels(labels, fontsize=7.5)
         ax.set_xlim(-0.02, 1.02)
-        ax.set_xlabel("fraction of runs where the claim holds (Wilson 95 % interval)")
+        ax.set_xlabel("fraction of runs where it holds (Wilson 95 % interval)")
         if len(cells) > 1:
             ax.legend(loc="lower right", frameon=False)
         F.save_figure(fig, out, "claims_forest")
@@ -138,9 +138,10 @@ def _classes(study, runs, out: Path) -> Path:
     palette = ["#1f5fbf", "#d62728", "#8c8c8c", "#e8c15a", "#2ca02c", "#9467bd", "#17becf"]
     cmap = mcolors.ListedColormap(palette)
     cells = [c for c in study.cells if any(r["cell"] == c.name for r in runs)]
+    seeds = [sum(r["cell"] == c.name for r in runs) for c in cells]
     with plt.rc_context(F.STYLE):
-        fig, axes = plt.subplots(len(cells), 1, figsize=(7.2, 1.0 + 0.9 * len(cells)), squeeze=False,
-                                 layout="constrained")
+        fig, axes = plt.subplots(len(cells), 1, figsize=(7.2, 1.2 + 0.5 * len(cells) + 0.2 * sum(seeds)),
+                                 squeeze=False, layout="constrained", gridspec_kw={"height_ratios": seeds})
         for ax, cell in zip(axes[:, 0], cells):
             rs = [r for r in runs if r["cell"] == cell.name]
             gens = sorted({g for r in rs for g in r["fingerprints"]})
