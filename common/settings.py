@@ -175,8 +175,3 @@ def load_toml(path) -> dict:
         raise SettingsError(f"{path} is not a text file") from None
     except tomllib.TOMLDecodeError as exc:
         raise SettingsError(f"{path} is not valid TOML: {exc}") from None
-
-
-def replace(obj, **changes):
-    """A copy with `changes`, validated."""
-    return dataclasses.replace(obj, **changes)

@@ -148,3 +148,50 @@ def test_unreachable_end_is_refused():
     with pytest.raises(MazeError, match="left end"):
         type(m)(grid=g, start=m.start, left_end=m.left_end, right_end=m.right_end,
                 token_offsets=m.token_offsets, anchor=m.anchor, positions=m.positions)
+
+
+@pytest.fixture(scope="module")
+def bad_inputs(tmp_path_factory, genome_file):
+    d = tmp_path_factory.mktemp("bad")
+    good = Path(genome_file[0]).read_bytes()
+    (d / "trunc.npz").write_bytes(good[:500])
+    flipped = bytearray(good)
+    flipped[len(flipped) // 2] ^= 0xFF
+    (d / "flip.npz").write_bytes(bytes(flipped))
+    np.save(d / "plain.npy", np.zeros(360))
+    (d / "bin.bin").write_bytes(b"\x00\xff\xfe binary")
+    for name, arr in (("a17", {"task1": [1.7], "task2": [1], "task3": [[1, 2]]}),
+                      ("a12", {"task1": [[]] * 12, "task2": [1], "task3": [[1, 2]]}),
+                      ("ahuge", {"task1": [1] * 1_000_000, "task2": [1], "task3": [[1, 2]]})):
+        (d / f"{name}.json").write_text(json.dumps(arr))
+    for name, text in (("seed", "seed = 99999999999999999999\n"), ("workers", 'workers = "x"\n'),
+                       ("pop", "population = true\n")):
+        (d / f"{name}.toml").write_text(text)
+    return d
+
+
+@pytest.mark.parametrize("args, message", [
+    (["trace", "--genome", "{d}/trunc.npz"], "not a readable .npz"),
+    (["trace", "--genome", "{d}/flip.npz"], "genome file"),
+    (["trace", "--genome", "{d}/plain.npy"], "not a readable .npz"),
+    (["sweep", "single", "--genome", "{d}/trunc.npz", "--in-process", "--out", "{d}/out"], "not a readable .npz"),
+    (["evaluate", "--genome", "{g}", "--arrangements", "{d}/a17.json"], "whole-number Positions"),
+    (["evaluate", "--genome", "{g}", "--arrangements", "{d}/a12.json"], "whole-number Positions"),
+    (["evaluate", "--genome", "{g}", "--arrangements", "{d}/ahuge.json"], "more than 1000"),
+    (["run", "--name", "a/b", "--out", "{d}/out"], "run name"),
+    (["run", "--name", "", "--out", "{d}/out"], "run name"),
+    (["run", "--config", "{d}/seed.toml", "--out", "{d}/out"], "seed"),
+    (["run", "--config", "{d}/workers.toml", "--workers", "0", "--out", "{d}/out"], "workers must be an integer"),
+    (["run", "--config", "{d}/pop.toml", "--out", "{d}/out"], "population must be an integer"),
+    (["run", "--config", "{d}/bin.bin", "--out", "{d}/out"], "not a text file"),
+    (["run", "--maze", "{d}/bin.bin", "--out", "{d}/out"], "not a text file"),
+    (["run", "--trials", "20000", "--out", "{d}/out"], "trials = 20000 is outside"),
+    (["run", "--t-max", "1000000000", "--out", "{d}/out"], "t_max"),
+    (["run", "--resume", "{d}/flip.npz"], "not a run directory"),
+])
+def test_every_bad_input_is_one_line_exit_2_and_nothing_written(bad_inputs, genome_file, args, message):
+    args = [a.format(d=bad_inputs, g=genome_file[0]) for a in args]
+    out = cli(*args)
+    assert out.returncode == 2, out.stderr
+    assert message in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert not (bad_inputs / "out").exists()

@@ -115,10 +115,10 @@ def check_arrangements(arr: dict, positions: int = 30, trials: int | None = None
         if key not in arr:
             raise ValueError(f"arrangements lack {key}")
         raw = arr[key]
-        if isinstance(raw, np.ndarray) and raw.dtype.kind in "iu":
+        if isinstance(raw, np.ndarray) and raw.dtype.kind in "iu" and raw.ndim == shape:
             a = raw.astype(np.int64)
         else:
-            a = _positions(raw, key)
+            a = _positions(raw, key, shape)
         if a.size == 0:
             a = a.reshape((0,) if shape == 1 else (0, 2))
         if (shape == 1 and a.ndim != 1) or (shape == 2 and (a.ndim != 2 or a.shape[1] != 2)):
@@ -133,19 +133,27 @@ def check_arrangements(arr: dict, positions: int = 30, trials: int | None = None
     return out
 
 
-def _positions(raw, key: str) -> np.ndarray:
-    """Integer Positions from JSON-like data: whole numbers only (1.7 is refused, not rounded)."""
-    try:
-        a = np.asarray(raw, dtype=object)
-    except ValueError:
-        raise ValueError(f"{key} must be a list of Positions or [PL, PR] pairs") from None
-    if a.size > 2 * MAX_TRIALS:
-        raise ValueError(f"{key} has more than {MAX_TRIALS} arrangements")
-    flat = a.reshape(-1)
-    for v in flat:
+def _positions(raw, key: str, shape: int) -> np.ndarray:
+    """Integer Positions from JSON-like data: a list of whole numbers (task 1, 2) or of
+    [PL, PR] pairs (task 3); 1.7 is refused, not rounded, and so is any other nesting."""
+    def position(v):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v <= MAX_POSITIONS:
             raise ValueError(f"{key} must hold whole-number Positions in 1..{MAX_POSITIONS}, got {v!r}")
-    return a.astype(np.int64)
+        return int(v)
+
+    what = "Positions" if shape == 1 else "[PL, PR] pairs"
+    if not isinstance(raw, (list, tuple, np.ndarray)):
+        raise ValueError(f"{key} must be a list of {what}")
+    if len(raw) > MAX_TRIALS:
+        raise ValueError(f"{key} has more than {MAX_TRIALS} arrangements")
+    if shape == 1:
+        return np.array([position(v) for v in raw], dtype=np.int64)
+    pairs = []
+    for v in raw:
+        if not isinstance(v, (list, tuple, np.ndarray)) or len(v) != 2:
+            raise ValueError(f"{key} must be a list of {what}, got {v!r}")
+        pairs.append([position(v[0]), position(v[1])])
+    return np.array(pairs, dtype=np.int64).reshape(-1, 2)
 
 
 def evaluate_population(genomes, arrangements: dict, maze: Maze | kernel.MazeArrays | None = None,

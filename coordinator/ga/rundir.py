@@ -116,6 +116,8 @@ class RunDir:
     def open(cls, path: Path) -> "RunDir":
         """A run directory as it is on disk: its spec, checked against its hash."""
         path = Path(path)
+        if not path.is_dir():
+            raise RunDirError(f"{path} is not a run directory")
         try:
             settings = json.loads((path / "settings.json").read_text(encoding="utf-8"))
         except FileNotFoundError:

@@ -294,6 +294,3 @@ class WorkQueue:
         for k in late:
             self._drop_lease(k, requeue=True)
         return self.stats.requeued - before
-
-    def outstanding(self) -> int:
-        return len(self.leases)

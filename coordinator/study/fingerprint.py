@@ -153,13 +153,6 @@ class FingerprintJob:
 
         self.batch = Batch(n, EpisodeBatch.kind, body, absorb, max_units_episodes(params.t_max), stream=stream)
 
-    def run_here(self, spec) -> None:
-        """Compute in this process instead of on the pool (tests, small studies)."""
-        from common.model.evaluate import run_episodes
-
-        res = run_episodes(self.genomes, self.gi, self.left, self.right, self.x0, spec.maze.load(), spec.model)
-        self.judgment[:], self.steps[:], self.crashes[:] = res.judgment, res.steps, res.crashes
-
     def fingerprints(self) -> list[Fingerprint]:
         p = self.positions
         out = []
