@@ -218,8 +218,10 @@ class PoolServer:
                 if accepted:
                     w.items += 1
                     w.work += res.work
-                    w.recent.append((now, res.work))
-                    self.recent.append((now, res.work))
+                    for recent in (w.recent, self.recent):  # the last minute only: memory stays flat
+                        recent.append((now, res.work))
+                        while recent[0][0] < now - RATE_WINDOW_S:
+                            recent.popleft()
                     self.items_done += 1
         item = self.queue.request(req.worker, now)
         if item is not None:
