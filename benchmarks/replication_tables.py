@@ -9,6 +9,8 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from coordinator.study.claims import CLAIMS  # noqa: E402
@@ -40,6 +42,19 @@ def main(study: Path) -> None:
         print(f"| {r['cell']}-{r['seed']} | {r['agent1']} | {a1['strategy']}, {float(a1['single_accuracy']):.2f} | "
               f"{a2['strategy']}, {float(a2['first_token_fraction']):.2f} | {first} |")
     print()
+    from coordinator.study.fingerprint import load_fingerprints
+
+    print("| run | Agent 2: C11 spread of steps + Position over task 1 (0 = the same at every Position) |")
+    print("|---|---|")
+    for r in runs:
+        fp = load_fingerprints(study / "runs" / f"{r['cell']}-{r['seed']}")
+        a2 = fp["fingerprints"][fp["agent2"]]
+        sp = a2.single_steps[0] + np.arange(1, a2.positions + 1)
+        print(f"| {r['cell']}-{r['seed']} | {int(sp.max() - sp.min())} |")
+    print()
+    for cell in cells:
+        every = Counter(m["strategy"] for m in metrics if m["cell"] == cell)
+        print(f"{cell}: classes of all {sum(every.values())} measured genomes {dict(every)}")
     for cell in cells:
         finals = Counter(next(m for m in metrics if m["cell"] == cell and m["seed"] == r["seed"] and "agent2" in m["agent"])
                          ["strategy"] for r in runs if r["cell"] == cell)

@@ -44,9 +44,14 @@ class _Worker:
     recent: deque = field(default_factory=deque)  # (time, agent-steps) of recent results
 
 
-def _rate(recent: deque, now: float, since: float) -> float:
+def _prune(recent: deque, now: float) -> None:
+    """Keep the last minute of (time, agent-steps): memory stays flat however long the job."""
     while recent and recent[0][0] < now - RATE_WINDOW_S:
         recent.popleft()
+
+
+def _rate(recent: deque, now: float, since: float) -> float:
+    _prune(recent, now)
     span = min(RATE_WINDOW_S, max(1e-9, now - since))
     return sum(w for _, w in recent) / span
 
@@ -218,10 +223,9 @@ class PoolServer:
                 if accepted:
                     w.items += 1
                     w.work += res.work
-                    for recent in (w.recent, self.recent):  # the last minute only: memory stays flat
+                    for recent in (w.recent, self.recent):
                         recent.append((now, res.work))
-                        while recent[0][0] < now - RATE_WINDOW_S:
-                            recent.popleft()
+                        _prune(recent, now)
                     self.items_done += 1
         item = self.queue.request(req.worker, now)
         if item is not None:

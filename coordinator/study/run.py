@@ -103,6 +103,7 @@ class StudyRun:
             self._next(queue)
             return False
         self._save()
+        self.ga.rd.unlock()  # finished: the directory is free for others (a resume, an analysis)
         self.batch = None
         return True
 
