@@ -18,7 +18,7 @@ from ..pool.session import Transport, open_pool
 from ..progress import eta_s, fmt_duration
 from ..spec import RunSpec
 from .ga import GA, GAState
-from .rundir import RunDir, RunDirError
+from .rundir import RunDir
 
 log = logging.getLogger("coordinator")
 
@@ -190,8 +190,8 @@ def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: P
     if resume is not None:
         r = GARun.resume(RunDir.open(resume), writer)
         spec = r.spec
-    elif (Path(out) / spec.run_name / "settings.json").exists():
-        raise RunDirError(f"{Path(out) / spec.run_name} already holds a run; use --resume it or another --name/--seed")
+    else:
+        RunDir.free(out, spec)  # fail before the pool opens
     early: list = []  # pool events before the run directory exists
 
     def event(kind, **kw):

@@ -94,16 +94,24 @@ class RunDir:
             self._lock = None
 
     # ------------------------------------------------------------ create / open
-    @classmethod
-    def create(cls, out: Path, spec: RunSpec, runtime: dict | None = None) -> "RunDir":
+    @staticmethod
+    def free(out: Path, spec: RunSpec) -> Path:
+        """The directory a new run of `spec` gets under `out`, or RunDirError if it holds a run."""
         path = Path(out) / spec.run_name
         if (path / "settings.json").exists():
             raise RunDirError(f"{path} already holds a run; use --resume {path} or another --name/--seed")
+        return path
+
+    @classmethod
+    def create(cls, out: Path, spec: RunSpec, runtime: dict | None = None) -> "RunDir":
+        path = cls.free(out, spec)
         (path / "best").mkdir(parents=True, exist_ok=True)
         rd = cls(path, spec).lock()
-        if (path / "settings.json").exists():  # another coordinator got here first
+        try:
+            cls.free(out, spec)  # another coordinator may have got here first
+        except RunDirError:
             rd.unlock()
-            raise RunDirError(f"{path} already holds a run; use --resume {path} or another --name/--seed")
+            raise
         settings = {"format": FORMAT, "spec": spec.to_json(), "spec_hash": rd.hash, "runtime": runtime or {}}
         atomic_write(path / "settings.json", lambda fh: fh.write(json.dumps(settings, indent=2).encode()))
         with open(path / "history.csv", "w", newline="") as fh:
