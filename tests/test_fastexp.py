@@ -6,7 +6,7 @@ import numpy as np
 from numba import njit
 
 import reference as ref
-from common.model.fastexp import fast_exp, sigmoid
+from common.model.fastexp import Z_MAX, Z_MIN, fast_exp, sigmoid
 
 
 @njit
@@ -21,13 +21,30 @@ def _exp(z, out):
         out[i] = fast_exp(z[i])
 
 
+@njit
+def _worst_ulp(z0, z1, n):
+    """Largest |fast_exp(z) - exp(z)| in units of exp(z)'s last place, over n evenly spaced z."""
+    worst = 0.0
+    h = (z1 - z0) / n
+    for i in range(n + 1):
+        z = z0 + i * h
+        f, e = fast_exp(z), np.exp(z)
+        if f != e:
+            worst = max(worst, abs(f - e) / np.spacing(e))
+    return worst
+
+
 def test_exp_within_one_ulp_of_libm():
+    """Densely over the whole range the network reaches (the sigmoid clamps z to
+    [Z_MIN, Z_MAX]): 40 million evenly spaced points (about every 2e-5, so every reduction
+    interval k is crossed thousands of times), a finer grid around 0, and random points."""
+    assert _worst_ulp(Z_MIN, Z_MAX, 40_000_000) <= 1.0
+    assert _worst_ulp(-1.0, 1.0, 10_000_000) <= 1.0
     rng = np.random.default_rng(1)
-    z = np.concatenate([rng.uniform(-40, 40, 200_000), rng.uniform(-40, 709.78, 100_000),
-                        np.linspace(-40, 709.78, 10_001)])
+    z = np.concatenate([rng.uniform(-40, 40, 200_000), rng.uniform(-40, 709.78, 100_000)])
     out = np.empty_like(z)
     _exp(z, out)
-    ref_ = np.exp(z)
+    ref_ = np.array([math.exp(v) for v in z])  # libm, as the reference calls it
     assert (np.abs(out - ref_) <= np.spacing(ref_)).all()
 
 

@@ -130,3 +130,45 @@ def test_the_vector_width_chosen_is_the_one_that_runs():
     has_512 = bool(ll.get_host_cpu_features().get("avx512f"))
     assert simd_bits() == (512 if has_512 else 256)
     assert ("zmm" in asm) == (simd_bits() == 512)
+
+
+def test_compiled_code_is_cached_per_version_of_the_model_sources(tmp_path):
+    """numba keys its cache on the defining file's timestamp only; the cache directory is named
+    after a digest of every model source, so a change to an inlined file (the generated step,
+    the exp) cannot load stale machine code. A child process keeps its parent's directory."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from common.model import jit
+
+    here = Path(jit.__file__).parent
+    assert os.environ["NUMBA_CACHE_DIR"].endswith("model-" + jit.source_digest(here))
+    copy = tmp_path / "model"
+    shutil.copytree(here, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    assert jit.source_digest(copy) == jit.source_digest(here)
+    with open(copy / "fastexp.py", "a") as f:
+        f.write("\n# changed\n")
+    assert jit.source_digest(copy) != jit.source_digest(here)
+
+    def child_dir(env):
+        code = "import os, common.model.kernel; print(os.environ['NUMBA_CACHE_DIR'])"
+        return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                              check=True, cwd=Path(__file__).parent.parent).stdout.strip()
+
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "mine"))
+    mine = child_dir(env)
+    assert mine == str(tmp_path / "mine" / ("model-" + jit.source_digest(here)))
+    assert child_dir(dict(env, NUMBA_CACHE_DIR=mine)) == mine
+
+
+def test_lane_state_starts_on_a_cache_line():
+    """512-bit loads of the lane state must not straddle cache lines: numba aligns arrays to
+    32 bytes only, so the kernel allocates its state on a 64-byte boundary itself."""
+    from common.model import kernel
+
+    for n in (1, 7, 376 * 16, 10_001):
+        a = kernel._zeros_aligned(n)
+        assert a.ctypes.data % 64 == 0 and a.shape == (n,) and not a.any()

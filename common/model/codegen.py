@@ -1,10 +1,10 @@
 """Generate common/model/_step.py: one network step (docs/MODEL.md section 4, steps 2-5 and 7)
 for all lanes.
 
-The step is written out in full, one line per product, so that the loop over lanes is a
-straight-line body of scalar arithmetic that LLVM vectorises (a loop nest over neurons would
-keep the accumulators in memory and run at scalar speed).  The order of every sum is the
-reference order.  Run `python -m common.model.codegen` after changing the layout; a test
+The step is written out in full, one line per product (the sums of a layer interleaved), so
+that the loop over lanes is a straight-line body of scalar arithmetic that LLVM vectorises (a
+loop nest over neurons would keep the accumulators in memory and run at scalar speed).  The
+order of every sum is the reference order.  Run `python -m common.model.codegen` after changing the layout; a test
 checks that the committed file is current.
 """
 from __future__ import annotations
@@ -29,6 +29,17 @@ ETA0 = B2_0 + N_OUT
 O0 = ETA0 + N_SENS
 CODE0 = O0 + 3  # the 9 sensor bits of step 1, as a number; the step expands them into s
 ROWS = CODE0 + 1
+
+
+def _layer(w, at, out, inp, bias0, w0, n_out, n_in):
+    """out_i = g(bias_i + sum_j W[i, j] inp_j) for every i, the sums interleaved."""
+    for i in range(n_out):
+        w(f"        a{i} = {at(bias0 + i)}")
+    for j in range(n_in):
+        for i in range(n_out):
+            w(f"        a{i} += {at(w0 + i * n_in + j)} * {inp}{j}")
+    for i in range(n_out):
+        w(f"        {out}{i} = sigmoid(a{i}, beta)")
 
 
 def generate() -> str:
@@ -61,21 +72,15 @@ def generate() -> str:
     w(f"        c = np.int32({at(CODE0)})")
     for k in range(N_SENS):
         w(f"        s{k} = float((c >> {k}) & 1)")
-    # 2. h = g(W1 x + b1): bias first, then each product in turn
-    for i in range(N_MID):
-        w(f"        a = {at(B1_0 + i)}")
-        for j in range(N_IN):
-            w(f"        a += {at(W1_0 + i * N_IN + j)} * x{j}")
-        w(f"        h{i} = sigmoid(a, beta)")
+    # 2. h = g(W1 x + b1). Each sum is the reference's (bias, then each product in turn), but
+    # the sums of all neurons advance together, one product each in turn: twelve independent
+    # chains instead of one, which the CPU overlaps (about a quarter faster than neuron by neuron).
+    _layer(w, at, "h", "x", B1_0, W1_0, N_MID, N_IN)
     # 3. h'
     for k in range(N_MID):
         w(f"        p{k} = omm * s{k} + mu * h{k}" if k < N_SENS else f"        p{k} = h{k}")
     # 4. o = g(W2 h' + b2)
-    for i in range(N_OUT):
-        w(f"        a = {at(B2_0 + i)}")
-        for j in range(N_MID):
-            w(f"        a += {at(W2_0 + i * N_MID + j)} * p{j}")
-        w(f"        o{i} = sigmoid(a, beta)")
+    _layer(w, at, "o", "p", B2_0, W2_0, N_OUT, N_MID)
     # 5. plasticity, rows 0..8 of W1, with the x of step 2
     for i in range(N_SENS):
         w(f"        e = {at(ETA0 + i)} * (s{i} - h{i})")

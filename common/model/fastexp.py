@@ -1,11 +1,11 @@
 """A sigmoid that vectorises: exp in plain arithmetic plus one exponent-field bit trick.
 
 g(a) = 1 / (1 + exp(-beta * a)) as in the spec, with exp(z) computed as 2**k * p(r):
-k = round(z / ln 2), r = z - k ln 2 (Cody-Waite, two constants), p a degree-13 Taylor
-polynomial (truncation error below 1e-17 on |r| <= ln(2)/2), and 2**k built directly in the
-exponent bits.  The result is within about one unit in the last place of libm's exp, and
-saturates like the reference: exactly 1.0 for very negative z, exactly 0.0 where exp(z)
-overflows.  Every operation here is available as a SIMD instruction, so LLVM vectorises the
+k = round(z / ln 2), r = z - k ln 2 (Cody-Waite, two constants), p a near-minimax polynomial
+of degree 11 (error below 1.3e-17 on |r| <= ln(2)/2), and 2**k built directly in the exponent
+bits.  The result is within one unit in the last place of libm's exp (tests/test_fastexp.py
+checks 50 million points densely), and saturates like the reference: exactly 1.0 for very
+negative z, exactly 0.0 where exp(z) overflows.  Every operation here is available as a SIMD instruction, so LLVM vectorises the
 loops that call it (libm's exp is a call and does not vectorise).
 """
 from __future__ import annotations
@@ -62,21 +62,25 @@ def fma(typingctx, a, b, c):
     return types.float64(types.float64, types.float64, types.float64), codegen
 
 
+# exp(r) = 1 + r + r**2 q(r) on |r| <= ln(2)/2, q a near-minimax polynomial of degree 9
+# (Chebyshev fit in 50-digit arithmetic, mpmath.chebyfit; error of exp below 1.3e-17).
+Q = (2.5100375832561234e-08, 2.7620075879983367e-07, 2.7557268480310024e-06,
+     2.4801521322368692e-05, 0.00019841269863040545, 0.0013888888917196719,
+     0.008333333333330065, 0.041666666666624164, 0.16666666666666669, 0.5000000000000001)
+
+
 @njit(inline="always")
 def exp_poly(r):
-    """exp(r) for |r| <= ln(2)/2: Taylor polynomial of degree 13, Horner with fused
-    multiply-adds (truncation error below 1e-17)."""
-    p = fma(1.0 / 6227020800.0, r, 1.0 / 479001600.0)
-    p = fma(p, r, 1.0 / 39916800.0)
-    p = fma(p, r, 1.0 / 3628800.0)
-    p = fma(p, r, 1.0 / 362880.0)
-    p = fma(p, r, 1.0 / 40320.0)
-    p = fma(p, r, 1.0 / 5040.0)
-    p = fma(p, r, 1.0 / 720.0)
-    p = fma(p, r, 1.0 / 120.0)
-    p = fma(p, r, 1.0 / 24.0)
-    p = fma(p, r, 1.0 / 6.0)
-    p = fma(p, r, 0.5)
+    """exp(r) for |r| <= ln(2)/2: degree 11, Horner with fused multiply-adds."""
+    p = fma(Q[0], r, Q[1])
+    p = fma(p, r, Q[2])
+    p = fma(p, r, Q[3])
+    p = fma(p, r, Q[4])
+    p = fma(p, r, Q[5])
+    p = fma(p, r, Q[6])
+    p = fma(p, r, Q[7])
+    p = fma(p, r, Q[8])
+    p = fma(p, r, Q[9])
     p = fma(p, r, 1.0)
     return fma(p, r, 1.0)
 

@@ -5,11 +5,18 @@ step runs about a quarter faster with 512-bit vectors.  So, where the host CPU h
 the user has not set NUMBA_CPU_FEATURES, the host's features plus "-prefer-256-bit" are given to
 numba.  Each machine decides for itself (numba's cache is keyed by CPU and features), so a
 worker on another CPU compiles for its own.  `simd_bits()` says which width was chosen.
+
+numba's on-disk cache is keyed by the timestamp of the file that defines a function only, not
+by the files it inlines: after an update that changed `_step.py` or `fastexp.py` alone, the
+kernel would load stale machine code.  So the cache directory is named after a digest of this
+package's sources (`NUMBA_CACHE_DIR`, under the user's own setting if there is one).
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import sys
+from pathlib import Path
 
 _PREFER_512 = "-prefer-256-bit"
 
@@ -24,7 +31,28 @@ def _choose() -> None:
         os.environ["NUMBA_CPU_FEATURES"] = features.flatten() + "," + _PREFER_512
 
 
+def source_digest(folder: Path) -> str:
+    """A digest of the .py files of `folder` (names and contents)."""
+    h = hashlib.sha256()
+    for f in sorted(folder.glob("*.py")):
+        h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
+def _cache_dir() -> None:
+    if "numba" in sys.modules:
+        return
+    here = Path(__file__).resolve().parent
+    base = os.environ.get("NUMBA_CACHE_DIR") or str(here / "__pycache__")
+    if os.path.basename(base).startswith("model-"):
+        base = os.path.dirname(base)  # set by a parent process (a worker's children)
+    if not os.access(base if os.path.isdir(base) else here, os.W_OK):
+        base = os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "tmaze-numba")
+    os.environ["NUMBA_CACHE_DIR"] = os.path.join(base, "model-" + source_digest(here))
+
+
 _choose()
+_cache_dir()
 
 from numba import njit  # noqa: E402  (after the choice above)
 

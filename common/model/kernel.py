@@ -195,6 +195,16 @@ def _motor(o0, o1, o2):
     return m
 
 
+@njit(inline="always")
+def _zeros_aligned(n):
+    """n zeros starting on a 64-byte boundary. numba aligns arrays to 32 bytes only, so half the
+    processes would otherwise run every 512-bit load of the state across two cache lines (about
+    20 % slower: the "two levels" once seen on the test machine)."""
+    buf = np.zeros(n + 8)
+    skip = ((64 - buf.ctypes.data % 64) % 64) // 8
+    return buf[skip:skip + n]
+
+
 @njit(cache=True, error_model="numpy", nogil=True)  # nogil: a worker's other thread keeps watch meanwhile
 def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
     """Run episodes 0..n_ep-1 (and, with a gate, the task-3 episodes it appends).
@@ -207,7 +217,7 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
     first3 = n_gen * k12  # episodes from here on are task 3
     left_todo = np.full(n_gen, k12, dtype=np.int64)
     record = trace.pos.shape[0] > 0  # one episode, recorded step by step
-    st = np.zeros(ROWS * L)
+    st = _zeros_aligned(ROWS * L)
     ntok_max = 2 * maze.tok_off.shape[1]
     pos_r = np.zeros(L, dtype=np.int64)
     pos_c = np.zeros(L, dtype=np.int64)
