@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .jit import njit
+from .jit import njit, simd_bits
 from ._step import CODE0, GENOME0, LANES, O0, ROWS, X0, lanes_step
 from .constants import LEFT, NONE, RIGHT, SEEN_L, SEEN_R
 from .genome import GENOME_LEN, N_IN
@@ -88,6 +88,8 @@ class Trace(NamedTuple):
 def outcomes(n: int) -> Outcomes:
     return Outcomes(np.zeros(n, np.int8), np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int8))
 
+
+VEC = max(1, simd_bits() // 64)  # float64 values per SIMD vector of the compiled code
 
 _NO_INT = np.zeros(0, dtype=np.int64)
 _NO_GATE = Gate(0, 0, _NO_INT, _NO_INT, np.zeros(3, dtype=np.int64))
@@ -253,7 +255,9 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
             seen[lane] |= sn
             st[CODE0 * L + lane] = float(cd)
         # 2-5, 7: the network, all lanes at once
-        lanes_step(st, (n + 3) & ~3, net.beta, net.mu)  # live lanes are packed: skip the idle tail
+        # live lanes are packed: the idle tail is skipped in whole vectors (a partial vector would
+        # run scalar); idle lanes compute on stale state that _load overwrites before any use
+        lanes_step(st, (n + VEC - 1) // VEC * VEC, net.beta, net.mu)
         total_steps += n
         # 6, 8: move (a move into an occupied cell is a crash), end of episode
         lane = 0
