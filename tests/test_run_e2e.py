@@ -3,6 +3,7 @@ the number of workers and whatever happens to them or to the coordinator."""
 import json
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -361,3 +362,24 @@ def test_local_workers_stop_when_their_coordinator_is_killed(procs, tmp_path):
     for p in left:  # do not leave them behind even if the test fails
         os.kill(p, 9)
     assert not left, "local workers outlived their coordinator"
+
+
+def test_checkpoints_are_rate_limited_but_written_when_a_run_stops(reference, tmp_path, monkeypatch):
+    """The population is checkpointed at most every CHECKPOINT_S seconds, and always when the
+    run stops or ends; a resume from the stop gives the undisturbed run."""
+    from coordinator.ga import run as garun
+    from coordinator.ga.rundir import RunDir
+    from coordinator.pool.session import PoolSettings, Transport
+    from coordinator.spec import RunSpec
+
+    saved = []
+    real = RunDir.save_checkpoint
+    monkeypatch.setattr(RunDir, "save_checkpoint", lambda self, g, pop: (saved.append(g), real(self, g, pop)))
+    monkeypatch.setattr(garun, "CHECKPOINT_S", 1e9)
+    spec = RunSpec().with_flat({"name": "t", "seed": 11, "population": 120, "generations": 10})
+    tr = Transport(PoolSettings(workers=1))
+    s = garun.run(spec, tr, out=tmp_path, quiet=True, stop_after=4)
+    assert saved == [1, 5] and s["last_generation"] == 4  # at the start, and at the stop
+    garun.run(spec, tr, resume=Path(s["run_dir"]), quiet=True)
+    assert saved == [1, 5, 11]  # and at the end
+    assert_same_run(reference[0], Path(s["run_dir"]))

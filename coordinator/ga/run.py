@@ -22,6 +22,12 @@ from .rundir import RunDir
 
 log = logging.getLogger("coordinator")
 
+# At most one checkpoint per CHECKPOINT_S seconds, and one whenever a run stops or ends: a
+# checkpoint of the whole population every generation (a few ms of writing and fsync beside the
+# workers) took about a tenth of a short generation's throughput.  After a crash, a resume
+# repeats at most this much work, with the same results.
+CHECKPOINT_S = 10.0
+
 
 class Writer:
     """Run-directory writes in order on one background thread, so the pool keeps serving the
@@ -112,6 +118,7 @@ class GARun:
         self.agent_steps = 0
         self.generations = 0  # evaluated by this process
         self.last_best: int | None = None  # best total of the last generation evaluated
+        self.saved_gen, self.saved_t = 0, time.monotonic()  # the last checkpoint written
 
     @classmethod
     def create(cls, out: Path, spec: RunSpec, writer: "Writer", runtime: dict | None = None) -> "GARun":
@@ -119,6 +126,7 @@ class GARun:
         r.rd.event("started", spec=spec.flat())
         r.state = r.ga.init()
         r.rd.save_checkpoint(r.state.generation, r.state.population)
+        r.saved_gen = r.state.generation
         return r
 
     @classmethod
@@ -127,6 +135,7 @@ class GARun:
         gen, population = rd.resume()
         rd.event("resumed", generation=gen)
         r.state = GAState(gen, population)
+        r.saved_gen = gen
         return r
 
     @property
@@ -154,6 +163,12 @@ class GARun:
                                        stream=f"ga-{spec.run_name}"))
         return self.batch
 
+    def checkpoint(self) -> None:
+        """Checkpoint the generation to evaluate next (in the background), unless it is on disk."""
+        if self.state is not None and self.state.generation != self.saved_gen:
+            self.writer.submit(self.rd.save_checkpoint, self.state.generation, self.state.population)
+            self.saved_gen, self.saved_t = self.state.generation, time.monotonic()
+
     def finish(self, workers: int) -> dict:
         """The generation's scores are in: select, write its files (in the background), move on."""
         g, pop, scores, b = self.state.generation, self.state.population, self.scores, self.batch
@@ -173,7 +188,8 @@ class GARun:
         w.submit(rd.append, "timing.csv", [g, f"{wall:.4f}", f"{b.work / wall:.0f}" if wall > 0 else "0",
                                            workers, b.items, b.requeued])
         self.state = nxt
-        w.submit(rd.save_checkpoint, nxt.generation, nxt.population)
+        if self.done or time.monotonic() - self.saved_t >= CHECKPOINT_S:
+            self.checkpoint()
         self.agent_steps += b.work
         self.generations += 1
         self.last_best = rec["best_total"]
@@ -233,8 +249,11 @@ def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: P
                         break
             finally:
                 display.close()
-                writer.flush()
-                writer.close()
+                try:
+                    r.checkpoint()
+                finally:
+                    writer.flush()
+                    writer.close()
     finally:
         if r is not None:
             r.rd.unlock()

@@ -216,8 +216,13 @@ def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: in
                             done_gens += 1
                     progress.show(slots, done_gens, runs_done, len(todo))
             finally:
-                writer.flush()
-                writer.close()
+                try:
+                    for slot in slots:  # a stopped study resumes where its runs were
+                        if slot.ga is not None:
+                            slot.ga.checkpoint()
+                finally:
+                    writer.flush()
+                    writer.close()
         progress.show([], done_gens, runs_done, len(todo), force=True)
     wall = time.monotonic() - t0
     page = write_study(study, out)
