@@ -209,3 +209,18 @@ def test_open_batches_interleave_and_each_unit_is_computed_once():
         assert (covered == 1).all()
     q.close(a)
     assert list(q.batches) == [2]
+
+
+def test_items_grow_with_the_pool_past_what_one_coordinator_serves():
+    """With few workers an item is about target_s of work; with so many that such items would
+    come faster than items_per_s, items last workers / items_per_s instead (the guided cut of
+    the end of a batch still applies)."""
+    policy = ChunkPolicy(target_s=0.25, items_per_s=2000.0)
+    for workers, want in ((2, 0.25), (500, 0.25), (1000, 0.5), (4000, 2.0)):
+        q = Q(policy)
+        q.start(make_batch(20_000_000, []))  # large enough for the guided cut not to bind
+        q.workers |= {f"w{k}" for k in range(workers)}
+        q.unit_s["test"] = 0.001  # measured: a millisecond per unit
+        assert q.target_s() == want
+        item, start, count = q.request("w0", 0.0)
+        assert count == round(want / 0.001)

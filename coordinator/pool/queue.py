@@ -1,7 +1,8 @@
 """Hand out batches of work in leased items, balanced by demand (no transport in here).
 
 A batch is `n` units (genomes of a generation, or episodes of a sweep) cut into items when a
-worker asks, sized so each item takes about `target_s` and the end of the work is split
+worker asks, sized so each item takes about `target_s` (longer in a pool so large that items of
+that size would come faster than one coordinator serves them) and the end of the work is split
 finely (guided self-scheduling: never more than remaining / (2 x workers)).  Several batches
 may be open at once (the runs of a study, a sweep beside them): their items interleave, new
 ranges taken from the open batches in turn, so one batch's tail is filled by another's work.  Every item is
@@ -42,7 +43,10 @@ class Lease:
 
 @dataclass
 class ChunkPolicy:
-    target_s: float = 0.25  # wanted compute time of one item
+    target_s: float = 0.25  # wanted compute time of one item...
+    items_per_s: float = 2000.0  # ...but longer with many workers: one coordinator serves about
+    # 2,500 items/s (docs/PERFORMANCE.md), so past target_s x this many workers, items grow with
+    # the pool (a thousand workers: 0.5 s items) and the coordinator does not become the limit
     min_units: int = 4  # (the last item of a batch may be smaller)
     lease_min_s: float = 30.0  # a lease lasts at least this long...
     lease_factor: float = 20.0  # ...or this many times the expected item time
@@ -145,8 +149,13 @@ class WorkQueue:
         p = self.policy
         share = math.ceil(fresh / (2 * max(1, len(self.workers))))
         unit = self.unit_s.get(b.stream)
-        size = share if unit is None else max(1, int(p.target_s / unit))
+        size = share if unit is None else max(1, int(self.target_s() / unit))
         return min(max(p.min_units, min(size, share)), b.max_units, b.n - b.next_start)
+
+    def target_s(self) -> float:
+        """The compute time wanted of one item: the policy's, or more when the pool is so large
+        that items of that size would come faster than `items_per_s`."""
+        return max(self.policy.target_s, len(self.workers) / self.policy.items_per_s)
 
     def _expected_s(self, b: Batch, count: int) -> float:
         return self.unit_s.get(b.stream, 0.0) * count

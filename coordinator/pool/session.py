@@ -28,7 +28,8 @@ class PoolSettings:
 
     workers: int = setting(-1, "local worker processes (-1: one per core; 0: none, wait for external ones)",
                            lo=-1, hi=4096)
-    item_seconds: float = setting(0.25, "compute time wanted per work item, in seconds", lo=0.001, hi=600.0)
+    item_seconds: float = setting(0.25, "compute time wanted per work item, in seconds (longer in pools of more "
+                                  "than item_seconds x 2000 workers)", lo=0.001, hi=600.0)
 
     def __post_init__(self):
         check(self)
