@@ -95,6 +95,13 @@ def main(argv=None):
           f"{args.workers / rate * 1e3:.2f} ms round trip per item per worker")
     for item_s in (0.05, 0.25, 1.0):
         print(f"  items of {item_s:.2f} s: one coordinator keeps ~{rate * item_s:,.0f} workers busy")
+    from coordinator.pool.queue import ChunkPolicy
+
+    p = ChunkPolicy()
+    for workers in (100, 1000, 4000):
+        t = max(p.target_s, workers / p.items_per_s)
+        print(f"  {workers} workers at the default item size: items of {t:.2f} s, {workers / t:,.0f} items/s "
+              f"wanted ({'within' if workers / t <= rate else 'beyond'} this measurement)")
 
 
 if __name__ == "__main__":
