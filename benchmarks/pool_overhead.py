@@ -2,7 +2,11 @@
 answer at once (no compute).  Prints items/s, the round trip per item, and how many workers
 of a given item time one coordinator keeps busy.
 
-    python benchmarks/pool_overhead.py [--workers 4] [--items 4000] [--genomes 20]
+    python benchmarks/pool_overhead.py [--workers 4] [--items 4000] [--genomes 20] [--kind offspring|ga]
+
+--kind offspring (the default, what a GA run sends from its second generation on): items name
+their genomes (parents as a blob, fetched once per worker; the coordinator digests each item's
+rows as a run does); --kind ga: items carry their genomes (56 KiB per 20).
 """
 from __future__ import annotations
 
@@ -22,15 +26,16 @@ def fake_worker(port: int, ns: str, idx: int, done):
 
     from common.wire import keys
     from common.wire.envelope import Request, Result
-    from common.wire.tmaze import GAChunk, GAScores
+    from common.wire.tmaze import PAYLOADS, GAScores, GAOffspring
     from common.wire.zconfig import make_config
-    from worker.loop import ask
+    from worker.loop import BlobCache, ask
 
     wid = f"fake-{idx}"
     with zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
         token = s.liveliness().declare_token(keys.worker_token(ns, wid))
         pending = None
         job = None
+        blobs = BlobCache()
         while not done.is_set():
             key = keys.job_work(ns, job) if job else keys.any_work(ns)
             items, idle, n = ask(s, key, Request(wid, pending).encode(), 5.0)
@@ -38,9 +43,12 @@ def fake_worker(port: int, ns: str, idx: int, done):
             if items:
                 it = items[0]
                 job = it.job
-                chunk = GAChunk.decode(it.body)  # a real worker decodes its item too
+                p = PAYLOADS[it.kind].decode(it.body)  # a real worker decodes its item too
+                if isinstance(p, GAOffspring):
+                    p.parents_of(blobs.get(s, ns, it.job, p.parents))
+                n_rows = p.n if isinstance(p, GAOffspring) else len(p.genomes)
                 pending = Result(it.job, it.item, it.batch, it.lease, "ok", elapsed_s=1e-6,
-                                 body=GAScores(np.zeros((len(chunk.genomes), 4), dtype=np.int64)).encode())
+                                 body=GAScores(np.zeros((n_rows, 4), dtype=np.int64)).encode())
             elif not n:
                 time.sleep(0.01)
         token.undeclare()
@@ -51,12 +59,13 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=4)
     ap.add_argument("--items", type=int, default=4000)
     ap.add_argument("--genomes", type=int, default=20, help="genomes per item (payload size)")
+    ap.add_argument("--kind", choices=("offspring", "ga"), default="offspring", help="payload of the items")
     args = ap.parse_args(argv)
 
     import zenoh
 
     from common.model.params import ModelParams
-    from common.wire.tmaze import GAChunk, GAScores
+    from common.wire.tmaze import GAChunk, GAOffspring, GAScores, digest, genome_bytes
     from common.wire.zconfig import free_port, make_config
     from coordinator.pool.queue import Batch, ChunkPolicy, WorkQueue
     from coordinator.pool.server import PoolServer
@@ -77,8 +86,19 @@ def main(argv=None):
         while len(server.alive) < args.workers and time.monotonic() - t_wait < 60:
             server.poll(0.01)
         n = len(genomes)
-        body = lambda start, count: GAChunk(genomes[start:start + count], arr, ModelParams()).encode()
-        batch = q.start(Batch(n, GAChunk.kind, body, lambda s, c, data: GAScores.decode(data), max_units=args.genomes))
+        parents = genomes[:10]
+        blob = genome_bytes(parents)
+        named = digest(blob)
+        if args.kind == "ga":
+            def body(start, count):
+                return GAChunk(genomes[start:start + count], arr, ModelParams()).encode()
+        else:
+            def body(start, count):
+                return GAOffspring(named, 10, 1, 1, 0.01, start, count, digest(genome_bytes(genomes[start:start + count])),
+                                   arr, ModelParams()).encode()
+        kind = GAChunk.kind if args.kind == "ga" else GAOffspring.kind
+        batch = q.start(Batch(n, kind, body, lambda s, c, data: GAScores.decode(data), max_units=args.genomes,
+                              blobs={named: blob}))
         t0 = time.monotonic()
         server.wait_batch(batch)
         dt = time.monotonic() - t0
@@ -90,8 +110,9 @@ def main(argv=None):
                 p.terminate()
     items = q.stats.items
     rate = items / dt
-    print(f"{args.workers} instant workers, {items} items of {args.genomes} genomes "
-          f"({args.genomes * 2880 / 1024:.0f} KiB each): {rate:,.0f} items/s, "
+    size = f"{args.genomes * 2880 / 1024:.0f} KiB" if args.kind == "ga" else f"{len(body(0, args.genomes))} bytes"
+    print(f"{args.workers} instant workers, {items} {args.kind} items of {args.genomes} genomes "
+          f"({size} each): {rate:,.0f} items/s, "
           f"{args.workers / rate * 1e3:.2f} ms round trip per item per worker")
     for item_s in (0.05, 0.25, 1.0):
         print(f"  items of {item_s:.2f} s: one coordinator keeps ~{rate * item_s:,.0f} workers busy")

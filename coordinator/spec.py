@@ -16,6 +16,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common.evolve import MAX_MUTATION
 from common.model.maze import Maze, MazeError, default_maze, format_maze, load_maze, parse_maze
 from common.model.params import MAX_TRIALS, ModelParams
 from common.settings import SettingsError, add_flags, check, coerce, fields, from_mapping, given, setting, to_mapping
@@ -44,7 +45,7 @@ class GASettings:
     generations: int = setting(1500, "generations to evolve [paper]", lo=1, hi=MAX_GENERATIONS)
     population: int = setting(1000, "genomes per generation [paper]", lo=1, hi=MAX_POPULATION)
     elites: int = setting(10, "best genomes copied unchanged into the next generation", lo=1, hi=MAX_POPULATION)
-    mutation: float = setting(0.01, "offspring genes += U(-mutation, mutation) [paper]", lo=0.0, hi=100.0)
+    mutation: float = setting(0.01, "offspring genes += U(-mutation, mutation) [paper]", lo=0.0, hi=MAX_MUTATION)
     init_weight: float = setting(0.3, "initial weights and biases U(-w, w)", lo=0.0, hi=100.0)
     init_eta: float = setting(0.03, "initial learning rates U(-e, e)", lo=0.0, hi=100.0)
     trials: int = setting(10, "trials per task and generation [paper]", lo=1, hi=MAX_TRIALS)

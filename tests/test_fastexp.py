@@ -69,3 +69,12 @@ def test_sigmoid_close_to_reference_everywhere():
     exact = np.array([1.0 / (1.0 + math.exp(-v)) for v in a])
     assert (np.abs(out - exact) <= 4 * np.spacing(exact)).all()  # 1 ulp of exp, then 1 + e rounds
     assert (out == exact).mean() > 0.9
+
+
+def test_the_exp_coefficients_are_the_fit_they_are_said_to_be():
+    """fastexp.Q is what common/model/fit_exp.py derives (Chebyshev, 50 digits), and the error
+    bound the docs quote holds for it."""
+    from common.model import fastexp, fit_exp
+
+    coeffs, err = fit_exp.fit()
+    assert tuple(coeffs) == fastexp.Q and err < 1.3e-17

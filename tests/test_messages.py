@@ -121,3 +121,22 @@ def test_the_wire_imports_neither_numba_nor_the_kernel():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "clean"
+
+
+def test_offspring_items_round_trip_and_bad_fields_are_refused():
+    from common.wire.tmaze import GAOffspring
+
+    arr = {"task1": np.arange(1, 4), "task2": np.arange(4, 6), "task3": np.array([[1, 2]])}
+    it = GAOffspring(bytes(range(32)), 10, -5, 7, 0.01, 990, 10, bytes(32), arr, ModelParams(t_max=300), "maze text")
+    back = GAOffspring.decode(it.encode())
+    assert (back.parents, back.n_parents, back.seed, back.generation, back.scale, back.start, back.n, back.rows,
+            back.params, back.maze) == (it.parents, 10, -5, 7, 0.01, 990, 10, bytes(32), it.params, "maze text")
+    assert all(np.array_equal(back.arrangements[k], arr[k]) for k in arr)
+    body = it.encode()
+    for field, value, why in (("parents", b"short", "digest"), ("rows", bytes(31), "digest"), ("e", 0, "parent"),
+                              ("scale", float("nan"), "scale"), ("scale", -1.0, "scale"), ("seed", 2**63, "int64"),
+                              ("n", 10**9, "outside"), ("params", {"t_max": 10**9}, "model parameters")):
+        with pytest.raises(ProtocolError, match=why):
+            GAOffspring.decode(_tamper(body, **{field: value}))
+    with pytest.raises(ProtocolError, match="does not match"):
+        it.parents_of(np.zeros((10, 360)).tobytes())

@@ -17,11 +17,11 @@ from common.settings import SettingsError
 from common.wire.codec import ProtocolError
 from common.wire.envelope import Item, Request, Result, decode_reply
 from common.wire.status import JobStatus
-from common.wire.tmaze import EpisodeBatch, EpisodeOutcomes, GAChunk, GAScores
+from common.wire.tmaze import EpisodeBatch, EpisodeOutcomes, GAChunk, GAOffspring, GAScores
 from coordinator.spec import RunSpec, flat_keys
 from coordinator.study.spec import parse_study
 
-DECODERS = (decode_reply, Request.decode, JobStatus.decode, GAChunk.decode, GAScores.decode,
+DECODERS = (decode_reply, Request.decode, JobStatus.decode, GAChunk.decode, GAOffspring.decode, GAScores.decode,
             EpisodeBatch.decode, EpisodeOutcomes.decode, Item.decode)
 FAST = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

@@ -25,6 +25,8 @@ def test_reference_run_is_complete(reference):
     rows = hist.strip().splitlines()
     assert len(rows) == 11 and rows[0].startswith("generation,best_task1")
     assert len(best) == 10 and summary["generations"] == 10 and summary["agent_steps"] > 0
+    # generations 2-10 go out as offspring items: their parents reach the one worker once each
+    assert summary["blobs_served"] == 9
     # the scores saved with each best genome are the ones in history.csv
     for k in (1, 10):
         saved = best[f"gen_{k:05d}.npz"]
@@ -36,7 +38,9 @@ def test_same_seed_same_run_with_more_workers(reference, procs, tmp_path, worker
     c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", str(workers))
     assert c.wait() == 0, c.stderr()
     assert_same_run(reference[0], tmp_path / "runs" / "t-11")
-    assert json.loads(c.all_lines[-1])["summary"]["workers"] == workers
+    summary = json.loads(c.all_lines[-1])["summary"]
+    assert summary["workers"] == workers
+    assert 9 <= summary["blobs_served"] <= 9 * workers  # parents once per worker and generation at most
 
 
 def test_external_workers_and_a_worker_killed_mid_run(reference, procs, tmp_path):
@@ -306,7 +310,7 @@ def test_worker_reports_an_item_it_cannot_compute():
     from common.wire.zconfig import make_config
     from worker import loop
 
-    def broken(kind, body):
+    def broken(kind, body, fetch):
         raise FloatingPointError("kernel exploded")
 
     port = free_port()

@@ -33,7 +33,7 @@ def test_bad_items_become_error_results():
     assert res.kind == "error" and "ProtocolError" in res.error
     assert "unknown payload kind" in run_item(prepare, item("nonsense")).error
 
-    def failing(kind, body):
+    def failing(kind, body, fetch=None):
         def run():
             raise FloatingPointError("boom")
         return run, 10
@@ -42,10 +42,49 @@ def test_bad_items_become_error_results():
 
 
 def test_an_item_over_its_budget_is_reported_as_an_error():
-    def slow(kind, body):
+    def slow(kind, body, fetch=None):
         return (lambda: (time.sleep(3), (b"", 1))[1]), 1000
 
     with pytest.raises(OverBudget) as over:
         run_item(slow, item(), base_s=0.2, rate=1e6)
     res = over.value.args[0]
     assert res.kind == "error" and "time budget" in res.error and res.lease == bytes(range(16))
+
+
+def _offspring_item(parents, pop, start, count, arr, generation=4):
+    from common.wire.tmaze import GAOffspring, digest, genome_bytes
+
+    return GAOffspring(digest(genome_bytes(parents)), len(parents), 9, generation, 0.05, start, count,
+                       digest(genome_bytes(pop[start:start + count])), arr, ModelParams())
+
+
+def test_offspring_items_score_the_genomes_the_ga_bred():
+    """An offspring item (parents by digest, rows rebuilt here) scores exactly what a GA item
+    with the same genomes does, for rows among the elites, across them and among children; a
+    wrong blob, a blob that cannot be fetched, or rows that rebuild differently are errors."""
+    from common.evolve import offspring
+    from common.wire.tmaze import GAOffspring, GAScores, genome_bytes
+
+    rng = np.random.default_rng(5)
+    parents = rng.uniform(-0.3, 0.3, (3, 360))
+    pop = offspring(parents, 9, 4, 0.05, 0, 12)
+    arr = {"task1": np.array([3, 7]), "task2": np.array([12]), "task3": np.array([[2, 9]])}
+    blob = genome_bytes(parents)
+    fetched = []
+
+    def fetch(d):
+        fetched.append(d)
+        return blob
+
+    for start, count in ((0, 2), (1, 5), (3, 9), (11, 1)):
+        it = _offspring_item(parents, pop, start, count, arr)
+        got = run_item(prepare, item("ga-offspring", it.encode()), fetch)
+        want = run_item(prepare, item("ga", GAChunk(pop[start:start + count], arr, ModelParams()).encode()))
+        assert got.kind == "ok", got.error
+        assert np.array_equal(GAScores.decode(got.body).scores, GAScores.decode(want.body).scores)
+    assert len(fetched) == 4 and fetched[0] == it.parents
+    it = _offspring_item(parents, pop, 3, 4, arr)
+    assert "does not match its digest" in run_item(prepare, item(it.kind, it.encode()), lambda d: blob[:-8] + bytes(8)).error
+    assert "needs its job's blobs" in run_item(prepare, item(it.kind, it.encode())).error
+    other = GAOffspring(**{**it.__dict__, "scale": 0.06})  # the job bred with another scale
+    assert "differ from the job's" in run_item(prepare, item(it.kind, other.encode()), fetch).error

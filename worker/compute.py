@@ -1,14 +1,15 @@
 """The T-maze compute function the worker loop serves: a pure function of one item's payload
-(no state between items except a small cache of parsed mazes).  `prepare` decodes and checks
-an item and says how many agent-steps it can take at most (its time budget follows from it);
-the returned function computes it."""
+and the blobs it names (no state between items except a small cache of parsed mazes).
+`prepare` decodes and checks an item and says how many agent-steps it can take at most (its
+time budget follows from it); the returned function computes it."""
 from __future__ import annotations
 
 from functools import lru_cache
 
+from common.evolve import offspring
 from common.model.evaluate import evaluate_population, maze_arrays, run_episodes
 from common.model.maze import parse_maze
-from common.wire.tmaze import PAYLOADS, EpisodeOutcomes, GAChunk, GAScores
+from common.wire.tmaze import PAYLOADS, EpisodeOutcomes, GAChunk, GAOffspring, GAScores, digest, genome_bytes
 
 
 @lru_cache(maxsize=8)
@@ -16,13 +17,28 @@ def _maze(text: str | None):
     return maze_arrays(None if text is None else parse_maze(text, "item maze"))
 
 
-def prepare(kind: str, body: bytes):
+def rebuild(p: GAOffspring, fetch) -> GAChunk:
+    """The genomes an offspring item names, bred from its parents (fetched by digest) and
+    checked against the digest the job expects."""
+    if fetch is None:
+        raise ValueError("an offspring item needs its job's blobs, and none can be fetched here")
+    parents = p.parents_of(fetch(p.parents))
+    genomes = offspring(parents, p.seed, p.generation, p.scale, p.start, p.n)
+    if digest(genome_bytes(genomes)) != p.rows:
+        raise ValueError("the genomes rebuilt from the parents differ from the job's (another numpy?)")
+    return GAChunk(genomes, p.arrangements, p.params, p.maze)
+
+
+def prepare(kind: str, body: bytes, fetch=None):
     """(run, most agent-steps) of one item; `run()` returns (result body, agent-steps).
-    Raises ValueError (ProtocolError, MazeError) on an item that cannot be run."""
+    `fetch(digest) -> bytes` gives the blobs of the item's job.  Raises ValueError
+    (ProtocolError, MazeError) on an item that cannot be run."""
     if kind not in PAYLOADS:
         raise ValueError(f"unknown payload kind {kind!r}")
     p = PAYLOADS[kind].decode(body)
     m = _maze(p.maze)
+    if isinstance(p, GAOffspring):
+        p = rebuild(p, fetch)
     if isinstance(p, GAChunk):
         trials = sum(len(a) for a in p.arrangements.values())
 
@@ -39,7 +55,7 @@ def prepare(kind: str, body: bytes):
     return run_episodes_, len(p.genome_index) * p.params.t_max
 
 
-def compute(kind: str, body: bytes) -> tuple[bytes, int]:
+def compute(kind: str, body: bytes, fetch=None) -> tuple[bytes, int]:
     """(result body, agent-steps) of one item, here and now."""
-    run, _ = prepare(kind, body)
+    run, _ = prepare(kind, body, fetch)
     return run()

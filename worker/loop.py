@@ -1,14 +1,17 @@
 """The worker loop: ask any job for work, compute, return the result to that job (which
 answers with the next item), and hold a liveliness token so jobs can requeue our items if we
-die.  Stateless: nothing survives between items.  The loop knows envelopes only; what an item
-means is the business of the `compute(kind, body) -> (result body, work)` function it serves."""
+die.  Stateless in what matters: nothing an item's result depends on survives between items,
+except a cache of the blobs jobs name by digest (what it lacks is fetched again; content is
+checked against its name).  The loop knows envelopes only; what an item means is the business
+of the `prepare(kind, body, fetch)` function it serves."""
 from __future__ import annotations
 
+import hashlib
 import logging
 import signal
 import threading
 import time
-from collections import deque
+from collections import OrderedDict, deque
 
 import zenoh
 
@@ -195,6 +198,44 @@ def _collect(handler, key: str, watch: NoJobWatch | None = None,
     return items, idle, len(items) + len(idle)
 
 
+class BlobCache:
+    """Blobs of jobs by digest (a generation's parents), the least recently used dropped past
+    `max_bytes`.  A miss is fetched from the job that named the blob; a reply whose content
+    does not hash to the name is ignored, so no one can plant a wrong blob."""
+
+    def __init__(self, max_bytes: int = 256 * 1024 * 1024):
+        self.max_bytes = max_bytes
+        self.data: OrderedDict[bytes, bytes] = OrderedDict()
+        self.size = 0
+        self.fetched = 0
+
+    def get(self, session, ns: str, job: str, digest: bytes, timeout: float = DELIVER_TIMEOUT_S) -> bytes:
+        hit = self.data.get(digest)
+        if hit is not None:
+            self.data.move_to_end(digest)
+            return hit
+        key = keys.job_blob(ns, job, digest.hex())
+        for attempt in range(DELIVER_TRIES):
+            for reply in query(session, key, b"", timeout):
+                if reply.ok is None:
+                    continue
+                data = reply.ok.payload.to_bytes()
+                if hashlib.sha256(data).digest() == digest:
+                    self._keep(digest, data)
+                    return data
+                _refused(logging.WARNING, "dropped a blob from %s that does not match its name", reply.ok.key_expr)
+            time.sleep(0.05 * 2 ** attempt)
+        raise ValueError(f"blob {digest.hex()[:16]}... of job {job} could not be fetched")
+
+    def _keep(self, digest: bytes, data: bytes) -> None:
+        self.fetched += 1
+        self.data[digest] = data
+        self.size += len(data)
+        while self.size > self.max_bytes and len(self.data) > 1:
+            _, old = self.data.popitem(last=False)
+            self.size -= len(old)
+
+
 BUDGET_BASE_S = 60.0  # every item's time budget: this...
 BUDGET_MIN_RATE = 1e6  # ...plus its most agent-steps at this rate (about a tenth of a core's)
 
@@ -204,10 +245,12 @@ class OverBudget(Exception):
     must go (its job has been told)."""
 
 
-def run_item(prepare, item: Item, base_s: float = BUDGET_BASE_S, rate: float = BUDGET_MIN_RATE) -> Result:
+def run_item(prepare, item: Item, fetch=None, base_s: float = BUDGET_BASE_S, rate: float = BUDGET_MIN_RATE) -> Result:
     """The Result of one item, or an error result if it cannot be computed (a bad item must not
-    kill the worker; its job is told).  `prepare(kind, body) -> (run, most agent-steps)`: the item
-    is decoded here and computed on a helper thread, for at most base_s + steps / rate seconds.
+    kill the worker; its job is told).  `prepare(kind, body, fetch) -> (run, most agent-steps)`,
+    `fetch(digest) -> bytes` giving the blobs of the item's job: the item is decoded here (and
+    the blobs it names fetched) and computed on a helper thread, for at most base_s + steps /
+    rate seconds.
     Meanwhile SIGTERM (and an unhandled Ctrl-C) end the process at once: the kernel cannot be
     interrupted, and the job requeues a dead worker's items.  Raises OverBudget, with the error
     result to deliver, when the time is up."""
@@ -218,7 +261,7 @@ def run_item(prepare, item: Item, base_s: float = BUDGET_BASE_S, rate: float = B
         return Result(item.job, item.item, item.batch, item.lease, "error", error=text)
 
     try:
-        run, steps = prepare(item.kind, item.body)
+        run, steps = prepare(item.kind, item.body, fetch)
     except Exception as exc:
         return error(f"{type(exc).__name__}: {exc}")
     budget = base_s + steps / rate
@@ -257,7 +300,7 @@ def run_item(prepare, item: Item, base_s: float = BUDGET_BASE_S, rate: float = B
 def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: threading.Event | None = None,
           max_items: int | None = None, watch: NoJobWatch | None = None) -> int:
     """Serve until `stop` is set (or `max_items` items are done); returns the items done.
-    `prepare(kind, body) -> (run, most agent-steps)` is the compute function (see run_item);
+    `prepare(kind, body, fetch) -> (run, most agent-steps)` is the compute function (see run_item);
     an item over its time budget is reported to its job and raises OverBudget.
 
     Pipelined: while computing an item the worker has already asked for the next one, and
@@ -278,6 +321,7 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: thread
     result_job = None
     jobs = Jobs()
     owners: dict[str, str] = {}  # job -> the session that answers for it
+    blobs = BlobCache()
     try:
         while not stop.is_set() and (max_items is None or done < max_items):
             if not queue:
@@ -310,7 +354,7 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: thread
             delivered = result
             result = None
             try:
-                res = run_item(prepare, item)
+                res = run_item(prepare, item, lambda d, job=item.job: blobs.get(session, ns, job, d))
             except OverBudget as over:  # tell the job, then let a fresh process take over
                 _collect(pending, key, watch, owners)
                 _deliver(session, ns, worker_id, over.args[0], item.job, stop, watch, owners)

@@ -4,6 +4,8 @@
                             the next item, sending the previous item's result with the query
     {ns}/job/*/work         what an idle worker queries: every job with work can answer
     {ns}/job/{job}/status   queryable of one job's status (read-only; `coordinator status`)
+    {ns}/job/{job}/blob/{d} one job's blobs, each named by the hex sha256 d of its content
+                            (a generation's parents); workers fetch what their cache lacks
     {ns}/job/*/status       what `coordinator status` queries: every job answers
     {ns}/worker/{worker}    a worker's liveliness token, watched by every job
 """
@@ -39,6 +41,25 @@ def any_work(ns: str) -> str:
 
 def job_status(ns: str, job: str) -> str:
     return f"{ns}/job/{job}/status"
+
+
+def job_blob(ns: str, job: str, digest_hex: str) -> str:
+    return f"{ns}/job/{job}/blob/{digest_hex}"
+
+
+def job_blobs(ns: str, job: str) -> str:
+    return f"{ns}/job/{job}/blob/*"
+
+
+def blob_of(key: str) -> bytes | None:
+    """The digest a blob key names (the last chunk, 64 hex digits), or None."""
+    last = str(key).rsplit("/", 1)[-1]
+    if len(last) != 64:
+        return None
+    try:
+        return bytes.fromhex(last)
+    except ValueError:
+        return None
 
 
 def any_status(ns: str) -> str:

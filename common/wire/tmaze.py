@@ -1,7 +1,8 @@
 """The T-maze payloads the pool carries in its envelopes (common/wire/envelope.py).
 
-    kind "ga"        GAChunk -> GAScores             genomes scored on a generation's arrangements
-    kind "episodes"  EpisodeBatch -> EpisodeOutcomes  given episodes, one outcome each
+    kind "ga"           GAChunk -> GAScores             genomes scored on a generation's arrangements
+    kind "ga-offspring" GAOffspring -> GAScores         the same, genomes rebuilt from their parents
+    kind "episodes"     EpisodeBatch -> EpisodeOutcomes given episodes, one outcome each
 
 Every payload is bounded (genomes, episodes and the agent-steps an item can ask for), so no
 item a client may send can keep a worker busy or its memory full for long; the clients cut
@@ -9,10 +10,12 @@ their work to fit (`max_units_ga`, `max_units_episodes`).
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
 
+from common.evolve import MAX_MUTATION
 from common.model.genome import GENOME_LEN, N_IN
 from common.model.params import MAX_POSITIONS, MAX_T_MAX, MAX_TRIALS, ModelParams
 from common.settings import SettingsError, from_mapping, to_mapping
@@ -54,6 +57,27 @@ def _genomes(obj: dict, limit: int = MAX_ITEM_GENOMES) -> np.ndarray:
     return array(obj, "genomes", np.float64, (n, GENOME_LEN), finite=True)
 
 
+def _ga_fields(arrangements: dict, params: ModelParams, maze: str | None) -> dict:
+    a = arrangements
+    return {"params": to_mapping(params), "maze": maze,
+            "k1": len(a["task1"]), "k2": len(a["task2"]), "k3": len(a["task3"]),
+            "task1": to_bytes(a["task1"], np.int16), "task2": to_bytes(a["task2"], np.int16),
+            "task3": to_bytes(a["task3"], np.int16)}
+
+
+def _ga_read(obj: dict, n: int) -> tuple[dict, ModelParams, str | None]:
+    """(arrangements, params, maze) of a GA payload scoring n genomes, within the item bounds."""
+    params = _params(obj)
+    k1, k2, k3 = (count(obj, k, MAX_TRIALS) for k in ("k1", "k2", "k3"))
+    arr = {"task1": array(obj, "task1", np.int16, (k1,), lo=1, hi=MAX_POSITIONS).astype(np.int64),
+           "task2": array(obj, "task2", np.int16, (k2,), lo=1, hi=MAX_POSITIONS).astype(np.int64),
+           "task3": array(obj, "task3", np.int16, (k3, 2), lo=1, hi=MAX_POSITIONS).astype(np.int64)}
+    if n * (k1 + k2 + k3) > MAX_ITEM_EPISODES or n * (k1 + k2 + k3) * params.t_max > MAX_ITEM_AGENT_STEPS:
+        raise ProtocolError(f"ga item asks for more than {MAX_ITEM_EPISODES} episodes or "
+                            f"{MAX_ITEM_AGENT_STEPS} agent-steps")
+    return arr, params, _maze(obj)
+
+
 @dataclass
 class GAChunk:
     """Genomes of one generation, scored on its arrangements."""
@@ -66,27 +90,81 @@ class GAChunk:
     kind = "ga"
 
     def encode(self) -> bytes:
-        a = self.arrangements
         return pack({"n": int(len(self.genomes)), "genomes": to_bytes(self.genomes, np.float64),
-                     "params": to_mapping(self.params), "maze": self.maze,
-                     "k1": len(a["task1"]), "k2": len(a["task2"]), "k3": len(a["task3"]),
-                     "task1": to_bytes(a["task1"], np.int16), "task2": to_bytes(a["task2"], np.int16),
-                     "task3": to_bytes(a["task3"], np.int16)})
+                     **_ga_fields(self.arrangements, self.params, self.maze)})
 
     @classmethod
     def decode(cls, body: bytes) -> "GAChunk":
         obj = unpack(body, "ga payload")
-        params = _params(obj)
         genomes = _genomes(obj)
-        k1, k2, k3 = (count(obj, k, MAX_TRIALS) for k in ("k1", "k2", "k3"))
-        arr = {"task1": array(obj, "task1", np.int16, (k1,), lo=1, hi=MAX_POSITIONS).astype(np.int64),
-               "task2": array(obj, "task2", np.int16, (k2,), lo=1, hi=MAX_POSITIONS).astype(np.int64),
-               "task3": array(obj, "task3", np.int16, (k3, 2), lo=1, hi=MAX_POSITIONS).astype(np.int64)}
-        if len(genomes) * (k1 + k2 + k3) > MAX_ITEM_EPISODES or \
-                len(genomes) * (k1 + k2 + k3) * params.t_max > MAX_ITEM_AGENT_STEPS:
-            raise ProtocolError(f"ga item asks for more than {MAX_ITEM_EPISODES} episodes or "
-                                f"{MAX_ITEM_AGENT_STEPS} agent-steps")
-        return cls(genomes, arr, params, _maze(obj))
+        return cls(genomes, *_ga_read(obj, len(genomes)))
+
+
+DIGEST_BYTES = 32  # sha256
+
+
+def digest(data: bytes) -> bytes:
+    """The name of a blob (and the check of rebuilt genomes): sha256."""
+    return hashlib.sha256(data).digest()
+
+
+def genome_bytes(genomes: np.ndarray) -> bytes:
+    """Genomes as they travel and are digested: little-endian float64, row after row."""
+    return to_bytes(genomes, np.float64)
+
+
+@dataclass
+class GAOffspring:
+    """Rows start..start+n-1 of a generation bred from its parents (common/evolve.py
+    `offspring`), scored on its arrangements.  The parents travel once per worker and
+    generation as a blob of the job (named by its digest, fetched on a cache miss); `rows` is
+    the digest of the genomes the job expects, so a worker whose numpy draws differently says
+    so instead of scoring other genomes."""
+
+    parents: bytes  # digest of the parents blob: E x 360 float64 (genome_bytes)
+    n_parents: int  # E
+    seed: int
+    generation: int  # the parents' generation (its mutation draws)
+    scale: float  # mutation: U(-scale, scale)
+    start: int
+    n: int
+    rows: bytes  # digest of genome_bytes(the n rows)
+    arrangements: dict
+    params: ModelParams
+    maze: str | None = None
+
+    kind = "ga-offspring"
+
+    def encode(self) -> bytes:
+        return pack({"parents": bytes(self.parents), "e": int(self.n_parents), "seed": int(self.seed),
+                     "generation": int(self.generation), "scale": float(self.scale), "start": int(self.start),
+                     "n": int(self.n), "rows": bytes(self.rows),
+                     **_ga_fields(self.arrangements, self.params, self.maze)})
+
+    @classmethod
+    def decode(cls, body: bytes) -> "GAOffspring":
+        obj = unpack(body, "ga-offspring payload")
+        dig = {k: get(obj, k, bytes) for k in ("parents", "rows")}
+        if any(len(v) != DIGEST_BYTES for v in dig.values()):
+            raise ProtocolError(f"fields 'parents' and 'rows' must be {DIGEST_BYTES}-byte digests")
+        e = count(obj, "e", MAX_ITEM_GENOMES)
+        if e == 0:
+            raise ProtocolError("an offspring item needs at least one parent")
+        seed = get(obj, "seed", int)
+        if not -2**63 <= seed < 2**63:
+            raise ProtocolError("field 'seed' is outside the int64 range")
+        scale = get(obj, "scale", float)
+        if not (np.isfinite(scale) and 0.0 <= scale <= MAX_MUTATION):
+            raise ProtocolError(f"field 'scale' must be within 0..{MAX_MUTATION}")
+        n = count(obj, "n", MAX_ITEM_GENOMES)
+        return cls(dig["parents"], e, seed, count(obj, "generation", 2**62), scale,
+                   count(obj, "start", 2**62), n, dig["rows"], *_ga_read(obj, n))
+
+    def parents_of(self, blob: bytes) -> np.ndarray:
+        """The parents from their blob, checked against the digest this item names."""
+        if digest(blob) != self.parents:
+            raise ProtocolError("the parents blob does not match its digest")
+        return array({"p": blob}, "p", np.float64, (self.n_parents, GENOME_LEN), finite=True)
 
 
 @dataclass
@@ -165,4 +243,4 @@ class EpisodeOutcomes:
                    array(obj, "perceived", np.int8, (e,), lo=0, hi=3))
 
 
-PAYLOADS = {GAChunk.kind: GAChunk, EpisodeBatch.kind: EpisodeBatch}
+PAYLOADS = {GAChunk.kind: GAChunk, GAOffspring.kind: GAOffspring, EpisodeBatch.kind: EpisodeBatch}

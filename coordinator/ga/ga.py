@@ -10,35 +10,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.evolve import ARRANGE, INIT, SELECT, offspring, rng_for
 from common.model.genome import GENOME_LEN, random_genomes
 
 from ..spec import GASettings
-
-# purposes of the per-generation generators
-_INIT, _ARRANGE, _SELECT, _MUTATE = 0, 1, 2, 3
-
-
-def rng_for(seed: int, generation: int, purpose: int) -> np.random.Generator:
-    """The generator of one purpose in one generation."""
-    return np.random.default_rng(np.random.SeedSequence([int(seed), int(generation), purpose]))
 
 
 @dataclass
 class GAState:
     generation: int  # the generation `population` belongs to (1 is the initial one)
     population: np.ndarray  # (N, 360) float64
+    parents: np.ndarray | None = None  # the elites of generation - 1 it was bred from (common.evolve.offspring)
 
 
 def rank(rng: np.random.Generator, fitness: np.ndarray) -> np.ndarray:
     """Indices from best to worst; equal fitness in a seeded random order."""
     tiebreak = rng.random(len(fitness))
     return np.lexsort((tiebreak, -np.asarray(fitness)))
-
-
-def mutate(rng: np.random.Generator, parents: np.ndarray, n: int, scale: float) -> np.ndarray:
-    """Offspring i = parents[i mod len(parents)] + U(-scale, scale) on every gene."""
-    idx = np.arange(n) % len(parents)
-    return parents[idx] + rng.uniform(-scale, scale, size=(n, parents.shape[1]))
 
 
 class GA:
@@ -51,12 +39,12 @@ class GA:
         self.trials, self.positions = s.trials, int(positions)
 
     def init(self) -> GAState:
-        pop = random_genomes(rng_for(self.seed, 0, _INIT), self.population, self.init_weight, self.init_eta)
+        pop = random_genomes(rng_for(self.seed, 0, INIT), self.population, self.init_weight, self.init_eta)
         return GAState(1, pop)
 
     def arrangements(self, generation: int) -> dict:
         """The token arrangements every genome of `generation` is evaluated on."""
-        rng = rng_for(self.seed, generation, _ARRANGE)
+        rng = rng_for(self.seed, generation, ARRANGE)
         k, p = self.trials, self.positions
         return {"task1": rng.integers(1, p + 1, k), "task2": rng.integers(1, p + 1, k),
                 "task3": rng.integers(1, p + 1, (k, 2))}
@@ -69,10 +57,8 @@ class GA:
         fitness = np.asarray(fitness)
         if fitness.shape != (self.population,) or not np.isfinite(fitness).all():
             raise ValueError(f"fitness must be {self.population} finite values")
-        order = rank(rng_for(self.seed, state.generation, _SELECT), fitness)
+        order = rank(rng_for(self.seed, state.generation, SELECT), fitness)
         elites = state.population[order[: self.elites]]
-        children = mutate(rng_for(self.seed, state.generation, _MUTATE), elites,
-                          self.population - self.elites, self.mutation)
-        nxt = np.ascontiguousarray(np.vstack([elites, children]))
+        nxt = offspring(elites, self.seed, state.generation, self.mutation, 0, self.population)
         assert nxt.shape == (self.population, GENOME_LEN)
-        return GAState(state.generation + 1, nxt), order
+        return GAState(state.generation + 1, nxt, elites), order

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.wire.tmaze import GAChunk, GAScores, max_units_ga
+from common.wire.tmaze import GAChunk, GAOffspring, GAScores, digest, genome_bytes, max_units_ga
 
 from ..pool.queue import Batch
 from ..pool.session import Transport, open_pool
@@ -143,14 +143,26 @@ class GARun:
         return self.state.generation > self.spec.ga.generations
 
     def submit(self, queue) -> Batch:
-        """Open the batch that scores the current generation."""
+        """Open the batch that scores the current generation.  A generation bred from parents
+        goes out as offspring items (parents once per worker as a blob, rows rebuilt there);
+        the initial and a resumed generation carry their genomes."""
         pop, arr = self.ga.ask(self.state)
-        spec = self.spec
+        spec, parents, g = self.spec, self.state.parents, self.state.generation
         n = len(pop)
         scores = np.full((n, 4), np.iinfo(np.int64).min, dtype=np.int64)
+        blobs, kind = {}, GAChunk.kind
+        if parents is None:
+            def body(start, count):
+                return GAChunk(pop[start:start + count], arr, spec.model, spec.maze.text).encode()
+        else:
+            blob = genome_bytes(parents)
+            named = digest(blob)
+            blobs, kind = {named: blob}, GAOffspring.kind
 
-        def body(start, count):
-            return GAChunk(pop[start:start + count], arr, spec.model, spec.maze.text).encode()
+            def body(start, count):
+                return GAOffspring(named, len(parents), spec.ga.seed, g - 1, spec.ga.mutation, start, count,
+                                   digest(genome_bytes(pop[start:start + count])), arr, spec.model,
+                                   spec.maze.text).encode()
 
         def absorb(start, count, data):
             got = GAScores.decode(data).scores
@@ -159,8 +171,8 @@ class GARun:
             scores[start:start + count] = got
 
         self.scores, self.t0 = scores, time.monotonic()
-        self.batch = queue.start(Batch(n, GAChunk.kind, body, absorb, max_units_ga(spec.ga.trials, spec.model.t_max),
-                                       stream=f"ga-{spec.run_name}"))
+        self.batch = queue.start(Batch(n, kind, body, absorb, max_units_ga(spec.ga.trials, spec.model.t_max),
+                                       stream=f"ga-{spec.run_name}", blobs=blobs))
         return self.batch
 
     def checkpoint(self) -> None:
@@ -264,6 +276,7 @@ def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: P
                "workers": server.computed(), "items": queue.stats.items, "items_requeued": queue.stats.requeued,
                "duplicates": queue.stats.duplicates, "ignored_results": queue.stats.ignored,
                "refused_results": queue.stats.refused, "bad_messages": server.bad_messages,
+               "blobs_served": server.blobs_served,
                "coordinator_cpu_s": round(_cpu_s(), 3),
                "worker_compute_s": round(queue.stats.compute_s, 3), "eval_wall_s": round(eval_wall, 3)}
     rd.event("finished" if r.done else "stopped", **summary)

@@ -70,11 +70,14 @@ class Batch:
     payload of an item; `absorb(start, count, body)` decodes and stores a result body (called
     once per range) and raises ValueError to refuse it.  Items hold at most `max_units`.
     `stream` names the batches whose units cost alike (one run's generations), so that the
-    unit time measured on one sizes the items of the next.  The queue gives the batch its id."""
+    unit time measured on one sizes the items of the next.  `blobs` (digest -> bytes) are the
+    shared data its items name instead of carrying (a generation's parents): the job serves them
+    to workers that lack them, for as long as the batch is open.  The queue gives the batch its id."""
 
     def __init__(self, n: int, kind: str, body: Callable, absorb: Callable, max_units: int = 100_000,
-                 stream: str | None = None):
+                 stream: str | None = None, blobs: dict | None = None):
         self.id = 0
+        self.blobs = dict(blobs or {})  # digest -> bytes the items refer to; served while the batch is open
         self.n = n
         self.kind = kind
         self.body = body
@@ -128,6 +131,14 @@ class WorkQueue:
         self.batches.pop(batch.id, None)
         for k in [k for k, v in self.leases.items() if v.batch is batch]:
             del self.leases[k]
+
+    def blob(self, digest: bytes) -> bytes | None:
+        """A blob of an open batch, by its digest."""
+        for b in self.batches.values():
+            data = b.blobs.get(digest)
+            if data is not None:
+                return data
+        return None
 
     @property
     def batch(self) -> Batch | None:

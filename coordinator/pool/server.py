@@ -67,13 +67,15 @@ class PoolServer:
         self.queryable = session.declare_queryable(self.key)
         self.status_key = keys.job_status(ns, self.job)
         self.status_queryable = session.declare_queryable(self.status_key)
+        self.blob_queryable = session.declare_queryable(keys.job_blobs(ns, self.job))
+        self.blobs_served = 0
         self.live = session.liveliness().declare_subscriber(keys.workers(ns), history=True)
         # threads block on the queryables' channels (no busy polling); queries are handled here
         self.inbox: queue_mod.Queue = queue_mod.Queue()
         self.parked: list = []  # (query, worker, since, accepted): requests waiting for work
         self.hold_s = 1.0  # how long a request may wait for work before "no work, ask again"
         self._closed = False
-        for name, qa in (("work", self.queryable), ("status", self.status_queryable)):
+        for name, qa in (("work", self.queryable), ("status", self.status_queryable), ("blob", self.blob_queryable)):
             threading.Thread(target=self._receive, args=(name, qa), daemon=True, name=f"pool-{name}").start()
         self.alive: set[str] = set()
         self.bad_messages = 0
@@ -97,7 +99,7 @@ class PoolServer:
     def close(self) -> None:
         self._closed = True
         self.release_parked()
-        for h in (self.queryable, self.status_queryable, self.live):
+        for h in (self.queryable, self.status_queryable, self.blob_queryable, self.live):
             try:
                 h.undeclare()
             except Exception:
@@ -126,6 +128,8 @@ class PoolServer:
             kind, query = got
             if kind == "work":
                 self._handle(query)
+            elif kind == "blob":
+                self._blob(query)
             else:
                 self._status(query)
             try:
@@ -264,6 +268,21 @@ class PoolServer:
                          d["unit"], self.items_done, len(q.leases), int(queued), q.stats.requeued,
                          round(_rate(self.recent, now, self.started), 1), d["eta_s"], round(now - self.started, 2),
                          rows)
+
+    def _blob(self, query) -> None:
+        """Answer a blob query: the bytes of an open batch's blob named in the key, else an error."""
+        try:
+            d = keys.blob_of(query.key_expr)
+            data = None if d is None else self.queue.blob(d)
+            if data is None:
+                query.reply_err("unknown blob (its batch may be finished)")
+            else:
+                query.reply(query.key_expr, data)
+                self.blobs_served += 1
+        except Exception as exc:
+            log.debug("blob reply failed: %s", exc)
+        finally:
+            query.drop()
 
     def _status(self, query) -> None:
         """Answer a status query (read-only: no genomes, nothing changes)."""

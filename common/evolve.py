@@ -1,0 +1,39 @@
+"""The GA's seeded draws and its mutation, defined once (docs/MODEL.md section 7).
+
+The coordinator's GA (coordinator/ga/ga.py) makes each generation with them; a worker rebuilds
+any rows of a generation from its parents with the same draws (payload "ga-offspring",
+common/wire/tmaze.py), so an item need not carry its genomes.  Pure numpy: no I/O, no state.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+# purposes of the per-generation generators
+INIT, ARRANGE, SELECT, MUTATE = 0, 1, 2, 3
+MAX_MUTATION = 100.0  # the largest mutation scale a run or an item may ask for
+
+
+def rng_for(seed: int, generation: int, purpose: int) -> np.random.Generator:
+    """The generator of one purpose in one generation."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), int(generation), purpose]))
+
+
+def offspring(parents: np.ndarray, seed: int, generation: int, scale: float, start: int, count: int) -> np.ndarray:
+    """Rows start..start+count-1 of the generation bred from `parents` (the elites of
+    `generation`, best first): row i < E (E = len(parents)) is parents[i] unchanged; row E + k is
+    parents[k mod E] + U(-scale, scale) on every gene, drawn as row k of the mutation draws of
+    `generation` (one double per gene, row after row: row k starts k x genes draws into the
+    stream, where the generator is advanced to)."""
+    parents = np.asarray(parents, dtype=np.float64)
+    e, genes = parents.shape
+    rows = np.empty((count, genes))
+    keep = max(0, min(start + count, e) - start)  # elites among the rows
+    rows[:keep] = parents[start:start + keep]
+    k0 = max(start, e) - e  # first child among the rows
+    n = count - keep
+    if n > 0:
+        rng = rng_for(seed, generation, MUTATE)
+        rng.bit_generator.advance(k0 * genes)
+        idx = np.arange(k0, k0 + n) % e
+        rows[keep:] = parents[idx] + rng.uniform(-scale, scale, size=(n, genes))
+    return rows

@@ -1,0 +1,24 @@
+"""Derive the coefficients Q of fastexp.exp_poly: exp(r) = 1 + r + r**2 q(r) on |r| <= ln(2)/2,
+q a Chebyshev fit of degree 9 in 50-digit arithmetic.  Needs mpmath (not a dependency of the
+system: run it where mpmath is installed, `python -m common.model.fit_exp`), prints Q and the
+error bound quoted in fastexp.py."""
+from __future__ import annotations
+
+
+def fit(degree: int = 9, digits: int = 50):
+    import mpmath as mp
+
+    mp.mp.dps = digits
+    a = mp.log(2) / 2
+
+    def q(r):
+        return mp.mpf(1) / 2 + r / 6 + r * r / 24 if abs(r) < mp.mpf("1e-10") else (mp.exp(r) - 1 - r) / r**2
+
+    coeffs, err = mp.chebyfit(q, [-a, a], degree + 1, error=True)
+    return [float(c) for c in coeffs], float(err * a * a)
+
+
+if __name__ == "__main__":
+    coeffs, err = fit()
+    print("Q = (" + ", ".join(repr(c) for c in coeffs) + ")")
+    print(f"error of exp(r) below {err:.3g} on |r| <= ln(2)/2")
