@@ -6,7 +6,7 @@ of a given item time one coordinator keeps busy.
 
 --kind offspring (the default, what a GA run sends from its second generation on): items name
 their genomes (parents as a blob, fetched once per worker; the coordinator digests each item's
-rows as a run does); --kind ga: items carry their genomes (56 KiB per 20).
+last row as a run does); --kind ga: items carry their genomes (56 KiB per 20).
 """
 from __future__ import annotations
 
@@ -94,7 +94,7 @@ def main(argv=None):
                 return GAChunk(genomes[start:start + count], arr, ModelParams()).encode()
         else:
             def body(start, count):
-                return GAOffspring(named, 10, 1, 1, 0.01, start, count, digest(genome_bytes(genomes[start:start + count])),
+                return GAOffspring(named, 10, 1, 1, 0.01, start, count, digest(genome_bytes(genomes[start + count - 1])),
                                    arr, ModelParams()).encode()
         kind = GAChunk.kind if args.kind == "ga" else GAOffspring.kind
         batch = q.start(Batch(n, kind, body, lambda s, c, data: GAScores.decode(data), max_units=args.genomes,

@@ -129,11 +129,11 @@ def test_offspring_items_round_trip_and_bad_fields_are_refused():
     arr = {"task1": np.arange(1, 4), "task2": np.arange(4, 6), "task3": np.array([[1, 2]])}
     it = GAOffspring(bytes(range(32)), 10, -5, 7, 0.01, 990, 10, bytes(32), arr, ModelParams(t_max=300), "maze text")
     back = GAOffspring.decode(it.encode())
-    assert (back.parents, back.n_parents, back.seed, back.generation, back.scale, back.start, back.n, back.rows,
+    assert (back.parents, back.n_parents, back.seed, back.generation, back.scale, back.start, back.n, back.last,
             back.params, back.maze) == (it.parents, 10, -5, 7, 0.01, 990, 10, bytes(32), it.params, "maze text")
     assert all(np.array_equal(back.arrangements[k], arr[k]) for k in arr)
     body = it.encode()
-    for field, value, why in (("parents", b"short", "digest"), ("rows", bytes(31), "digest"), ("e", 0, "parent"),
+    for field, value, why in (("parents", b"short", "digest"), ("last", bytes(31), "digest"), ("n", 0, "row"), ("e", 0, "parent"),
                               ("scale", float("nan"), "scale"), ("scale", -1.0, "scale"), ("seed", 2**63, "int64"),
                               ("n", 10**9, "outside"), ("params", {"t_max": 10**9}, "model parameters")):
         with pytest.raises(ProtocolError, match=why):

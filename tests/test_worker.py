@@ -55,7 +55,7 @@ def _offspring_item(parents, pop, start, count, arr, generation=4):
     from common.wire.tmaze import GAOffspring, digest, genome_bytes
 
     return GAOffspring(digest(genome_bytes(parents)), len(parents), 9, generation, 0.05, start, count,
-                       digest(genome_bytes(pop[start:start + count])), arr, ModelParams())
+                       digest(genome_bytes(pop[start + count - 1])), arr, ModelParams())
 
 
 def test_offspring_items_score_the_genomes_the_ga_bred():

@@ -18,13 +18,13 @@ def _maze(text: str | None):
 
 
 def rebuild(p: GAOffspring, fetch) -> GAChunk:
-    """The genomes an offspring item names, bred from its parents (fetched by digest) and
-    checked against the digest the job expects."""
+    """The genomes an offspring item names, bred from its parents (fetched by digest); the last
+    is checked against the job's digest of it."""
     if fetch is None:
         raise ValueError("an offspring item needs its job's blobs, and none can be fetched here")
     parents = p.parents_of(fetch(p.parents))
     genomes = offspring(parents, p.seed, p.generation, p.scale, p.start, p.n)
-    if digest(genome_bytes(genomes)) != p.rows:
+    if digest(genome_bytes(genomes[-1])) != p.last:
         raise ValueError("the genomes rebuilt from the parents differ from the job's (another numpy?)")
     return GAChunk(genomes, p.arrangements, p.params, p.maze)
 

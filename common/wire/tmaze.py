@@ -117,9 +117,9 @@ def genome_bytes(genomes: np.ndarray) -> bytes:
 class GAOffspring:
     """Rows start..start+n-1 of a generation bred from its parents (common/evolve.py
     `offspring`), scored on its arrangements.  The parents travel once per worker and
-    generation as a blob of the job (named by its digest, fetched on a cache miss); `rows` is
-    the digest of the genomes the job expects, so a worker whose numpy draws differently says
-    so instead of scoring other genomes."""
+    generation as a blob of the job (named by its digest, fetched on a cache miss); `last` is
+    the digest of the item's last genome as the job computes it (its draws lie deepest in the
+    stream), so a worker whose numpy draws differently says so instead of scoring other genomes."""
 
     parents: bytes  # digest of the parents blob: E x 360 float64 (genome_bytes)
     n_parents: int  # E
@@ -128,7 +128,7 @@ class GAOffspring:
     scale: float  # mutation: U(-scale, scale)
     start: int
     n: int
-    rows: bytes  # digest of genome_bytes(the n rows)
+    last: bytes  # digest of genome_bytes(row start + n - 1)
     arrangements: dict
     params: ModelParams
     maze: str | None = None
@@ -138,15 +138,15 @@ class GAOffspring:
     def encode(self) -> bytes:
         return pack({"parents": bytes(self.parents), "e": int(self.n_parents), "seed": int(self.seed),
                      "generation": int(self.generation), "scale": float(self.scale), "start": int(self.start),
-                     "n": int(self.n), "rows": bytes(self.rows),
+                     "n": int(self.n), "last": bytes(self.last),
                      **_ga_fields(self.arrangements, self.params, self.maze)})
 
     @classmethod
     def decode(cls, body: bytes) -> "GAOffspring":
         obj = unpack(body, "ga-offspring payload")
-        dig = {k: get(obj, k, bytes) for k in ("parents", "rows")}
+        dig = {k: get(obj, k, bytes) for k in ("parents", "last")}
         if any(len(v) != DIGEST_BYTES for v in dig.values()):
-            raise ProtocolError(f"fields 'parents' and 'rows' must be {DIGEST_BYTES}-byte digests")
+            raise ProtocolError(f"fields 'parents' and 'last' must be {DIGEST_BYTES}-byte digests")
         e = count(obj, "e", MAX_ITEM_GENOMES)
         if e == 0:
             raise ProtocolError("an offspring item needs at least one parent")
@@ -157,8 +157,10 @@ class GAOffspring:
         if not (np.isfinite(scale) and 0.0 <= scale <= MAX_MUTATION):
             raise ProtocolError(f"field 'scale' must be within 0..{MAX_MUTATION}")
         n = count(obj, "n", MAX_ITEM_GENOMES)
+        if n == 0:
+            raise ProtocolError("an offspring item needs at least one row")
         return cls(dig["parents"], e, seed, count(obj, "generation", 2**62), scale,
-                   count(obj, "start", 2**62), n, dig["rows"], *_ga_read(obj, n))
+                   count(obj, "start", 2**62), n, dig["last"], *_ga_read(obj, n))
 
     def parents_of(self, blob: bytes) -> np.ndarray:
         """The parents from their blob, checked against the digest this item names."""

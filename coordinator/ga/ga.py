@@ -18,9 +18,29 @@ from ..spec import GASettings
 
 @dataclass
 class GAState:
-    generation: int  # the generation `population` belongs to (1 is the initial one)
-    population: np.ndarray  # (N, 360) float64
-    parents: np.ndarray | None = None  # the elites of generation - 1 it was bred from (common.evolve.offspring)
+    """One generation (1 is the initial one): its population given outright (the initial one,
+    a resumed one), or bred from the elites of the generation before, whose rows are computed
+    only when asked for (`rows`, `population`): the workers rebuild them for themselves."""
+
+    generation: int
+    given: np.ndarray | None = None  # (N, 360) float64
+    parents: np.ndarray | None = None  # (E, 360): the elites of generation - 1, best first
+    seed: int = 0
+    scale: float = 0.0  # the mutation it was bred with
+    size: int = 0  # N
+
+    @property
+    def population(self) -> np.ndarray:
+        if self.given is None:
+            self.given = offspring(self.parents, self.seed, self.generation - 1, self.scale, 0, self.size)
+        return self.given
+
+    def rows(self, idx) -> np.ndarray:
+        """Rows `idx` of the population, without computing the others."""
+        if self.given is not None:
+            return self.given[np.asarray(idx)]
+        return np.stack([offspring(self.parents, self.seed, self.generation - 1, self.scale, int(i), 1)[0]
+                         for i in idx])
 
 
 def rank(rng: np.random.Generator, fitness: np.ndarray) -> np.ndarray:
@@ -49,16 +69,12 @@ class GA:
         return {"task1": rng.integers(1, p + 1, k), "task2": rng.integers(1, p + 1, k),
                 "task3": rng.integers(1, p + 1, (k, 2))}
 
-    def ask(self, state: GAState) -> tuple[np.ndarray, dict]:
-        return state.population, self.arrangements(state.generation)
-
     def tell(self, state: GAState, fitness: np.ndarray) -> tuple[GAState, np.ndarray]:
         """The next generation from this one's fitness; also returns the ranking (best first)."""
         fitness = np.asarray(fitness)
         if fitness.shape != (self.population,) or not np.isfinite(fitness).all():
             raise ValueError(f"fitness must be {self.population} finite values")
         order = rank(rng_for(self.seed, state.generation, SELECT), fitness)
-        elites = state.population[order[: self.elites]]
-        nxt = offspring(elites, self.seed, state.generation, self.mutation, 0, self.population)
-        assert nxt.shape == (self.population, GENOME_LEN)
-        return GAState(state.generation + 1, nxt, elites), order
+        elites = state.rows(order[: self.elites])
+        assert elites.shape == (self.elites, GENOME_LEN)
+        return GAState(state.generation + 1, None, elites, self.seed, self.mutation, self.population), order

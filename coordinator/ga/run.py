@@ -146,22 +146,24 @@ class GARun:
         """Open the batch that scores the current generation.  A generation bred from parents
         goes out as offspring items (parents once per worker as a blob, rows rebuilt there);
         the initial and a resumed generation carry their genomes."""
-        pop, arr = self.ga.ask(self.state)
-        spec, parents, g = self.spec, self.state.parents, self.state.generation
-        n = len(pop)
+        state, spec = self.state, self.spec
+        g, parents, n = state.generation, state.parents, spec.ga.population
+        arr = self.ga.arrangements(g)
         scores = np.full((n, 4), np.iinfo(np.int64).min, dtype=np.int64)
         blobs, kind = {}, GAChunk.kind
         if parents is None:
+            pop = state.population
+
             def body(start, count):
                 return GAChunk(pop[start:start + count], arr, spec.model, spec.maze.text).encode()
-        else:
+        else:  # the population itself is never needed here, only each item's last row to check it
             blob = genome_bytes(parents)
             named = digest(blob)
             blobs, kind = {named: blob}, GAOffspring.kind
 
             def body(start, count):
                 return GAOffspring(named, len(parents), spec.ga.seed, g - 1, spec.ga.mutation, start, count,
-                                   digest(genome_bytes(pop[start:start + count])), arr, spec.model,
+                                   digest(genome_bytes(state.rows([start + count - 1]))), arr, spec.model,
                                    spec.maze.text).encode()
 
         def absorb(start, count, data):
@@ -177,13 +179,15 @@ class GARun:
 
     def checkpoint(self) -> None:
         """Checkpoint the generation to evaluate next (in the background), unless it is on disk."""
-        if self.state is not None and self.state.generation != self.saved_gen:
-            self.writer.submit(self.rd.save_checkpoint, self.state.generation, self.state.population)
-            self.saved_gen, self.saved_t = self.state.generation, time.monotonic()
+        st = self.state
+        if st is not None and st.generation != self.saved_gen:
+            # the population is computed (if bred) on the writer's thread, off the workers' path
+            self.writer.submit(lambda: self.rd.save_checkpoint(st.generation, st.population))
+            self.saved_gen, self.saved_t = st.generation, time.monotonic()
 
     def finish(self, workers: int) -> dict:
         """The generation's scores are in: select, write its files (in the background), move on."""
-        g, pop, scores, b = self.state.generation, self.state.population, self.scores, self.batch
+        g, state, scores, b = self.state.generation, self.state, self.scores, self.batch
         wall = time.monotonic() - self.t0
         nxt, order = self.ga.tell(self.state, scores[:, 3])
         best = order[0]
@@ -193,7 +197,7 @@ class GARun:
                "agent_steps": int(b.work)}
         rd, w = self.rd, self.writer
         # files of generation g, in order, in the background: best, history, timing, checkpoint
-        w.submit(rd.save_best, g, pop[best].copy(), scores[best].copy())
+        w.submit(rd.save_best, g, state.rows([best])[0], scores[best].copy())
         w.submit(rd.append, "history.csv", [g, rec["best_task1"], rec["best_task2"], rec["best_task3"],
                                             rec["best_total"], f"{rec['mean_total']:.4f}",
                                             f"{rec['median_total']:.1f}", rec["agent_steps"]])
