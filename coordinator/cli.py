@@ -44,5 +44,12 @@ def main(argv=None) -> int:
         return 130
 
 
+def entry() -> None:
+    """The `coordinator` command: main(), then out without the interpreter's shutdown (common/exit.py)."""
+    from common.exit import exit_now
+
+    exit_now(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

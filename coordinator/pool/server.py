@@ -75,6 +75,7 @@ class PoolServer:
         self.parked: list = []  # (query, worker, since, accepted): requests waiting for work
         self.hold_s = 1.0  # how long a request may wait for work before "no work, ask again"
         self._closed = False
+        self._closing = threading.Lock()  # closing and queuing a query exclude each other
         for name, qa in (("work", self.queryable), ("status", self.status_queryable), ("blob", self.blob_queryable)):
             threading.Thread(target=self._receive, args=(name, qa), daemon=True, name=f"pool-{name}").start()
         self.alive: set[str] = set()
@@ -89,21 +90,47 @@ class PoolServer:
                                  "unit": "batch", "eta_s": None}
 
     def _receive(self, name: str, queryable) -> None:
-        while not self._closed:
+        while True:
             try:
                 q = queryable.recv()
-            except Exception:  # the queryable was undeclared
+            except Exception:  # the session is closed
                 return
-            self.inbox.put((name, q))
+            with self._closing:
+                if not self._closed:
+                    self.inbox.put((name, q))
+                    continue
+            self._turn_away(name, q)
+
+    def _turn_away(self, name: str, query) -> None:
+        """Answer a query that came too late (the job is closing), so that no worker waits for
+        its timeout: work requests get "no work", the others an error."""
+        if name == "work":
+            self._reply(query, NoWork(self.job, retry_ms=100, accepted=False).encode())
+            return
+        try:
+            query.reply_err("the job is closing")
+        except Exception:
+            pass
+        finally:
+            query.drop()
 
     def close(self) -> None:
-        self._closed = True
+        """Stop serving: parked and waiting requests are answered at once, and so is every query
+        that arrives until the session closes.  (The queryables stay declared until then: a
+        queryable cannot be undeclared while a thread waits on it.)"""
+        with self._closing:
+            self._closed = True
         self.release_parked()
-        for h in (self.queryable, self.status_queryable, self.blob_queryable, self.live):
+        while True:
             try:
-                h.undeclare()
-            except Exception:
-                pass
+                name, q = self.inbox.get_nowait()
+            except queue_mod.Empty:
+                break
+            self._turn_away(name, q)
+        try:
+            self.live.undeclare()
+        except Exception:
+            pass
 
     # ------------------------------------------------------------------ loop
     def poll(self, timeout: float = 0.05) -> int:
