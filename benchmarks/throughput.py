@@ -30,6 +30,31 @@ def coordinator(*args) -> str:
     return out.stdout
 
 
+def own_genomes_rate(run_dir: Path) -> float:
+    """agent-steps/s of the kernel on one core, on a run's checkpointed population and the
+    arrangements of its generation, in items of 50 genomes (best of 3)."""
+    import time
+
+    import numpy as np
+
+    from common.model.evaluate import evaluate_population
+    from common.model.warmup import warm_kernel
+    from coordinator.ga.ga import GA
+    from coordinator.ga.rundir import RunDir
+
+    rd = RunDir.open(run_dir)
+    gen, pop = rd.load_checkpoint()
+    arr = GA(rd.spec.ga, rd.spec.maze.load().positions).arrangements(gen)
+    warm_kernel()
+    best = 0.0
+    for _ in range(3):
+        t0, steps = time.perf_counter(), 0
+        for s in range(0, len(pop), 50):
+            steps += evaluate_population(np.ascontiguousarray(pop[s:s + 50]), arr)[1]
+        best = max(best, steps / (time.perf_counter() - t0))
+    return best
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workers", type=int, default=2)
@@ -58,6 +83,9 @@ def main(argv=None) -> None:
         print(f"one run, generations 2-{args.generations}: {rate / 1e6:.2f} M agent-steps/s = "
               f"{100 * rate / ideal:.0f} % of {args.workers} x kernel, {100 * rate / together:.0f} % of "
               f"{args.workers} kernels at once")
+        own = own_genomes_rate(tmp / "one-1")
+        print(f"  the kernel alone, 1 core, on that run's last population (short episodes): {own / 1e6:.2f} M/s; "
+              f"the run delivers {100 * rate / (args.workers * own):.0f} % of {args.workers} x that")
         toml = tmp / "bench.toml"
         toml.write_text(f'name = "bench"\nseeds = "1-{args.runs}"\n[settings]\ngenerations = {args.generations}\n')
         summary = json.loads(coordinator("study", str(toml), "--out", str(tmp / "study"), "--workers",
