@@ -14,8 +14,8 @@ def fit(degree: int = 9, digits: int = 50):
     def q(r):
         return mp.mpf(1) / 2 + r / 6 + r * r / 24 if abs(r) < mp.mpf("1e-10") else (mp.exp(r) - 1 - r) / r**2
 
-    coeffs, err = mp.chebyfit(q, [-a, a], degree + 1, error=True)
-    return [float(c) for c in coeffs], float(err * a * a)
+    coeffs, err = mp.chebyfit(q, [-a, a], degree + 1, error=True, asc=True)
+    return [float(c) for c in reversed(coeffs)], float(err * a * a)  # highest power first, for Horner
 
 
 if __name__ == "__main__":
