@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Every figure of docs/PERFORMANCE.md in one sitting (about 6 minutes on the 2-core test machine),
+# so that the whole-run and study figures share the machine state of the kernel figure.
+#   bash benchmarks/sitting.sh [OUT_DIR]      (OUT_DIR: scratch space, default a temporary directory)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-.venv/bin/python}
+OUT=${1:-$(mktemp -d)}
+date -u
+for i in 1 2 3 4 5; do "$PY" -m coordinator bench --cores 1 | grep "M agent" | tr '\n' ' '; echo; done
+"$PY" -m coordinator bench --cores 2 | tail -2
+"$PY" benchmarks/throughput.py --workers 2 --generations 40 --runs 4
+rm -rf "$OUT/paper"
+/usr/bin/time -v "$PY" -m coordinator run --out "$OUT/paper" --quiet 2>&1 | grep -E "^run |Elapsed|Maximum resident"
+"$PY" benchmarks/pool_overhead.py --workers 4 --items 3000
+"$PY" benchmarks/pool_overhead.py --workers 4 --items 3000 --kind ga | head -1
+if [ -f studies/paper/runs/default-1/history.csv ]; then
+  cmp "$OUT/paper/tmaze-1/history.csv" studies/paper/runs/default-1/history.csv && echo "history identical to the study's seed-1 run"
+fi
+time "$PY" -m coordinator analyze "$OUT/paper/tmaze-1" --out "$OUT/analysis" | tail -1
+date -u
