@@ -88,3 +88,37 @@ def test_offspring_items_score_the_genomes_the_ga_bred():
     assert "needs its job's blobs" in run_item(prepare, item(it.kind, it.encode())).error
     other = GAOffspring(**{**it.__dict__, "scale": 0.06})  # the job bred with another scale
     assert "differ from the job's" in run_item(prepare, item(it.kind, other.encode()), fetch).error
+
+
+def test_blob_cache_keeps_only_content_that_matches_its_name_and_evicts_the_oldest():
+    """A blob reply is kept only if it hashes to the digest asked for (no one can plant other
+    parents); a hit asks nobody; past max_bytes the least recently used blob goes."""
+    import hashlib
+    from types import SimpleNamespace
+
+    from worker.loop import BlobCache
+
+    def reply(data):
+        return SimpleNamespace(ok=SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: data), key_expr="k"))
+
+    class Session:
+        def __init__(self, answers):
+            self.answers, self.asked = answers, []
+
+        def get(self, key, payload=None, timeout=None, consolidation=None):
+            self.asked.append(key)
+            return [reply(a) for a in self.answers]
+
+    good, forged = b"parents" * 100, b"forged" * 100
+    name = hashlib.sha256(good).digest()
+    cache = BlobCache(max_bytes=2 * len(good))
+    s = Session([forged, good])  # a rogue answers first
+    assert cache.get(s, "ns", "job", name) == good
+    assert s.asked == [f"ns/job/job/blob/{name.hex()}"]
+    assert cache.get(s, "ns", "job", name) == good and len(s.asked) == 1  # a hit
+    with pytest.raises(ValueError, match="could not be fetched"):
+        cache.get(Session([forged]), "ns", "job", hashlib.sha256(b"x").digest(), timeout=0.1)
+    others = [bytes([k]) * len(good) for k in range(2)]
+    for o in others:
+        cache.get(Session([o]), "ns", "job", hashlib.sha256(o).digest())
+    assert name not in cache.data and len(cache.data) == 2  # the oldest went
