@@ -7,7 +7,7 @@ import zipfile
 import msgpack
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from common.model.evaluate import check_arrangements
@@ -134,6 +134,7 @@ def test_maze_parser_raises_only_maze_errors_on_damaged_files(data):
 
 @FAST
 @given(st.dictionaries(st.sampled_from(flat_keys() + ["colour", "workers"]), scalars, max_size=6))
+@example({"maze": "\x00"})  # a NUL in a file name once escaped as ValueError
 def test_run_settings_raise_only_settings_errors(values):
     _only(SettingsError, RunSpec().with_flat, values)
 

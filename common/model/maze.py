@@ -295,4 +295,6 @@ def load_maze(path: str | Path | None) -> Maze:
         raise MazeError(f"cannot read maze file {p}: {exc.strerror}") from None
     except UnicodeDecodeError:
         raise MazeError(f"maze file {p} is not a text file") from None
+    except ValueError:  # a NUL in the name (found by Hypothesis)
+        raise MazeError(f"maze file name {str(path)!r} holds a NUL character") from None
     return parse_maze(text, name=p.name)
