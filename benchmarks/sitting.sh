@@ -10,6 +10,8 @@ date -u
 for i in 1 2 3 4 5; do "$PY" -m coordinator bench --cores 1 | grep "M agent" | tr '\n' ' '; echo; done
 "$PY" -m coordinator bench --cores 2 | tail -2
 "$PY" benchmarks/throughput.py --workers 2 --generations 40 --runs 4
+"$PY" benchmarks/generation_timeline.py --workers 2
+"$PY" benchmarks/generation_timeline.py --workers 1
 rm -rf "$OUT/paper"
 /usr/bin/time -v "$PY" -m coordinator run --out "$OUT/paper" --quiet 2>&1 | grep -E "^run |Elapsed|Maximum resident"
 "$PY" benchmarks/pool_overhead.py --workers 4 --items 3000

@@ -30,9 +30,9 @@ def coordinator(*args) -> str:
     return out.stdout
 
 
-def own_genomes_rate(run_dir: Path) -> float:
+def own_genomes_rate(run_dir: Path, size: int = 50) -> float:
     """agent-steps/s of the kernel on one core, on a run's checkpointed population and the
-    arrangements of its generation, in items of 50 genomes (best of 3)."""
+    arrangements of its generation, in items of `size` genomes (best of 3)."""
     import time
 
     import numpy as np
@@ -49,8 +49,8 @@ def own_genomes_rate(run_dir: Path) -> float:
     best = 0.0
     for _ in range(3):
         t0, steps = time.perf_counter(), 0
-        for s in range(0, len(pop), 50):
-            steps += evaluate_population(np.ascontiguousarray(pop[s:s + 50]), arr)[1]
+        for s in range(0, len(pop), size):
+            steps += evaluate_population(np.ascontiguousarray(pop[s:s + size]), arr)[1]
         best = max(best, steps / (time.perf_counter() - t0))
     return best
 
@@ -83,9 +83,10 @@ def main(argv=None) -> None:
         print(f"one run, generations 2-{args.generations}: {rate / 1e6:.2f} M agent-steps/s = "
               f"{100 * rate / ideal:.0f} % of {args.workers} x kernel, {100 * rate / together:.0f} % of "
               f"{args.workers} kernels at once")
-        own = own_genomes_rate(tmp / "one-1")
-        print(f"  the kernel alone, 1 core, on that run's last population (short episodes): {own / 1e6:.2f} M/s; "
-              f"the run delivers {100 * rate / (args.workers * own):.0f} % of {args.workers} x that")
+        own = {size: own_genomes_rate(tmp / "one-1", size) for size in (200, 50, 20, 4)}
+        print(f"  the kernel alone, 1 core, on that run's last population (short episodes), items of "
+              f"200 / 50 / 20 / 4 genomes: {' / '.join(f'{r / 1e6:.2f}' for r in own.values())} M/s; "
+              f"the run delivers {100 * rate / (args.workers * own[50]):.0f} % of {args.workers} x the second")
         toml = tmp / "bench.toml"
         toml.write_text(f'name = "bench"\nseeds = "1-{args.runs}"\n[settings]\ngenerations = {args.generations}\n')
         summary = json.loads(coordinator("study", str(toml), "--out", str(tmp / "study"), "--workers",

@@ -6,7 +6,6 @@ checked against its name).  The loop knows envelopes only; what an item means is
 of the `prepare(kind, body, fetch)` function it serves."""
 from __future__ import annotations
 
-import hashlib
 import logging
 import signal
 import threading
@@ -16,6 +15,7 @@ from collections import OrderedDict, deque
 import zenoh
 
 from common.wire import keys
+from common.wire.codec import digest as blob_name
 from common.wire.envelope import Item, NoWork, ProtocolError, Request, Result, decode_reply
 
 log = logging.getLogger("worker")
@@ -207,7 +207,6 @@ class BlobCache:
         self.max_bytes = max_bytes
         self.data: OrderedDict[bytes, bytes] = OrderedDict()
         self.size = 0
-        self.fetched = 0
 
     def get(self, session, ns: str, job: str, digest: bytes, timeout: float = DELIVER_TIMEOUT_S) -> bytes:
         hit = self.data.get(digest)
@@ -220,7 +219,7 @@ class BlobCache:
                 if reply.ok is None:
                     continue
                 data = reply.ok.payload.to_bytes()
-                if hashlib.sha256(data).digest() == digest:
+                if blob_name(data) == digest:
                     self._keep(digest, data)
                     return data
                 _refused(logging.WARNING, "dropped a blob from %s that does not match its name", reply.ok.key_expr)
@@ -228,7 +227,6 @@ class BlobCache:
         raise ValueError(f"blob {digest.hex()[:16]}... of job {job} could not be fetched")
 
     def _keep(self, digest: bytes, data: bytes) -> None:
-        self.fetched += 1
         self.data[digest] = data
         self.size += len(data)
         while self.size > self.max_bytes and len(self.data) > 1:

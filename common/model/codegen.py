@@ -4,8 +4,8 @@ for all lanes.
 The step is written out in full, one line per product (the sums of a layer interleaved), so
 that the loop over lanes is a straight-line body of scalar arithmetic that LLVM vectorises (a
 loop nest over neurons would keep the accumulators in memory and run at scalar speed).  The
-order of every sum is the reference order.  Run `python -m common.model.codegen` after changing the layout; a test
-checks that the committed file is current.
+order of every sum is the reference order.  Run `python -m common.model.codegen` after changing
+the layout; a test checks that the committed file is current.
 """
 from __future__ import annotations
 

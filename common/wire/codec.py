@@ -2,6 +2,8 @@
 raw little-endian bytes.  Decoding raises ProtocolError with the reason and nothing else."""
 from __future__ import annotations
 
+import hashlib
+
 import msgpack
 import numpy as np
 
@@ -81,6 +83,14 @@ def array(obj: dict, key: str, dtype, shape: tuple, finite: bool = False, lo=Non
     if arr.size and ((lo is not None and arr.min() < lo) or (hi is not None and arr.max() > hi)):
         raise ProtocolError(f"field {key!r} holds a value outside {lo}..{hi}")
     return arr
+
+
+DIGEST_BYTES = 32  # sha256: the name of a blob (docs/PROTOCOL.md), and of genomes to check
+
+
+def digest(data: bytes) -> bytes:
+    """The name of `data` as a blob: its sha256."""
+    return hashlib.sha256(data).digest()
 
 
 def to_bytes(arr, dtype) -> bytes:

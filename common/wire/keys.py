@@ -52,9 +52,11 @@ def job_blobs(ns: str, job: str) -> str:
 
 
 def blob_of(key: str) -> bytes | None:
-    """The digest a blob key names (the last chunk, 64 hex digits), or None."""
+    """The digest a blob key names (the last chunk, DIGEST_BYTES in hex), or None."""
+    from .codec import DIGEST_BYTES
+
     last = str(key).rsplit("/", 1)[-1]
-    if len(last) != 64:
+    if len(last) != 2 * DIGEST_BYTES:
         return None
     try:
         return bytes.fromhex(last)

@@ -10,7 +10,6 @@ their work to fit (`max_units_ga`, `max_units_episodes`).
 """
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,7 +19,7 @@ from common.model.genome import GENOME_LEN, N_IN
 from common.model.params import MAX_POSITIONS, MAX_T_MAX, MAX_TRIALS, ModelParams
 from common.settings import SettingsError, from_mapping, to_mapping
 
-from .codec import MAX_TEXT, ProtocolError, array, count, get, pack, to_bytes, unpack
+from .codec import DIGEST_BYTES, MAX_TEXT, ProtocolError, array, count, digest, get, pack, to_bytes, unpack
 
 MAX_ITEM_GENOMES = 10_000  # genomes in one item
 MAX_ITEM_EPISODES = 1_000_000  # episodes one item may run (memory: about 150 bytes each)
@@ -98,14 +97,6 @@ class GAChunk:
         obj = unpack(body, "ga payload")
         genomes = _genomes(obj)
         return cls(genomes, *_ga_read(obj, len(genomes)))
-
-
-DIGEST_BYTES = 32  # sha256
-
-
-def digest(data: bytes) -> bytes:
-    """The name of a blob (and the check of rebuilt genomes): sha256."""
-    return hashlib.sha256(data).digest()
 
 
 def genome_bytes(genomes: np.ndarray) -> bytes:
