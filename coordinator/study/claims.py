@@ -43,10 +43,16 @@ class Claim:
     rule: str  # when it holds for one run
 
 
+# The rules of the reconstruction study (issue 17), revised for stated reasons before any of its
+# numbers were computed (docs/REPLICATION.md, "The revised rules"); the rules of the 10-seed
+# paper study are kept as RULES_V1 for the page's history table.
 CLAIMS = (
-    Claim("C1", "evolution reaches the maximum", "best total is the maximum (4500) in the last generation"),
+    Claim("C1", "evolution keeps improving to near the maximum",
+          "the best total of the last generation is above generation 100's and at least 95 % of the maximum"),
     Claim("C2", "Agent 2 judges single tokens correctly", "60 of 60 single-token judgments correct without noise"),
-    Claim("C3", "Agent 1 is half-trained, Position-dependent", "Agent 1's single-token accuracy without noise in 0.6..0.9"),
+    Claim("C3", "Agent 1 is half-trained, Position-dependent",
+          "Agent 1's single-token accuracy without noise at most 0.8, and in each of tasks 1 and 2 at least two "
+          "different judgments across the Positions"),
     Claim("C4", "Agent 1's side preference falls with noise",
           "P(Agent 1's noiseless default judgment) at noise 0.5 at least 0.2 below noise 0"),
     Claim("C5", "Agent 2's side preference is unchanged by noise", "the same falls by at most 0.05 for Agent 2"),
@@ -54,15 +60,30 @@ CLAIMS = (
     Claim("C7", "Agent 1 goes by distance in task 3",
           "Agent 1's P(left) at least 0.8 for abs(d) <= 8 and P(right) at least 0.8 for abs(d) >= 27 (noise 0)"),
     Claim("C8", "task-3 basins are convoluted",
-          "a 41 x 41 basin of Agent 1 at one of the paper's task-3 arrangements has at least 3 regions"),
+          "a 41 x 41 basin of Agent 1 (inputs 0 and 1) at one of a fixed sample of 64 task-3 pairs (the paper's "
+          "four and 60 drawn once, seed 0) has at least 3 regions"),
     Claim("C9", "Agent 1 crashes against the walls on its way (Fig. 4a)",
           "Agent 1 crashes at least once in the default condition without noise"),
     Claim("C10", "Agent 2 reaches its arm without crashing (Fig. 4b)",
           "Agent 2 crashes zero times in the default condition without noise"),
     Claim("C11", "Agent 2 shows the same pattern whenever the token is presented (Fig. 4b)",
-          "Agent 2's task-1 episodes take the same number of steps once the token is in view: steps + Position "
-          "is one value over all Positions (noise 0)"),
+          "at 90 % or more of the Positions of task 1, Agent 2's motor choices from the step it first perceives "
+          "the token to the end are one sequence, or its whole trajectory is one (noise 0)"),
+    Claim("C12", "Agent 1 is not fully evolved (Discussion)",
+          "the best total of Agent 1's generation is at most 80 % of the maximum"),
+    Claim("C13", "Agent 1's outputs are periodic without tokens, Agent 2's calmly stable (Fig. 4)",
+          "over steps 10-40 of the default condition (noise 0) Agent 1's three motor outputs are periodic and "
+          "Agent 2's at a fixed point (docs/REPLICATION.md: fixed point, period, neither)"),
 )
+AGENT1_CLAIMS = ("C3", "C4", "C7", "C8", "C9", "C12", "C13")  # judged under both Agent-1 rules
+
+RULES_V1 = {  # the rules of the 10-seed paper study (docs/study/), before the revision
+    "C1": "best total is the maximum (4500) in the last generation",
+    "C3": "Agent 1's single-token accuracy without noise in 0.6..0.9",
+    "C8": "a 41 x 41 basin of Agent 1 at one of the paper's task-3 arrangements has at least 3 regions",
+    "C11": "Agent 2's task-1 episodes take the same number of steps once the token is in view: steps + Position "
+           "is one value over all Positions (noise 0)",
+}
 IDS = tuple(c.id for c in CLAIMS)
 
 
