@@ -59,7 +59,13 @@ def check_position(maze, name, p):
 
 
 def cmd_maze(args) -> int:
+    if args.file is not None:
+        if args.maze is not None:
+            raise CLIError("give the maze once: as FILE or as --maze FILE, not both")
+        args.maze = args.file
     maze = model_spec(args).maze.load()
+    if args.check:
+        return maze_check(maze, args)
     check_position(maze, "left", args.left)
     check_position(maze, "right", args.right)
     if args.json:
@@ -67,6 +73,22 @@ def cmd_maze(args) -> int:
     else:
         print("\n".join(maze.render(args.left, args.right)))
     return 0
+
+
+def maze_check(maze, args) -> int:
+    """`coordinator maze FILE --check`: the paper's statements about the maze (docs/MODEL.md section 10)."""
+    from common.model.mazecheck import check_maze
+
+    if args.left or args.right:
+        raise CLIError("--check places the tokens itself: it takes no --left or --right")
+    checks = check_maze(maze)
+    if args.json:
+        print(json.dumps([c.to_json() for c in checks]))
+    else:
+        for c in checks:
+            print(f"{'[ok]  ' if c.holds else '[FAIL]'} {c.id}: {c.statement} ({c.detail})")
+        print(f"{sum(c.holds for c in checks)} of {len(checks)} statements hold")
+    return 0 if all(c.holds for c in checks) else 1
 
 
 def cmd_trace(args) -> int:
@@ -125,10 +147,20 @@ def cmd_bench(args) -> int:
 
 
 def add_commands(sub) -> None:
-    m = sub.add_parser("maze", help="print the maze (and token cells)")
+    m = sub.add_parser("maze", help="print the maze (and token cells), or --check it against the paper",
+                       description="Print a maze (FILE, or --maze FILE; default: the default maze) with the "
+                                   "tokens at --left/--right, or with --check test the paper's six statements "
+                                   "about the maze's geometry (docs/MODEL.md section 10). Exit status: 0; "
+                                   "with --check 0 when all six hold and 1 when some fail; 2 for a bad file "
+                                   "or argument.")
+    m.add_argument("file", nargs="?", default=None, metavar="FILE",
+                   help="maze file (the same as --maze FILE; default: the default maze)")
     m.add_argument("--left", type=positions_arg, default=0, help="token L Position")
     m.add_argument("--right", type=positions_arg, default=0, help="token R Position")
-    m.add_argument("--json", action="store_true")
+    m.add_argument("--check", action="store_true",
+                   help="check the paper's statements about the maze: one line each, then 'N of 6 "
+                        "statements hold'; exit 0 when all hold, 1 when some fail")
+    m.add_argument("--json", action="store_true", help="JSON output (with --check: a list of the checks)")
     add_spec_flags(m, ("maze",))
     m.set_defaults(func=cmd_maze)
 
