@@ -37,3 +37,28 @@ def offspring(parents: np.ndarray, seed: int, generation: int, scale: float, sta
         idx = np.arange(k0, k0 + n) % e
         rows[keep:] = parents[idx] + rng.uniform(-scale, scale, size=(n, genes))
     return rows
+
+
+ARRANGEMENTS = ("shared", "per-genome")  # the GA setting `arrangements` (docs/MODEL.md section 7)
+
+
+def _draw(rng: np.random.Generator, trials: int, positions: int) -> dict:
+    """One set: `trials` Positions for task 1, then task 2, then (L, R) pairs for task 3."""
+    return {"task1": rng.integers(1, positions + 1, trials), "task2": rng.integers(1, positions + 1, trials),
+            "task3": rng.integers(1, positions + 1, (trials, 2))}
+
+
+def arrangements(seed: int, generation: int, trials: int, positions: int) -> dict:
+    """The one set of token arrangements shared by every genome of `generation`."""
+    return _draw(rng_for(seed, generation, ARRANGE), trials, positions)
+
+
+def genome_arrangements(seed: int, generation: int, trials: int, positions: int, start: int, count: int) -> dict:
+    """Each genome's own arrangements ("per-genome"): genome i of `generation` draws its set
+    from (seed, generation, ARRANGE, i) alone, so any rows can be drawn alone, anywhere.
+    Returns {"task1": (count, trials), "task2": (count, trials), "task3": (count, trials, 2)}."""
+    sets = [_draw(np.random.default_rng(np.random.SeedSequence([int(seed), int(generation), ARRANGE, int(i)])),
+                  trials, positions) for i in range(start, start + count)]
+    return {k: np.stack([s[k] for s in sets]) if sets else np.zeros((0, trials) + ((2,) if k == "task3" else ()),
+                                                                     np.int64)
+            for k in ("task1", "task2", "task3")}

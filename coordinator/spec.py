@@ -16,7 +16,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.evolve import MAX_MUTATION
+from common.evolve import ARRANGEMENTS, MAX_MUTATION
 from common.model.maze import Maze, MazeError, default_maze, format_maze, load_maze, parse_maze
 from common.model.params import MAX_TRIALS, ModelParams
 from common.settings import SettingsError, add_flags, check, coerce, fields, from_mapping, given, setting, to_mapping
@@ -49,6 +49,9 @@ class GASettings:
     init_weight: float = setting(0.3, "initial weights and biases U(-w, w)", lo=0.0, hi=100.0)
     init_eta: float = setting(0.03, "initial learning rates U(-e, e)", lo=0.0, hi=100.0)
     trials: int = setting(10, "trials per task and generation [paper]", lo=1, hi=MAX_TRIALS)
+    arrangements: str = setting("shared", "token arrangements: one set per generation for every genome (shared) "
+                                "or each genome its own, drawn from (seed, generation, genome index) (per-genome)",
+                                choices=ARRANGEMENTS)
 
     def __post_init__(self):
         check(self)
@@ -134,7 +137,10 @@ class RunSpec:
 
     # ------------------------------------------------------------------ files
     def to_json(self) -> dict:
-        return {"ga": to_mapping(self.ga), "model": to_mapping(self.model),
+        ga = to_mapping(self.ga)
+        if ga["arrangements"] == "shared":  # the setting's default before it existed: old hashes hold
+            del ga["arrangements"]
+        return {"ga": ga, "model": to_mapping(self.model),
                 "maze": {"file": self.maze.file, "text": self.maze.text}}
 
     @classmethod

@@ -9,7 +9,8 @@ from functools import lru_cache
 from common.evolve import offspring
 from common.model.evaluate import evaluate_population, maze_arrays, run_episodes
 from common.model.maze import parse_maze
-from common.wire.tmaze import PAYLOADS, EpisodeOutcomes, GAChunk, GAOffspring, GAScores, digest, genome_bytes
+from common.wire.tmaze import (PAYLOADS, DrawnArrangements, EpisodeOutcomes, GAChunk, GAOffspring, GAScores, digest,
+                               genome_bytes)
 
 
 @lru_cache(maxsize=8)
@@ -40,10 +41,13 @@ def prepare(kind: str, body: bytes, fetch=None):
     if isinstance(p, GAOffspring):
         p = rebuild(p, fetch)
     if isinstance(p, GAChunk):
-        trials = sum(len(a) for a in p.arrangements.values())
+        arr = p.arrangements
+        if isinstance(arr, DrawnArrangements):
+            arr = arr.draw(len(p.genomes), m.positions)
+        trials = sum(a.shape[-2] if k == "task3" else a.shape[-1] for k, a in arr.items())
 
         def run_ga():
-            scores, steps = evaluate_population(p.genomes, p.arrangements, m, p.params)
+            scores, steps = evaluate_population(p.genomes, arr, m, p.params)
             return GAScores(scores).encode(), steps
 
         return run_ga, len(p.genomes) * trials * p.params.t_max

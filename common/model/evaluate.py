@@ -103,8 +103,10 @@ def trace_episode(genome, left: int = NO_TOKEN, right: int = NO_TOKEN, x0=None,
 
 # ------------------------------------------------------------------------------ population
 
-def check_arrangements(arr: dict, positions: int = 30, trials: int | None = None) -> dict:
-    """Validate {"task1": [P..], "task2": [P..], "task3": [[PL, PR]..]} and return int arrays."""
+def check_arrangements(arr: dict, positions: int = 30, trials: int | None = None, genomes: int | None = None) -> dict:
+    """Validate {"task1": [P..], "task2": [P..], "task3": [[PL, PR]..]} and return int arrays.
+    With `genomes` = N, integer arrays with a leading axis of N (one set per genome: (N, k) and
+    (N, k, 2)) are accepted too."""
     if not isinstance(arr, dict):
         raise ValueError("arrangements must be an object with keys task1, task2, task3")
     unknown = set(arr) - {"task1", "task2", "task3"}
@@ -115,20 +117,26 @@ def check_arrangements(arr: dict, positions: int = 30, trials: int | None = None
         if key not in arr:
             raise ValueError(f"arrangements lack {key}")
         raw = arr[key]
-        if isinstance(raw, np.ndarray) and raw.dtype.kind in "iu" and raw.ndim == shape:
+        own = isinstance(raw, np.ndarray) and genomes is not None and raw.ndim == shape + 1 and \
+            raw.shape[0] == genomes and raw.dtype.kind in "iu"
+        if own:
             a = raw.astype(np.int64)
+            one = a.reshape((-1,) + a.shape[2:]) if genomes else a.reshape((0,) * shape)
+        elif isinstance(raw, np.ndarray) and raw.dtype.kind in "iu" and raw.ndim == shape:
+            a = one = raw.astype(np.int64)
         else:
-            a = _positions(raw, key, shape)
-        if a.size == 0:
-            a = a.reshape((0,) if shape == 1 else (0, 2))
-        if (shape == 1 and a.ndim != 1) or (shape == 2 and (a.ndim != 2 or a.shape[1] != 2)):
+            a = one = _positions(raw, key, shape)
+        if a.size == 0 and not own:
+            a = one = a.reshape((0,) if shape == 1 else (0, 2))
+        if (shape == 1 and one.ndim != 1) or (shape == 2 and (one.ndim != 2 or one.shape[1] != 2)):
             raise ValueError(f"{key} must be a list of " + ("Positions" if shape == 1 else "[PL, PR] pairs"))
-        if len(a) > MAX_TRIALS:
-            raise ValueError(f"{key} has {len(a)} arrangements, more than {MAX_TRIALS}")
+        k = a.shape[1] if own else len(a)
+        if k > MAX_TRIALS:
+            raise ValueError(f"{key} has {k} arrangements, more than {MAX_TRIALS}")
         if a.size and (a.min() < 1 or a.max() > positions):
             raise ValueError(f"{key} Positions must lie in 1..{positions}")
-        if trials is not None and len(a) != trials:
-            raise ValueError(f"{key} needs {trials} arrangements, got {len(a)}")
+        if trials is not None and k != trials:
+            raise ValueError(f"{key} needs {trials} arrangements, got {k}")
         out[key] = a
     return out
 
@@ -162,10 +170,12 @@ def evaluate_population(genomes, arrangements: dict, maze: Maze | kernel.MazeArr
     and the agent-steps simulated.  Task 3 runs only for genomes through the gate."""
     genomes = check_genomes(genomes, "genomes")
     m = _m(maze)
-    arr = check_arrangements(arrangements, m.positions)
     n = genomes.shape[0]
-    t1, t2, t3 = arr["task1"], arr["task2"], arr["task3"]
-    k1, k2, k3 = len(t1), len(t2), len(t3)
+    arr = check_arrangements(arrangements, m.positions, genomes=n)
+    # every genome's own sets: (n, k1), (n, k2), (n, k3, 2); a shared set is the same for each
+    t1, t2 = (np.broadcast_to(arr[k], (n, arr[k].shape[-1])) for k in ("task1", "task2"))
+    t3 = np.broadcast_to(arr["task3"], (n,) + arr["task3"].shape[-2:])
+    k1, k2, k3 = t1.shape[1], t2.shape[1], t3.shape[1]
     k12 = k1 + k2
     if k12 == 0:
         raise ValueError("tasks 1 and 2 need at least one arrangement")
@@ -178,10 +188,10 @@ def evaluate_population(genomes, arrangements: dict, maze: Maze | kernel.MazeArr
     left = np.zeros(cap, dtype=np.int64)
     right = np.zeros(cap, dtype=np.int64)
     gi[: n * k12] = np.repeat(np.arange(n), k12)
-    left[: n * k12] = np.tile(np.concatenate([t1, np.zeros(k2, np.int64)]), n)
-    right[: n * k12] = np.tile(np.concatenate([np.zeros(k1, np.int64), t2]), n)
+    left[: n * k12] = np.concatenate([t1, np.zeros((n, k2), np.int64)], axis=1).ravel()
+    right[: n * k12] = np.concatenate([np.zeros((n, k1), np.int64), t2], axis=1).ravel()
     eps = kernel.Episodes(gi, left, right, np.full((cap, N_IN), X_INIT))
-    gate = kernel.Gate(k1, k2, np.ascontiguousarray(t3[:, 0]), np.ascontiguousarray(t3[:, 1]), _points(params))
+    gate = kernel.Gate(k1, k2, np.ascontiguousarray(t3[:, :, 0]), np.ascontiguousarray(t3[:, :, 1]), _points(params))
     task_scores = np.zeros((n, 3), dtype=np.int64)
     total, _ = kernel.run_population(genomes, eps, m, _net(params), gate, kernel.outcomes(cap), task_scores)
     scores[:, :3] = task_scores

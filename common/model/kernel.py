@@ -70,13 +70,13 @@ class Outcomes(NamedTuple):
 
 class Gate(NamedTuple):
     """Population mode: genome g's episodes g*(k1+k2).. are its k1 task-1 and k2 task-2
-    trials; task 3 (left3[k], right3[k]) is run for genomes whose task-1 and task-2 scores
-    are both > 0 (the gate), with these points (perceive, goal, crash)."""
+    trials; task 3 (left3[g, k], right3[g, k]: each genome's own pairs) is run for genomes whose
+    task-1 and task-2 scores are both > 0 (the gate), with these points (perceive, goal, crash)."""
 
     k1: int
     k2: int
-    left3: np.ndarray  # int64 (k3,)
-    right3: np.ndarray  # int64 (k3,)
+    left3: np.ndarray  # int64 (N, k3)
+    right3: np.ndarray  # int64 (N, k3)
     points: np.ndarray  # int64 (3,)
 
 
@@ -91,8 +91,8 @@ def outcomes(n: int) -> Outcomes:
 
 VEC = max(1, simd_bits() // 64)  # float64 values per SIMD vector of the compiled code
 
-_NO_INT = np.zeros(0, dtype=np.int64)
-_NO_GATE = Gate(0, 0, _NO_INT, _NO_INT, np.zeros(3, dtype=np.int64))
+_NO_INT2 = np.zeros((0, 0), dtype=np.int64)
+_NO_GATE = Gate(0, 0, _NO_INT2, _NO_INT2, np.zeros(3, dtype=np.int64))
 _NO_SCORES = np.zeros((0, 3), dtype=np.int64)
 _NO_TRACE = Trace(np.zeros((0, 2), dtype=np.int64), np.zeros((0, 3)))
 
@@ -295,10 +295,10 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
                 scores[g, task - 1] += trial_score(task, judg, seen[lane], crashes[lane], gate.points)
                 left_todo[g] -= 1
                 if left_todo[g] == 0 and gate_open(scores[g, 0], scores[g, 1]):
-                    for k in range(gate.left3.shape[0]):
+                    for k in range(gate.left3.shape[1]):
                         eps.genome[n_ep] = g
-                        eps.left[n_ep] = gate.left3[k]
-                        eps.right[n_ep] = gate.right3[k]
+                        eps.left[n_ep] = gate.left3[g, k]
+                        eps.right[n_ep] = gate.right3[g, k]
                         for j in range(N_IN):
                             eps.x0[n_ep, j] = eps.x0[e, j]
                         n_ep += 1

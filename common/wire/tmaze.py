@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.evolve import MAX_MUTATION
+from common.evolve import MAX_MUTATION, genome_arrangements
 from common.model.genome import GENOME_LEN, N_IN
 from common.model.params import MAX_POSITIONS, MAX_T_MAX, MAX_TRIALS, ModelParams
 from common.settings import SettingsError, from_mapping, to_mapping
@@ -56,21 +56,50 @@ def _genomes(obj: dict, limit: int = MAX_ITEM_GENOMES) -> np.ndarray:
     return array(obj, "genomes", np.float64, (n, GENOME_LEN), finite=True)
 
 
-def _ga_fields(arrangements: dict, params: ModelParams, maze: str | None) -> dict:
+@dataclass(frozen=True)
+class DrawnArrangements:
+    """Arrangements "per-genome": row i of an item is genome start + i of `generation` of the run
+    of `seed`, and draws its own set where it is scored (common/evolve.py
+    `genome_arrangements`), so an item carries four integers instead of its genomes' sets."""
+
+    seed: int
+    generation: int
+    start: int
+    trials: int
+
+    def draw(self, count: int, positions: int) -> dict:
+        return genome_arrangements(self.seed, self.generation, self.trials, positions, self.start, count)
+
+
+def _ga_fields(arrangements, params: ModelParams, maze: str | None) -> dict:
     a = arrangements
-    return {"params": to_mapping(params), "maze": maze,
-            "k1": len(a["task1"]), "k2": len(a["task2"]), "k3": len(a["task3"]),
+    head = {"params": to_mapping(params), "maze": maze}
+    if isinstance(a, DrawnArrangements):
+        return {**head, "arr": "per-genome", "arr_seed": int(a.seed), "arr_generation": int(a.generation),
+                "arr_start": int(a.start), "trials": int(a.trials)}
+    return {**head, "k1": len(a["task1"]), "k2": len(a["task2"]), "k3": len(a["task3"]),
             "task1": to_bytes(a["task1"], np.int16), "task2": to_bytes(a["task2"], np.int16),
             "task3": to_bytes(a["task3"], np.int16)}
 
 
-def _ga_read(obj: dict, n: int) -> tuple[dict, ModelParams, str | None]:
+def _ga_read(obj: dict, n: int) -> tuple[dict | DrawnArrangements, ModelParams, str | None]:
     """(arrangements, params, maze) of a GA payload scoring n genomes, within the item bounds."""
     params = _params(obj)
-    k1, k2, k3 = (count(obj, k, MAX_TRIALS) for k in ("k1", "k2", "k3"))
-    arr = {"task1": array(obj, "task1", np.int16, (k1,), lo=1, hi=MAX_POSITIONS).astype(np.int64),
-           "task2": array(obj, "task2", np.int16, (k2,), lo=1, hi=MAX_POSITIONS).astype(np.int64),
-           "task3": array(obj, "task3", np.int16, (k3, 2), lo=1, hi=MAX_POSITIONS).astype(np.int64)}
+    mode = obj.get("arr", "shared")
+    if mode == "per-genome":
+        seed = get(obj, "arr_seed", int)
+        if not -2**63 <= seed < 2**63:
+            raise ProtocolError("field 'arr_seed' is outside the int64 range")
+        k = count(obj, "trials", MAX_TRIALS)
+        arr = DrawnArrangements(seed, count(obj, "arr_generation", 2**62), count(obj, "arr_start", 2**62), k)
+        k1 = k2 = k3 = k
+    elif mode == "shared":
+        k1, k2, k3 = (count(obj, k, MAX_TRIALS) for k in ("k1", "k2", "k3"))
+        arr = {"task1": array(obj, "task1", np.int16, (k1,), lo=1, hi=MAX_POSITIONS).astype(np.int64),
+               "task2": array(obj, "task2", np.int16, (k2,), lo=1, hi=MAX_POSITIONS).astype(np.int64),
+               "task3": array(obj, "task3", np.int16, (k3, 2), lo=1, hi=MAX_POSITIONS).astype(np.int64)}
+    else:
+        raise ProtocolError("field 'arr' must be \"shared\" or \"per-genome\"")
     if n * (k1 + k2 + k3) > MAX_ITEM_EPISODES or n * (k1 + k2 + k3) * params.t_max > MAX_ITEM_AGENT_STEPS:
         raise ProtocolError(f"ga item asks for more than {MAX_ITEM_EPISODES} episodes or "
                             f"{MAX_ITEM_AGENT_STEPS} agent-steps")
@@ -82,7 +111,7 @@ class GAChunk:
     """Genomes of one generation, scored on its arrangements."""
 
     genomes: np.ndarray  # (n, 360) float64
-    arrangements: dict  # {"task1": (k,), "task2": (k,), "task3": (k, 2)}
+    arrangements: dict | DrawnArrangements  # shared {"task1": (k,), "task2": (k,), "task3": (k, 2)}
     params: ModelParams
     maze: str | None = None  # maze file text, None for the default maze
 
@@ -120,7 +149,7 @@ class GAOffspring:
     start: int
     n: int
     last: bytes  # digest of genome_bytes(row start + n - 1)
-    arrangements: dict
+    arrangements: dict | DrawnArrangements
     params: ModelParams
     maze: str | None = None
 

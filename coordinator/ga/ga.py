@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.evolve import ARRANGE, INIT, SELECT, offspring, rng_for
+from common.evolve import INIT, SELECT, arrangements, genome_arrangements, offspring, rng_for
 from common.model.genome import GENOME_LEN, random_genomes
 
 from ..spec import GASettings
@@ -57,17 +57,22 @@ class GA:
         self.seed, self.population, self.elites = s.seed, s.population, s.elites
         self.mutation, self.init_weight, self.init_eta = s.mutation, s.init_weight, s.init_eta
         self.trials, self.positions = s.trials, int(positions)
+        self.per_genome = s.arrangements == "per-genome"
 
     def init(self) -> GAState:
         pop = random_genomes(rng_for(self.seed, 0, INIT), self.population, self.init_weight, self.init_eta)
         return GAState(1, pop)
 
     def arrangements(self, generation: int) -> dict:
-        """The token arrangements every genome of `generation` is evaluated on."""
-        rng = rng_for(self.seed, generation, ARRANGE)
-        k, p = self.trials, self.positions
-        return {"task1": rng.integers(1, p + 1, k), "task2": rng.integers(1, p + 1, k),
-                "task3": rng.integers(1, p + 1, (k, 2))}
+        """The token arrangements every genome of `generation` is evaluated on ("shared")."""
+        return arrangements(self.seed, generation, self.trials, self.positions)
+
+    def arrangements_of(self, generation: int, start: int, count: int) -> dict:
+        """The arrangements of rows start..start+count-1 of `generation`: the shared set, or
+        each genome's own ((count, trials) arrays) with `arrangements = "per-genome"`."""
+        if self.per_genome:
+            return genome_arrangements(self.seed, generation, self.trials, self.positions, start, count)
+        return self.arrangements(generation)
 
     def tell(self, state: GAState, fitness: np.ndarray) -> tuple[GAState, np.ndarray]:
         """The next generation from this one's fitness; also returns the ranking (best first)."""

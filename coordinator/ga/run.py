@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.wire.tmaze import GAChunk, GAOffspring, GAScores, digest, genome_bytes, max_units_ga
+from common.wire.tmaze import DrawnArrangements, GAChunk, GAOffspring, GAScores, digest, genome_bytes, max_units_ga
 
 from ..pool.queue import Batch
 from ..pool.session import Transport, open_pool
@@ -148,14 +148,17 @@ class GARun:
         the initial and a resumed generation carry their genomes."""
         state, spec = self.state, self.spec
         g, parents, n = state.generation, state.parents, spec.ga.population
-        arr = self.ga.arrangements(g)
+        shared = None if self.ga.per_genome else self.ga.arrangements(g)
+
+        def arr(start):  # the shared set, or the rows' own sets drawn where they are scored
+            return shared if shared is not None else DrawnArrangements(spec.ga.seed, g, start, spec.ga.trials)
         scores = np.full((n, 4), np.iinfo(np.int64).min, dtype=np.int64)
         blobs, kind = {}, GAChunk.kind
         if parents is None:
             pop = state.population
 
             def body(start, count):
-                return GAChunk(pop[start:start + count], arr, spec.model, spec.maze.text).encode()
+                return GAChunk(pop[start:start + count], arr(start), spec.model, spec.maze.text).encode()
         else:  # the population itself is never needed here, only each item's last row to check it
             blob = genome_bytes(parents)
             named = digest(blob)
@@ -163,7 +166,7 @@ class GARun:
 
             def body(start, count):
                 return GAOffspring(named, len(parents), spec.ga.seed, g - 1, spec.ga.mutation, start, count,
-                                   digest(genome_bytes(state.rows([start + count - 1]))), arr, spec.model,
+                                   digest(genome_bytes(state.rows([start + count - 1]))), arr(start), spec.model,
                                    spec.maze.text).encode()
 
         def absorb(start, count, data):

@@ -1,0 +1,132 @@
+"""The GA setting `arrangements`: "shared" (one set per generation, as before) or "per-genome"
+(each genome its own set, drawn from (seed, generation, genome index) wherever it is scored)."""
+import numpy as np
+import pytest
+
+import reference as R
+from common.evolve import ARRANGE, arrangements, genome_arrangements, offspring, rng_for
+from common.model.evaluate import evaluate_population
+from common.model.genome import random_genomes, split
+from common.settings import SettingsError
+from common.wire.codec import ProtocolError
+from common.wire.tmaze import DrawnArrangements, GAChunk, GAOffspring, GAScores, digest, genome_bytes
+from coordinator.ga.ga import GA
+from coordinator.spec import GASettings, RunSpec
+from helpers import assert_same_run, undisturbed_run
+from worker.compute import prepare
+
+
+def test_a_genome_draws_the_same_set_alone_or_among_others():
+    whole = genome_arrangements(5, 17, 10, 30, 0, 40)
+    for start, count in ((0, 1), (7, 3), (39, 1), (12, 20)):
+        part = genome_arrangements(5, 17, 10, 30, start, count)
+        for k in whole:
+            assert np.array_equal(part[k], whole[k][start:start + count])
+    assert whole["task1"].shape == (40, 10) and whole["task3"].shape == (40, 10, 2)
+    assert whole["task1"].min() == 1 and whole["task3"].max() == 30
+    # genomes differ from each other, generations and seeds from each other
+    assert len({tuple(r) for r in whole["task1"]}) == 40
+    assert not np.array_equal(whole["task1"], genome_arrangements(5, 18, 10, 30, 0, 40)["task1"])
+    assert not np.array_equal(whole["task1"], genome_arrangements(6, 17, 10, 30, 0, 40)["task1"])
+
+
+def test_shared_arrangements_are_the_draws_they_always_were():
+    """Old runs replay identically: the shared set is still drawn from (seed, generation, ARRANGE)
+    in the order task 1, task 2, task 3."""
+    rng = rng_for(3, 9, ARRANGE)
+    old = {"task1": rng.integers(1, 31, 10), "task2": rng.integers(1, 31, 10), "task3": rng.integers(1, 31, (10, 2))}
+    ga = GA(GASettings(seed=3), positions=30)
+    for k in old:
+        assert np.array_equal(arrangements(3, 9, 10, 30)[k], old[k])
+        assert np.array_equal(ga.arrangements(9)[k], old[k])
+        assert np.array_equal(ga.arrangements_of(9, 4, 2)[k], old[k])
+    pg = GA(GASettings(seed=3, arrangements="per-genome"), positions=30)
+    assert np.array_equal(pg.arrangements_of(9, 4, 2)["task2"], genome_arrangements(3, 9, 10, 30, 4, 2)["task2"])
+
+
+@pytest.fixture(scope="module")
+def gated():
+    """Genomes of the initial range of which some pass the task-3 gate on their own sets."""
+    g = random_genomes(np.random.default_rng(11), 400)
+    arr = genome_arrangements(2, 1, 10, 30, 0, 400)
+    scores, _ = evaluate_population(g, arr)
+    through = np.flatnonzero((scores[:, 0] > 0) & (scores[:, 1] > 0))
+    shut = np.flatnonzero(~((scores[:, 0] > 0) & (scores[:, 1] > 0)))
+    assert len(through) >= 3 and len(shut) >= 1, "the workload must exercise both sides of the gate"
+    pick = np.concatenate([through[:3], shut[:1]])
+    return g[pick], {k: v[pick] for k, v in arr.items()}
+
+
+def test_per_genome_scores_match_the_reference_genome_by_genome(gated):
+    genomes, arr = gated
+    scores, _ = evaluate_population(genomes, arr)
+    for i, g in enumerate(genomes):
+        ref = R.evaluate_genome(split(g), arr["task1"][i].tolist(), arr["task2"][i].tolist(),
+                                [tuple(p) for p in arr["task3"][i].tolist()])
+        assert list(scores[i]) == [ref["task1"], ref["task2"], ref["task3"], ref["total"]], i
+    assert (scores[:3, 2] != 0).any()  # task 3 ran on the genomes' own pairs
+
+
+def test_a_shared_set_scores_like_the_same_set_given_to_every_genome(gated):
+    genomes, _ = gated
+    shared = arrangements(4, 2, 10, 30)
+    own = {k: np.repeat(v[None], len(genomes), axis=0) for k, v in shared.items()}
+    assert np.array_equal(evaluate_population(genomes, shared)[0], evaluate_population(genomes, own)[0])
+
+
+def test_offspring_item_draws_its_rows_sets_on_the_worker_and_stays_small():
+    parents = random_genomes(np.random.default_rng(1), 10)
+    blob = genome_bytes(parents)
+    seed, gen, start, n = 9, 4, 30, 20
+    rows = offspring(parents, seed, gen - 1, 0.01, start, n)
+    item = GAOffspring(digest(blob), 10, seed, gen - 1, 0.01, start, n, digest(genome_bytes(rows[-1])),
+                       DrawnArrangements(seed, gen, start, 10), RunSpec().model, None)
+    body = item.encode()
+    assert len(body) < 400  # four integers instead of 20 sets of 40 Positions
+    back = GAOffspring.decode(body)
+    assert back.arrangements == DrawnArrangements(seed, gen, start, 10)
+    run, _ = prepare(GAOffspring.kind, body, fetch={digest(blob): blob}.get)
+    got = GAScores.decode(run()[0]).scores
+    want, _ = evaluate_population(rows, genome_arrangements(seed, gen, 10, 30, start, n))
+    assert np.array_equal(got, want)
+    chunk = GAChunk(rows, DrawnArrangements(seed, gen, start, 10), RunSpec().model, None)
+    run, _ = prepare(GAChunk.kind, chunk.encode())
+    assert np.array_equal(GAScores.decode(run()[0]).scores, want)
+
+
+def test_a_bad_arrangement_mode_on_the_wire_is_a_protocol_error():
+    from common.wire.codec import pack, unpack
+
+    body = GAChunk(np.zeros((1, 360)), DrawnArrangements(1, 1, 0, 10), RunSpec().model, None).encode()
+    obj = unpack(body, "x")
+    obj["arr"] = "everyone"
+    with pytest.raises(ProtocolError, match="shared.*per-genome"):
+        GAChunk.decode(pack(obj))
+    obj["arr"] = "per-genome"
+    obj["trials"] = 10**6
+    with pytest.raises(ProtocolError):
+        GAChunk.decode(pack(obj))
+
+
+def test_the_setting_in_the_spec_keeps_old_hashes():
+    shared = RunSpec()
+    pg = RunSpec().with_flat({"arrangements": "per-genome"})
+    assert "arrangements" not in shared.to_json()["ga"]  # runs made before the setting hash as before
+    assert pg.to_json()["ga"]["arrangements"] == "per-genome" and pg.hash() != shared.hash()
+    assert RunSpec.from_json(pg.to_json()) == pg and RunSpec.from_json(shared.to_json()) == shared
+    with pytest.raises(SettingsError, match="shared, per-genome"):
+        RunSpec().with_flat({"arrangements": "each"})
+
+
+RUN = ["--name", "pg", "--seed", "4", "--population", "60", "--generations", "6", "--arrangements", "per-genome"]
+
+
+def test_a_per_genome_run_is_the_same_with_any_number_of_workers(procs, tmp_path):
+    for d in ("one", "shared"):
+        (tmp_path / d).mkdir()
+    one, _ = undisturbed_run(tmp_path / "one", RUN)
+    c = procs.coordinator(tmp_path / "two", *RUN, "--workers", "2")
+    assert c.wait() == 0, c.stderr()
+    assert_same_run(one, tmp_path / "two" / "pg-4")
+    shared, _ = undisturbed_run(tmp_path / "shared", RUN[:-2])
+    assert (one / "history.csv").read_text() != (shared / "history.csv").read_text()
