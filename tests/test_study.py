@@ -9,8 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator.study.claims import decide, verdict, wilson
-from coordinator.study.fingerprint import Fingerprint, regions
+from coordinator.study.claims import AGENT1_CLAIMS, IDS, decide, verdict, wilson
+from coordinator.study.dynamics import _first_sight, motor_class, same_share
+from coordinator.study.fingerprint import BASIN_PAPER, Fingerprint, basin_pairs, regions
+from coordinator.study.report import choose_cell
+from coordinator.study.spec import FIRST_PARTIAL, PAPER_AGENT1, AgentRule, second_agent1
 from helpers import ROOT, Procs, assert_same_run, images_loaded_in_chromium
 
 TINY = """
@@ -31,7 +34,7 @@ name = "elites-1"
 elites = 1
 seeds = [3]
 """
-TABLES = ("metrics.csv", "run_claims.csv", "claims.csv")
+TABLES = ("metrics.csv", "run_claims.csv", "claims.csv", "screening.csv")
 RUNS = ("default-1", "default-2", "elites-1-3")
 
 
@@ -57,13 +60,18 @@ def test_study_writes_its_runs_tables_and_page(reference, tmp_path):
     for r in RUNS:
         assert (reference / "runs" / r / "fingerprints.npz").exists()
     claims = (reference / "claims.csv").read_text().splitlines()
-    assert claims[0] == "cell,claim,holds,runs,fraction,wilson_lo,wilson_hi,verdict"
-    assert len(claims) == 1 + 2 * 11  # two cells, eleven claims
+    assert claims[0] == "cell,claim,agent1_rule,holds,runs,fraction,wilson_lo,wilson_hi,verdict"
+    # two cells; thirteen claims, the seven Agent-1 claims again under first-partial
+    assert len(claims) == 1 + 2 * (13 + 7)
+    assert sum(",first-partial," in c for c in claims) == 2 * 7
     rows = [r.split(",") for r in (reference / "metrics.csv").read_text().splitlines()[1:]]
     # generations 2 (Agent 1), 3, 6, 8 (every third and the last = Agent 2) of every run
     assert sorted({int(r[2]) for r in rows if r[0] == "default" and r[1] == "1"}) == [2, 3, 6, 8]
-    assert {r[3] for r in rows if r[2] == "8"} == {"agent2"}
-    assert images_loaded_in_chromium(reference / "study.html", tmp_path) == (3, 3)
+    assert {r[3] for r in rows if r[2] == "8"} <= {"agent2", "agent1_alt+agent2"}
+    screening = (reference / "screening.csv").read_text().splitlines()
+    assert len(screening) == 3 and screening[1].startswith("default,default,0,2,")  # the default maze fails a check
+    assert (reference / "choice.txt").read_text().startswith("none")
+    assert images_loaded_in_chromium(reference / "study.html", tmp_path) == (4, 4)
 
 
 def test_study_runs_equal_standalone_runs(reference, tmp_path):
@@ -160,21 +168,99 @@ def test_strategy_classes_follow_their_thresholds():
     assert fp.first_token_fraction() == 1.0 and fp.single_accuracy() == 1.0
 
 
+def _dyn(motor, after=None, whole=None, p=30):
+    return {"motor": motor, "after": np.arange(p) if after is None else after,
+            "whole": np.arange(p) if whole is None else whole}
+
+
+def _motor(f, steps=60, t_max=100):
+    m = np.full((t_max, 3), np.nan)
+    t = np.arange(steps)
+    m[:steps] = np.stack([f(t, q) for q in range(3)], axis=1)
+    return m
+
+
+PERIODIC = _motor(lambda t, q: 0.5 + 0.2 * np.sin(2 * np.pi * t / 4 + q))
+FIXED = _motor(lambda t, q: np.full(len(t), 0.3 + 0.1 * q))
+
+
 def test_claims_of_one_run():
     p = 30
     pl, pr = np.meshgrid(np.arange(1, p + 1), np.arange(1, p + 1), indexing="ij")
     correct = np.array([np.full(p, 1), np.full(p, 2)])
     by_distance = np.where(np.abs(pr - pl) >= 27, 2, 1)
     half = correct.copy()
-    half[0, :12] = 2  # 48 of 60: accuracy 0.8
-    steps = np.array([100 - np.arange(1, p + 1), np.full(p, 70)])  # steps + Position constant in task 1
+    half[0, :12] = 2  # 48 of 60: accuracy 0.8, two judgments in task 1
+    half[1, :3] = 0  # and in task 2: 45 of 60
     agent1 = _fp(half, by_distance, noisy=(0, 0.3, 0.7), crashes=2)
-    agent2 = _fp(correct, np.where(pl > pr, 1, 2), steps=steps)
+    agent2 = _fp(correct, np.where(pl > pr, 1, 2))
     maze = np.zeros((41, 41), int)
     maze[:, 20:] = 1
     maze[:10, :5] = 2
-    held = decide(4500, 4500, agent1, agent2, {(25, 30): maze})
-    assert held == {f"C{k}": True for k in range(1, 12)}
-    held = decide(4400, 4500, agent2, agent1, {(25, 30): np.zeros((41, 41), int)})
-    assert not any(held[c] for c in ("C1", "C2", "C3", "C7", "C8", "C11"))
+    same = np.zeros(p, int)
+    same[:3] = [7, 8, 9]  # 27 of 30 Positions alike: 0.9
+    best = {1: 3000, 2: 2000, 100: 2900, 300: 4300}
+    fps = {2: agent1, 300: agent2}
+    dyn = {2: _dyn(PERIODIC), 300: _dyn(FIXED, after=same)}
+    held = decide(best, 4500, fps, {2: {(25, 30): maze}}, dyn, 2, 300)
+    assert held == {c: True for c in IDS}
+    # the whole trajectory alike is enough for C11; C1 needs gen-100's best exceeded and 95 % of the maximum
+    assert decide(best, 4500, fps, {}, {2: _dyn(PERIODIC), 300: _dyn(FIXED, whole=same)}, 2, 300)["C11"]
+    assert not decide({**best, 300: 4200}, 4500, fps, {}, dyn, 2, 300)["C1"]
+    assert not decide({**best, 100: 4300}, 4500, fps, {}, dyn, 2, 300)["C1"]
+    fps_swapped = {2: agent2, 300: agent1}
+    held = decide({1: 3000, 2: 3700, 100: 2900, 300: 4300}, 4500, fps_swapped, {2: {(25, 30): np.zeros((41, 41))}},
+                  {2: _dyn(FIXED), 300: _dyn(PERIODIC, after=np.arange(p))}, 2, 300)
+    assert not any(held[c] for c in ("C2", "C3", "C7", "C8", "C11", "C12", "C13"))
+    # one-sided (accuracy 0.5) is not Position-dependent, however low its accuracy
+    assert not decide(best, 4500, {2: _fp(np.ones((2, p), int), by_distance), 300: agent2}, {}, dyn, 2, 300)["C3"]
     assert regions(maze) == 3 and regions(np.zeros((3, 3))) == 1
+    assert set(AGENT1_CLAIMS) < set(IDS)
+
+
+def test_motor_outputs_are_classed_fixed_periodic_or_neither():
+    assert motor_class(FIXED) == ("fixed", 0)
+    assert motor_class(PERIODIC) == ("periodic", 4)
+    assert motor_class(_motor(lambda t, q: 0.5 + 0.2 * np.sin(2 * np.pi * t / 3))) == ("periodic", 3)
+    assert motor_class(_motor(lambda t, q: 0.1 + 0.01 * t)) == ("neither", 0)  # a drift
+    assert motor_class(_motor(lambda t, q: 0.5 + 0.2 * np.sin(2 * np.pi * t / 4), steps=25)) == ("neither", 0)
+    noise = np.random.default_rng(0)
+    assert motor_class(_motor(lambda t, q: noise.random(len(t)))) == ("neither", 0)
+    assert motor_class(_motor(lambda t, q: 0.4 + 0.001 * np.sin(t))) == ("fixed", 0)  # std 0.0007
+
+
+def test_first_sight_and_shares():
+    path = np.array([(20, 13), (19, 13), (18, 13), (17, 13), (16, 13)])
+    assert _first_sight(path, [(16, 12)]) == 3  # (17, 13) sees (16, 12); the last cell is never sensed
+    assert _first_sight(path, [(15, 13)]) is None
+    assert same_share(np.array([1, 1, 2, 1])) == 0.75 and same_share(np.arange(5)) == 0.2
+
+
+def test_agent_rules_first_partial_and_its_second():
+    gens = np.arange(1, 301)
+    best = np.full(300, 3500)
+    classes = {10: "always-left", 20: "always-left", 30: "partial", 40: "partial", 300: "follows-first-token"}
+    assert AgentRule.parse("first-partial", "x").pick(gens, best, classes) == 30
+    assert FIRST_PARTIAL.pick(gens, best, {10: "always-left", 300: "other"}) == 100  # the last resort
+    assert FIRST_PARTIAL.pick(gens[:50], best[:50], {10: "other"}) == 50
+    assert second_agent1(PAPER_AGENT1) == FIRST_PARTIAL and second_agent1(FIRST_PARTIAL) == PAPER_AGENT1
+    assert str(FIRST_PARTIAL) == "first-partial" and FIRST_PARTIAL.needs_fingerprints
+    with pytest.raises(ValueError):
+        FIRST_PARTIAL.pick(gens, best)
+
+
+def test_basin_pairs_are_the_papers_four_and_a_fixed_sample():
+    pairs = basin_pairs(30)
+    assert pairs[:4] == list(BASIN_PAPER) and len(pairs) == 64 == len(set(pairs))
+    assert pairs == basin_pairs(30) and all(1 <= a <= 30 and 1 <= b <= 30 for a, b in pairs)
+    assert len(basin_pairs(5)) == 25  # a small maze: every pair
+
+
+def test_the_choice_rule_of_the_full_study():
+    # cell, maze, checks_hold, runs, g1 med/min/max, g100 med/min/max, reached, first med, reproduced, second
+    row = lambda name, ok, one, two, g100: [name, "m", ok, 8, "", "", "", g100, "", "", 0, "", one, two]
+    assert choose_cell([row("default", 0, 9, 9, "2900"), row("a", 1, 4, 4, "3500"), row("b", 1, 5, 1, "4500")]) == "b"
+    assert choose_cell([row("a", 1, 5, 4, "2000"), row("b", 1, 5, 6, "4500")]) == "b"  # then the second rule
+    assert choose_cell([row("a", 1, 5, 4, "2000"), row("b", 1, 5, 4, "3500")]) == "b"  # then closest to 2900
+    assert choose_cell([row("a", 1, 5, 4, "3000"), row("b", 1, 5, 4, "2800")]) == "a"  # then the first listed
+    assert choose_cell([row("default", 0, 9, 9, "2900")]) is None

@@ -13,6 +13,7 @@ import numpy as np
 
 from common.model.constants import LEFT, RIGHT
 
+from .dynamics import motor_class, same_share
 from .fingerprint import Fingerprint, regions
 
 Z95 = 1.959963984540054  # the 97.5 % quantile of the standard normal
@@ -97,20 +98,34 @@ def _distance_rule(fp: Fingerprint) -> bool:
     return fp.task3_p(LEFT, near) >= 0.8 and fp.task3_p(RIGHT, far) >= 0.8
 
 
-def decide(best_total_last: int, max_total: int, agent1: Fingerprint, agent2: Fingerprint,
-           basins1: dict) -> dict[str, bool]:
-    """Every claim for one run."""
-    steps_plus_p = agent2.single_steps[0] + np.arange(1, agent2.positions + 1)
+def two_judgments_each(fp: Fingerprint) -> bool:
+    """In each of tasks 1 and 2, at least two different judgments across the Positions."""
+    return all(len(np.unique(fp.single[t])) >= 2 for t in (0, 1))
+
+
+SAME_SHARE = 0.9  # C11: the share of Positions with the same moves after first sight (or trajectory)
+
+
+def decide(best: dict[int, int], max_total: int, fps: dict, basins: dict, dynamics: dict,
+           agent1: int, agent2: int) -> dict[str, bool]:
+    """Every claim for one run: `best` maps generation -> best total; fps, basins and dynamics
+    are keyed by generation (basins: {(L, R): grid}); agent1 and agent2 are generations."""
+    last = max(best)
+    a1, a2 = fps[agent1], fps[agent2]
+    d2 = dynamics[agent2]
     return {
-        "C1": best_total_last >= max_total,
-        "C2": agent2.single_accuracy() == 1.0,
-        "C3": 0.6 <= agent1.single_accuracy() <= 0.9,
-        "C4": agent1.preferred_fall() >= 0.2,
-        "C5": agent2.preferred_fall() <= 0.05,
-        "C6": agent2.first_token_fraction() >= 0.9,
-        "C7": _distance_rule(agent1),
-        "C8": any(regions(b) >= 3 for b in basins1.values()),
-        "C9": agent1.default_crashes >= 1,
-        "C10": agent2.default_crashes == 0,
-        "C11": bool((steps_plus_p == steps_plus_p[0]).all()),
+        "C1": best[last] > best[min(100, last)] and best[last] >= 0.95 * max_total,
+        "C2": a2.single_accuracy() == 1.0,
+        "C3": a1.single_accuracy() <= 0.8 and two_judgments_each(a1),
+        "C4": a1.preferred_fall() >= 0.2,
+        "C5": a2.preferred_fall() <= 0.05,
+        "C6": a2.first_token_fraction() >= 0.9,
+        "C7": _distance_rule(a1),
+        "C8": any(regions(b) >= 3 for b in basins.get(agent1, {}).values()),
+        "C9": a1.default_crashes >= 1,
+        "C10": a2.default_crashes == 0,
+        "C11": same_share(d2["after"]) >= SAME_SHARE or same_share(d2["whole"]) >= SAME_SHARE,
+        "C12": best[agent1] <= 0.8 * max_total,
+        "C13": motor_class(dynamics[agent1]["motor"])[0] == "periodic" and
+               motor_class(d2["motor"])[0] == "fixed",
     }

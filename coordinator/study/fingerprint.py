@@ -4,7 +4,8 @@ condition, and how noise moves its default judgment; the strategy class that fol
 A fingerprint is one batch of episodes on the pool (about 1,000 per genome): the default
 condition without noise, tasks 1 and 2 at every Position, task 3 at every pair, and the default
 condition at noise 0.5 over 100 episodes (noise drawn as `coordinator analyze` draws it, seed
-0).  Agent 1 also gets its basins of judgment at the paper's four task-3 arrangements.
+0).  A second batch gives the Agent-1 candidates their basins of judgment at a fixed sample of
+task-3 pairs (`basin_pairs`).
 """
 from __future__ import annotations
 
@@ -23,7 +24,9 @@ from ..pool.queue import Batch
 NOISE_LEVEL = 0.5  # the paper's highest noise level
 NOISE_EPISODES = 100  # [paper]
 NOISE_SEED = 0  # the default seed of `coordinator analyze`
-BASIN_ARRANGEMENTS = ((25, 30), (23, 28), (9, 22), (21, 30))  # the paper's task-3 basins (L, R)
+BASIN_PAPER = ((25, 30), (23, 28), (9, 22), (21, 30))  # the paper's task-3 basins (L, R), Fig. 8d
+BASIN_SAMPLE = 60  # more task-3 pairs, drawn once (docs/REPLICATION.md, rule C8)
+BASIN_SAMPLE_SEED = 0
 BASIN_INPUTS = (0, 1)
 BASIN_GRID = 41
 
@@ -34,6 +37,7 @@ CLASS_RULES = {
     "any-L-left": 0.9,  # task-3 P(left) at least this
 }
 FINGERPRINTS = "fingerprints.npz"  # in each run directory of a study
+FORMAT = 2  # 2: basins at the 64-pair sample for both Agent-1 rules, agents' dynamics (older files are redone)
 CLASSES = ("always-left", "always-right", "no-judgment", "partial", "follows-first-token", "any-L-left", "other")
 
 
@@ -106,33 +110,24 @@ def basin_inputs() -> np.ndarray:
     return x
 
 
-class FingerprintJob:
-    """One batch: the fingerprints of `genomes` (and the basins of genome `basin_of`, if any)."""
+def basin_pairs(positions: int) -> list[tuple[int, int]]:
+    """The task-3 pairs (L, R) whose basins are measured: the paper's four (those within the
+    maze's Positions), then BASIN_SAMPLE others drawn once without replacement from the rest in
+    row-major order (L, then R) with numpy's default_rng(BASIN_SAMPLE_SEED)."""
+    paper = [ab for ab in BASIN_PAPER if max(ab) <= positions]
+    rest = [(a, b) for a in range(1, positions + 1) for b in range(1, positions + 1) if (a, b) not in paper]
+    pick = np.random.default_rng(BASIN_SAMPLE_SEED).choice(len(rest), min(BASIN_SAMPLE, len(rest)), replace=False)
+    return paper + [rest[int(k)] for k in pick]
 
-    def __init__(self, genomes: np.ndarray, spec, basin_of: int | None = None, stream: str = "fingerprint"):
+
+class _Episodes:
+    """Episodes of some genomes as one batch of the pool (payload "episodes"), their outcomes
+    gathered in order."""
+
+    def __init__(self, genomes, gi, left, right, x0, spec, stream: str):
         self.genomes = np.ascontiguousarray(genomes, dtype=np.float64)
-        self.positions = spec.maze.load().positions
-        self.basin_of = basin_of
-        left, right = _conditions(self.positions)
-        self.per = len(left) + NOISE_EPISODES
-        gi, ls, rs, xs = [], [], [], []
-        for g in range(len(self.genomes)):
-            cond = Condition(g, 0, 0, NOISE_LEVEL, NOISE_EPISODES)
-            noisy = initial_inputs(NOISE_SEED, genome_key(self.genomes[g]), cond)
-            gi.append(np.full(self.per, g))
-            ls.append(np.concatenate([left, np.zeros(NOISE_EPISODES, np.int64)]))
-            rs.append(np.concatenate([right, np.zeros(NOISE_EPISODES, np.int64)]))
-            xs.append(np.concatenate([np.full((len(left), N_IN), X_INIT), noisy]))
-        self.basins_at = [(a, b) for a, b in BASIN_ARRANGEMENTS if max(a, b) <= self.positions] \
-            if basin_of is not None else []
-        bx = basin_inputs()
-        for a, b in self.basins_at:
-            gi.append(np.full(len(bx), basin_of))
-            ls.append(np.full(len(bx), a))
-            rs.append(np.full(len(bx), b))
-            xs.append(bx)
-        self.gi, self.left, self.right = (np.concatenate(v).astype(np.int64) for v in (gi, ls, rs))
-        self.x0 = np.concatenate(xs)
+        self.gi, self.left, self.right = (np.asarray(v, dtype=np.int64) for v in (gi, left, right))
+        self.x0 = np.asarray(x0, dtype=np.float64)
         n = len(self.gi)
         self.judgment = np.full(n, -1, np.int8)
         self.steps = np.zeros(n, np.int64)
@@ -153,6 +148,25 @@ class FingerprintJob:
 
         self.batch = Batch(n, EpisodeBatch.kind, body, absorb, max_units_episodes(params.t_max), stream=stream)
 
+
+class FingerprintJob(_Episodes):
+    """One batch: the fingerprints of `genomes`."""
+
+    def __init__(self, genomes: np.ndarray, spec, stream: str = "fingerprint"):
+        genomes = np.ascontiguousarray(genomes, dtype=np.float64)
+        self.positions = spec.maze.load().positions
+        left, right = _conditions(self.positions)
+        self.per = len(left) + NOISE_EPISODES
+        gi, ls, rs, xs = [], [], [], []
+        for g in range(len(genomes)):
+            cond = Condition(g, 0, 0, NOISE_LEVEL, NOISE_EPISODES)
+            noisy = initial_inputs(NOISE_SEED, genome_key(genomes[g]), cond)
+            gi.append(np.full(self.per, g))
+            ls.append(np.concatenate([left, np.zeros(NOISE_EPISODES, np.int64)]))
+            rs.append(np.concatenate([right, np.zeros(NOISE_EPISODES, np.int64)]))
+            xs.append(np.concatenate([np.full((len(left), N_IN), X_INIT), noisy]))
+        super().__init__(genomes, *(np.concatenate(v) for v in (gi, ls, rs, xs)), spec, stream)
+
     def fingerprints(self) -> list[Fingerprint]:
         p = self.positions
         out = []
@@ -167,12 +181,23 @@ class FingerprintJob:
                                    np.bincount(noisy, minlength=3)[:3] / len(noisy)))
         return out
 
-    def basins(self) -> dict[tuple[int, int], np.ndarray]:
-        """(L, R) -> (grid, grid) judgments (rows e2, columns e1) of the basin genome."""
-        start = len(self.genomes) * self.per
-        size = BASIN_GRID * BASIN_GRID
-        return {ab: self.judgment[start + k * size:start + (k + 1) * size].reshape(BASIN_GRID, BASIN_GRID).astype(np.int64)
-                for k, ab in enumerate(self.basins_at)}
+
+class BasinJob(_Episodes):
+    """One batch: the basins of judgment of `genomes` at every pair of `basin_pairs`."""
+
+    def __init__(self, genomes: np.ndarray, spec, stream: str = "fingerprint"):
+        self.pairs = basin_pairs(spec.maze.load().positions)
+        bx = basin_inputs()
+        size, k = len(bx), len(self.pairs)
+        n = len(genomes)
+        gi = np.repeat(np.arange(n), k * size)
+        left = np.tile(np.repeat([a for a, _ in self.pairs], size), n)
+        right = np.tile(np.repeat([b for _, b in self.pairs], size), n)
+        super().__init__(genomes, gi, left, right, np.tile(bx, (n * k, 1)), spec, stream)
+
+    def basins(self) -> np.ndarray:
+        """(genomes, pairs, grid, grid) judgments (rows e2, columns e1)."""
+        return self.judgment.reshape(len(self.genomes), len(self.pairs), BASIN_GRID, BASIN_GRID).astype(np.int8)
 
 
 def regions(grid: np.ndarray) -> int:
@@ -199,18 +224,24 @@ def regions(grid: np.ndarray) -> int:
 
 
 def load_fingerprints(path: Path) -> dict | None:
-    """A run's saved fingerprints, or None if there are none (or a torn file)."""
+    """A run's saved fingerprints, or None if there are none (a torn file, an older format)."""
     p = Path(path) / FINGERPRINTS
     if not p.exists():
         return None
     try:
         with np.load(p, allow_pickle=False) as z:
             d = {k: z[k].copy() for k in z.files}
+        if int(d.get("format", 1)) != FORMAT:
+            return None
+        fps = {int(g): Fingerprint(int(d["default"][k]), int(d["default_crashes"][k]), d["single"][k],
+                                   d["single_steps"][k], d["task3"][k], d["noisy"][k])
+               for k, g in enumerate(d["generations"])}
+        pairs = [tuple(int(v) for v in ab) for ab in d["basin_pairs"]]
+        basins = {int(g): {ab: d["basins"][k, j] for j, ab in enumerate(pairs)} for k, g in enumerate(d["basin_gens"])}
+        dynamics = {int(g): {"motor": d["dyn_motor"][k], "after": d["dyn_after"][k], "whole": d["dyn_whole"][k]}
+                    for k, g in enumerate(d["dyn_gens"])}
+        return {"spec_hash": str(d["spec_hash"]), "fingerprints": fps, "agent1": int(d["agent1"]),
+                "agent1_alt": int(d["agent1_alt"]), "agent2": int(d["agent2"]), "basins": basins,
+                "dynamics": dynamics}
     except Exception:
         return None
-    fps = {int(g): Fingerprint(int(d["default"][k]), int(d["default_crashes"][k]), d["single"][k],
-                               d["single_steps"][k], d["task3"][k], d["noisy"][k])
-           for k, g in enumerate(d["generations"])}
-    basins = {tuple(int(v) for v in ab): d["basins"][k] for k, ab in enumerate(d["basin_at"])}
-    return {"spec_hash": str(d["spec_hash"]), "fingerprints": fps, "agent1": int(d["agent1"]),
-            "agent2": int(d["agent2"]), "basins": basins}

@@ -13,12 +13,17 @@ import numpy as np
 from ..analysis import figures as F
 from ..analysis.report import write_report
 from ..ga.rundir import read_history
-from .claims import CLAIMS, IDS, decide, verdict, wilson
+from common.model.mazecheck import check_maze
+
+from .claims import AGENT1_CLAIMS, CLAIMS, IDS, decide, verdict, wilson
 from .fingerprint import CLASS_RULES, CLASSES, load_fingerprints
-from .spec import StudySpec
+from .spec import StudySpec, second_agent1
 
 METRICS = ("cell", "seed", "generation", "agent", "best_total", "strategy", "single_accuracy",
            "first_token_fraction", "task3_p_left", "default_judgment", "default_preference_fall")
+PAPER_AGENT1_TOTAL = 2900  # about the paper's Agent 1: 20 of 60 single-token trials correct (issue 17)
+SCREENING = ("cell", "maze", "checks_hold", "runs", "gen1_median", "gen1_min", "gen1_max", "gen100_median",
+             "gen100_min", "gen100_max", "reached_max", "first_max_median", "reproduced", "reproduced_second")
 
 
 def _write_csv(path: Path, header, rows) -> None:
@@ -47,43 +52,71 @@ def _max_total(spec) -> int:
     return 3 * spec.ga.trials * (m.perceive_points + m.goal_points)
 
 
+def claim_columns(study: StudySpec) -> list[tuple[str, str]]:
+    """(claim id, Agent-1 rule) of every judged claim: all claims under the study's Agent-1 rule,
+    then the Agent-1 claims under the second rule (`second_agent1`)."""
+    one, two = str(study.agent1), str(second_agent1(study.agent1))
+    return [(c.id, one if c.id in AGENT1_CLAIMS else "-") for c in CLAIMS] + [(c, two) for c in AGENT1_CLAIMS]
+
+
+def judge(r: dict, max_total: int) -> dict[tuple[str, str], bool]:
+    """Every claim of one run, keyed like `claim_columns`."""
+    best = dict(zip(r["history"]["generation"].astype(int), r["history"]["best_total"].astype(int)))
+    args = (best, max_total, r["fingerprints"], r["basins"], r["dynamics"])
+    one = decide(*args, r["agent1"], r["agent2"])
+    two = decide(*args, r["agent1_alt"], r["agent2"])
+    return {**{(c, r["rule1"] if c in AGENT1_CLAIMS else "-"): v for c, v in one.items()},
+            **{(c, r["rule2"]): two[c] for c in AGENT1_CLAIMS}}
+
+
 def write_study(study: StudySpec, out: Path) -> Path:
     out = Path(out)
     runs = collect(study, out)
+    cols = claim_columns(study)
+    rule1, rule2 = str(study.agent1), str(second_agent1(study.agent1))
     metrics, per_run = [], []
     for r in runs:
+        r["rule1"], r["rule2"] = rule1, rule2
         best = dict(zip(r["history"]["generation"].astype(int), r["history"]["best_total"].astype(int)))
         for g, fp in sorted(r["fingerprints"].items()):
-            agent = "+".join(a for a, ag in (("agent1", r["agent1"]), ("agent2", r["agent2"])) if ag == g)
+            agent = "+".join(a for a, ag in (("agent1", r["agent1"]), ("agent1_alt", r["agent1_alt"]),
+                                              ("agent2", r["agent2"])) if ag == g)
             metrics.append([r["cell"], r["seed"], g, agent, best[g], fp.strategy(), f"{fp.single_accuracy():.4f}",
                             f"{fp.first_token_fraction():.4f}", f"{fp.task3_p(1):.4f}", fp.default,
                             f"{fp.preferred_fall():.2f}"])
-        last = int(r["history"]["best_total"][-1])
-        held = decide(last, _max_total(r["spec"]), r["fingerprints"][r["agent1"]], r["fingerprints"][r["agent2"]],
-                      r["basins"])
-        r["claims"] = held
-        per_run.append([r["cell"], r["seed"], r["agent1"], r["agent2"], *[int(held[c]) for c in IDS]])
+        r["claims"] = judge(r, _max_total(r["spec"]))
+        per_run.append([r["cell"], r["seed"], r["agent1"], r["agent1_alt"], r["agent2"],
+                        *[int(r["claims"][c]) for c in cols]])
     _write_csv(out / "metrics.csv", METRICS, metrics)
-    _write_csv(out / "run_claims.csv", ["cell", "seed", "agent1", "agent2", *IDS], per_run)
+    _write_csv(out / "run_claims.csv", ["cell", "seed", "agent1", "agent1_alt", "agent2",
+                                        *[c if a in ("-", rule1) else f"{c}@{a}" for c, a in cols]], per_run)
     table = []
     for cell in study.cells:
         rs = [r for r in runs if r["cell"] == cell.name]
-        for c in CLAIMS:
-            k, n = sum(r["claims"][c.id] for r in rs), len(rs)
+        for c, a in cols:
+            k, n = sum(r["claims"][(c, a)] for r in rs), len(rs)
             lo, hi = wilson(k, n)
-            table.append([cell.name, c.id, k, n, f"{k / n:.3f}" if n else "", f"{lo:.3f}", f"{hi:.3f}", verdict(k, n)])
-    _write_csv(out / "claims.csv", ["cell", "claim", "holds", "runs", "fraction", "wilson_lo", "wilson_hi", "verdict"],
-               table)
+            table.append([cell.name, c, a, k, n, f"{k / n:.3f}" if n else "", f"{lo:.3f}", f"{hi:.3f}", verdict(k, n)])
+    _write_csv(out / "claims.csv", ["cell", "claim", "agent1_rule", "holds", "runs", "fraction", "wilson_lo",
+                                    "wilson_hi", "verdict"], table)
+    screening = screening_rows(study, runs, table)
+    _write_csv(out / "screening.csv", SCREENING, screening)
+    chosen = choose_cell(screening)
+    (out / "choice.txt").write_text((chosen or "none: no cell passes every maze check with finished runs") + "\n")
     figs = []
     if runs:
+        figs.append(("Claims x cells: the fraction of runs in which each claim holds (colour), k/n and the verdict "
+                     "(R reproduced, N not reproduced, ? undecided); the Agent-1 rule in brackets.",
+                     _matrix(study, table, out)))
         figs.append(("Claims across seeds: the fraction of runs in which each claim holds, with its Wilson 95 % "
                      "interval (one colour per cell).", _forest(study, table, out)))
         figs.append(("Strategy class of the best genome of every measured generation, one row per seed, "
                      "one panel per cell.", _classes(study, runs, out)))
         figs.append(("Left: the first generation whose best total is the maximum. Right: the first generation "
                      "from which the run's final strategy class holds to the end.", _firsts(study, runs, out)))
-    numbers = [(f"{row[0]}: {row[1]} {next(c.text for c in CLAIMS if c.id == row[1])}",
-                f"{row[2]} of {row[3]} runs ({row[4] or '-'}; 95 % CI {row[5]}..{row[6]}): {row[7]}") for row in table]
+    text = {c.id: c.text for c in CLAIMS}
+    numbers = [(f"{row[0]}: {row[1]} {text[row[1]]}" + ("" if row[2] == "-" else f" (Agent 1: {row[2]})"),
+                f"{row[3]} of {row[4]} runs ({row[5] or '-'}; 95 % CI {row[6]}..{row[7]}): {row[8]}") for row in table]
     numbers += [("verdict words (stated before the numbers)", "reproduced: the interval's lower end is above 0.5; "
                  "not reproduced: its upper end is below 0.5; undecided otherwise")]
     numbers += [(f"rule {c.id}", c.rule) for c in CLAIMS]
@@ -91,12 +124,76 @@ def write_study(study: StudySpec, out: Path) -> Path:
                  f"conditions; partial: single-token accuracy below {CLASS_RULES['discriminates']}; discriminating: "
                  f"follows-first-token (at least {CLASS_RULES['follows-first-token']} of unequal task-3 pairs judged by "
                  f"the token met first), any-L-left (task-3 P(left) at least {CLASS_RULES['any-L-left']}), other")]
-    numbers += [("agents", f"Agent 1: {study.agent1}; Agent 2: {study.agent2}"),
-                ("runs finished", f"{len(runs)} of {len(study.runs())}")]
+    numbers += [("agents", f"Agent 1: {rule1} (and, for the Agent-1 claims, {rule2}); Agent 2: {study.agent2}"),
+                ("runs finished", f"{len(runs)} of {len(study.runs())}"),
+                ("the choice rule's cell (docs/REPLICATION.md)", chosen or "none")]
     return write_report(out, figs, numbers, title=f"Study {study.name}", notes=(
         f"{len(runs)} finished runs in {len(study.cells)} cells ({', '.join(c.name for c in study.cells)}). "
-        "Every number comes from the run directories under runs/ (metrics.csv, run_claims.csv, claims.csv).")
+        "Every number comes from the run directories under runs/ (metrics.csv, run_claims.csv, claims.csv, "
+        "screening.csv).")
     ).rename(out / "study.html")
+
+
+def screening_rows(study: StudySpec, runs: list[dict], table: list) -> list[list]:
+    """One row per cell: its maze and checks, best totals at generations 1 and 100, the first
+    generation at the maximum, and the claims reproduced under each Agent-1 rule."""
+    rows = []
+    rule1 = str(study.agent1)
+    for cell in study.cells:
+        rs = [r for r in runs if r["cell"] == cell.name]
+        checks = check_maze(cell.spec.maze.load())
+        g1 = [int(r["history"]["best_total"][0]) for r in rs]
+        g100 = [int(dict(zip(r["history"]["generation"].astype(int), r["history"]["best_total"].astype(int)))
+                    .get(100, r["history"]["best_total"][-1])) for r in rs]
+        firsts = [g for g in (first_maximum(r) for r in rs) if g is not None]
+        mine = [t for t in table if t[0] == cell.name]
+        one = sum(t[8] == "reproduced" for t in mine if t[2] in ("-", rule1))
+        two = sum(t[8] == "reproduced" for t in mine if t[2] not in ("-", rule1)) + \
+            sum(t[8] == "reproduced" for t in mine if t[2] == "-")
+        med = (lambda v: f"{np.median(v):.0f}" if v else "")
+        rows.append([cell.name, cell.spec.maze.name, int(all(c.holds for c in checks)), len(rs),
+                     med(g1), min(g1, default=""), max(g1, default=""), med(g100), min(g100, default=""),
+                     max(g100, default=""), len(firsts), med(firsts), one, two])
+    return rows
+
+
+def choose_cell(screening: list[list]) -> str | None:
+    """The rule fixed before the screening's numbers (docs/REPLICATION.md): among the cells whose
+    maze passes every check, the most claims reproduced under the paper's Agent 1, then under the
+    second Agent-1 rule, then the median generation-100 best total closest to 2,900, then the
+    cell listed first."""
+    ok = [(k, r) for k, r in enumerate(screening) if r[2] == 1 and r[3] > 0]
+    if not ok:
+        return None
+    k, r = min(ok, key=lambda kr: (-kr[1][12], -kr[1][13], abs(float(kr[1][7]) - PAPER_AGENT1_TOTAL), kr[0]))
+    return r[0]
+
+
+def _matrix(study, table, out: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    cells = [c.name for c in study.cells]
+    cols = claim_columns(study)
+    text = {c.id: c.text for c in CLAIMS}
+    frac = np.full((len(cols), len(cells)), np.nan)
+    with plt.rc_context(F.STYLE):
+        fig, ax = plt.subplots(figsize=(2.6 + 0.62 * len(cells), 0.9 + 0.27 * len(cols)), layout="constrained")
+        for i, (cid, rule) in enumerate(cols):
+            for j, cell in enumerate(cells):
+                row = next(r for r in table if r[0] == cell and r[1] == cid and r[2] == rule)
+                if row[4]:
+                    frac[i, j] = row[3] / row[4]
+                    mark = {"reproduced": "R", "not reproduced": "N"}.get(row[8], "?")
+                    ax.text(j, i, f"{row[3]}/{row[4]} {mark}", ha="center", va="center", fontsize=6.5,
+                            color="white" if 0.25 < frac[i, j] < 0.75 else "black")
+        ax.imshow(np.ma.masked_invalid(frac), cmap="RdYlGn", vmin=0, vmax=1, aspect="auto")
+        ax.set_xticks(range(len(cells)))
+        ax.set_xticklabels(cells, rotation=40, ha="right", fontsize=7)
+        ax.set_yticks(range(len(cols)))
+        ax.set_yticklabels([f"{cid} {text[cid][:38]}" + ("" if rule == "-" else f" [{rule}]") for cid, rule in cols],
+                           fontsize=6.5)
+        F.save_figure(fig, out, "claims_matrix")
+    return out / "claims_matrix.png"
 
 
 def _forest(study, table, out: Path) -> Path:
@@ -104,20 +201,23 @@ def _forest(study, table, out: Path) -> Path:
 
     cells = [c.name for c in study.cells]
     with plt.rc_context(F.STYLE):
-        fig, ax = plt.subplots(figsize=(7.2, 0.32 * len(CLAIMS) * max(1, len(cells)) + 1.2), layout="constrained")
+        rows = len(claim_columns(study)) * max(1, len(cells))
+        fig, ax = plt.subplots(figsize=(7.2, min(0.32, 24 / rows) * rows + 1.2), layout="constrained")
         y = 0
         ticks, labels = [], []
         colors = plt.get_cmap("tab10")
-        for c in CLAIMS:
+        text = {c.id: c.text for c in CLAIMS}
+        cols = claim_columns(study)
+        for cid, rule in cols:
             for k, cell in enumerate(cells):
-                row = next(r for r in table if r[0] == cell and r[1] == c.id)
-                if row[3]:
-                    frac, lo, hi = float(row[4]), float(row[5]), float(row[6])
+                row = next(r for r in table if r[0] == cell and r[1] == cid and r[2] == rule)
+                if row[4]:
+                    frac, lo, hi = float(row[5]), float(row[6]), float(row[7])
                     ax.errorbar(frac, y, xerr=[[frac - lo], [hi - frac]], fmt="o", color=colors(k % 10), ms=4,
-                                capsize=2, label=cell if c is CLAIMS[0] else None)
+                                capsize=2, label=cell if (cid, rule) == cols[0] else None)
                 y -= 1
             ticks.append(y + (len(cells) + 1) / 2)
-            labels.append(f"{c.id} {c.text}")
+            labels.append(f"{cid} {text[cid]}" + ("" if rule == "-" else f" [{rule}]"))
             y -= 0.6
         ax.axvline(0.5, color="#888888", lw=0.8, ls=":")
         ax.set_yticks(ticks)

@@ -24,8 +24,9 @@ from ..ga.rundir import RunDir, RunDirError, atomic_write, read_history
 from ..ga.run import GARun, Writer
 from ..pool.session import Transport, open_pool
 from ..progress import eta_s, fmt_duration
-from .fingerprint import FINGERPRINTS, FingerprintJob, load_fingerprints
-from .spec import Cell, StudySpec
+from .dynamics import agent_dynamics
+from .fingerprint import FINGERPRINTS, FORMAT, BasinJob, FingerprintJob, load_fingerprints
+from .spec import FALLBACK_GENERATION, Cell, StudySpec, second_agent1
 
 log = logging.getLogger("coordinator.study")
 
@@ -38,7 +39,9 @@ def measured_generations(last: int, every: int) -> list[int]:
 
 
 class StudyRun:
-    """One (cell, seed) of a study: its GA, then its fingerprints."""
+    """One (cell, seed) of a study: its GA, then its fingerprints (one batch), then the basins
+    of its Agent-1 candidates (a second batch: which genomes they are follows from the
+    fingerprints), then its agents' traced dynamics (in this process) and the file."""
 
     def __init__(self, study: StudySpec, cell: Cell, seed: int, runs_dir: Path, writer: Writer):
         self.study, self.cell, self.seed = study, cell, seed
@@ -47,8 +50,9 @@ class StudyRun:
         self.writer = writer
         self.ga: GARun | None = None
         self.fp: FingerprintJob | None = None
+        self.basin: BasinJob | None = None
         self.fp_gens: list[int] = []
-        self.agents: tuple[int, int] = (0, 0)
+        self.agents: tuple[int, int, int] = (0, 0, 0)  # agent 1, agent 1 by the second rule, agent 2
         self.batch = None
 
     @property
@@ -86,14 +90,29 @@ class StudyRun:
             return
         self.writer.flush()  # the best genomes on disk before they are read
         h = read_history(self.path / "history.csv")
-        gens, best = h["generation"].astype(int), h["best_total"].astype(int)
-        a1, a2 = self.study.agent1.pick(gens, best), self.study.agent2.pick(gens, best)
-        self.agents = (a1, a2)
-        self.fp_gens = sorted(set(measured_generations(int(gens[-1]), self.study.fingerprint_every)) | {a1, a2})
-        rd = self.ga.rd
-        genomes = np.stack([load_genome(rd.best_path(g)) for g in self.fp_gens])
-        self.fp = FingerprintJob(genomes, self.spec, basin_of=self.fp_gens.index(a1), stream="fingerprint")
+        self.history = h["generation"].astype(int), h["best_total"].astype(int)
+        last = int(self.history[0][-1])
+        gens = set(measured_generations(last, self.study.fingerprint_every))
+        for r in self._rules():  # every agent's generation (first-partial's fallback too) is measured
+            gens.add(min(FALLBACK_GENERATION, last) if r.needs_fingerprints else r.pick(*self.history))
+        self.fp_gens = sorted(gens)
+        self.fp = FingerprintJob(self._genomes(self.fp_gens), self.spec, stream="fingerprint")
         self.batch = queue.start(self.fp.batch)
+
+    def _rules(self):
+        return (self.study.agent1, second_agent1(self.study.agent1), self.study.agent2)
+
+    def _genomes(self, gens) -> np.ndarray:
+        return np.stack([load_genome(self.ga.rd.best_path(g)) for g in gens])
+
+    def _basins_next(self, queue) -> None:
+        """The fingerprints are in: pick the agents, then measure the Agent-1 candidates' basins."""
+        self.fps = dict(zip(self.fp_gens, self.fp.fingerprints()))
+        classes = {g: f.strategy() for g, f in self.fps.items()}
+        self.agents = tuple(r.pick(*self.history, classes) for r in self._rules())
+        self.basin_gens = sorted(set(self.agents[:2]))
+        self.basin = BasinJob(self._genomes(self.basin_gens), self.spec, stream="fingerprint")
+        self.batch = queue.start(self.basin.batch)
 
     def advance(self, queue, workers: int) -> bool:
         """The open batch is done: go on.  True when the run is finished."""
@@ -102,26 +121,35 @@ class StudyRun:
             self.ga.finish(workers)
             self._next(queue)
             return False
+        if self.basin is None:
+            self._basins_next(queue)
+            return False
         self._save()
         self.ga.rd.unlock()  # finished: the directory is free for others (a resume, an analysis)
         self.batch = None
         return True
 
     def _save(self) -> None:
-        fps = self.fp.fingerprints()
-        basins = self.fp.basins()
-        arrays = {"generations": np.array(self.fp_gens), "default": np.array([f.default for f in fps]),
+        fps = [self.fps[g] for g in self.fp_gens]
+        dyn_gens = sorted(set(self.agents))
+        dyn = [agent_dynamics(load_genome(self.ga.rd.best_path(g)), self.spec) for g in dyn_gens]
+        arrays = {"format": np.int64(FORMAT), "generations": np.array(self.fp_gens),
+                  "default": np.array([f.default for f in fps]),
                   "default_crashes": np.array([f.default_crashes for f in fps]),
                   "single": np.stack([f.single for f in fps]), "single_steps": np.stack([f.single_steps for f in fps]),
                   "task3": np.stack([f.task3 for f in fps]), "noisy": np.stack([f.noisy for f in fps]),
-                  "basins": np.stack(list(basins.values())) if basins else np.zeros((0, 1, 1), np.int64),
-                  "basin_at": np.array(list(basins), dtype=np.int64).reshape(-1, 2),
-                  "agent1": np.int64(self.agents[0]), "agent2": np.int64(self.agents[1]),
-                  "spec_hash": np.array(self.spec.hash())}
+                  "basins": self.basin.basins(), "basin_gens": np.array(self.basin_gens, dtype=np.int64),
+                  "basin_pairs": np.array(self.basin.pairs, dtype=np.int64).reshape(-1, 2),
+                  "dyn_gens": np.array(dyn_gens, dtype=np.int64), "dyn_motor": np.stack([d["motor"] for d in dyn]),
+                  "dyn_after": np.stack([d["after"] for d in dyn]), "dyn_whole": np.stack([d["whole"] for d in dyn]),
+                  "agent1": np.int64(self.agents[0]), "agent1_alt": np.int64(self.agents[1]),
+                  "agent2": np.int64(self.agents[2]), "spec_hash": np.array(self.spec.hash())}
         atomic_write(self.path / FINGERPRINTS, lambda fh: np.savez(fh, **arrays))
         self.ga.rd.event("fingerprinted", generations=len(self.fp_gens), agents=list(self.agents))
 
     def status(self) -> str:
+        if self.basin is not None:
+            return f"{self.name:<24} basins ({len(self.basin_gens)} genomes x {len(self.basin.pairs)} pairs)"
         if self.fp is not None:
             return f"{self.name:<24} fingerprints ({len(self.fp_gens)} genomes)"
         g = self.ga.state.generation

@@ -5,7 +5,7 @@
     [settings]                     # any run setting (the flat keys of `coordinator run`), every cell
     generations = 1500
     [agents]
-    agent1 = "generation:100"      # also "first-total-at-least:SCORE" and "last"
+    agent1 = "generation:100"      # also "first-total-at-least:SCORE", "first-partial" and "last"
     agent2 = "last"
     [[cell]]
     name = "default"
@@ -57,7 +57,9 @@ def parse_seeds(v, where: str) -> tuple[int, ...]:
 @dataclass(frozen=True)
 class AgentRule:
     """Which generation's best genome is an agent: "generation:G", "first-total-at-least:S"
-    (the first generation whose best total reaches S; the last if none does) or "last"."""
+    (the first generation whose best total reaches S; the last if none does), "last", or
+    "first-partial" (the first fingerprinted generation whose best genome's strategy class is
+    `partial`; generation 100, or the last, if none is)."""
 
     kind: str
     value: int = 0
@@ -66,25 +68,47 @@ class AgentRule:
     def parse(cls, text, where: str) -> "AgentRule":
         if not isinstance(text, str):
             raise SettingsError(f"{where} must be text such as \"generation:100\"")
-        if text == "last":
-            return cls("last")
+        if text in ("last", "first-partial"):
+            return cls(text)
         m = re.fullmatch(r"(generation|first-total-at-least):(-?\d+)", text)
         if not m or (m.group(1) == "generation" and int(m.group(2)) < 1):
-            raise SettingsError(f"{where}: {text!r} is not \"generation:G\", \"first-total-at-least:SCORE\" or \"last\"")
+            raise SettingsError(f"{where}: {text!r} is not \"generation:G\", \"first-total-at-least:SCORE\", "
+                                "\"first-partial\" or \"last\"")
         return cls(m.group(1), int(m.group(2)))
 
-    def pick(self, generations: np.ndarray, best_total: np.ndarray) -> int:
-        """The generation this rule picks, from a run's history."""
+    @property
+    def needs_fingerprints(self) -> bool:
+        return self.kind == "first-partial"
+
+    def pick(self, generations: np.ndarray, best_total: np.ndarray, classes: dict[int, str] | None = None) -> int:
+        """The generation this rule picks, from a run's history (and, for first-partial, the
+        strategy class of every fingerprinted generation)."""
         last = int(generations[-1])
         if self.kind == "last":
             return last
         if self.kind == "generation":
             return min(self.value, last)
+        if self.kind == "first-partial":
+            if classes is None:
+                raise ValueError("first-partial needs the fingerprints")
+            hit = [g for g in sorted(classes) if classes[g] == "partial"]
+            return hit[0] if hit else min(FALLBACK_GENERATION, last)
         hit = np.flatnonzero(best_total >= self.value)
         return int(generations[hit[0]]) if hit.size else last
 
     def __str__(self) -> str:
-        return self.kind if self.kind == "last" else f"{self.kind}:{self.value}"
+        return self.kind if self.kind in ("last", "first-partial") else f"{self.kind}:{self.value}"
+
+
+FALLBACK_GENERATION = 100  # first-partial's last resort: the paper's Agent 1
+PAPER_AGENT1 = AgentRule("generation", 100)
+FIRST_PARTIAL = AgentRule("first-partial")
+
+
+def second_agent1(rule: AgentRule) -> AgentRule:
+    """The Agent-1 rule judged beside a study's own: first-partial beside any other rule, the
+    paper's generation 100 beside first-partial."""
+    return PAPER_AGENT1 if rule == FIRST_PARTIAL else FIRST_PARTIAL
 
 
 @dataclass(frozen=True)
