@@ -13,16 +13,22 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from coordinator.study.claims import CLAIMS  # noqa: E402
+from coordinator.study.claims import CLAIMS, RULES_V1  # noqa: E402
 
 
 def main(study: Path) -> None:
+    """The 10-seed paper study's tables; a study made before the rule revision (claims.csv
+    without agent1_rule) is printed with the rules it was judged by (RULES_V1)."""
     claims = list(csv.DictReader(open(study / "claims.csv")))
+    old = "agent1_rule" not in claims[0]
+    claims = [x for x in claims if old or x["agent1_rule"] in ("-", "generation:100")]
     cells = list(dict.fromkeys(r["cell"] for r in claims))
     print("| claim | rule (per run) | " + " | ".join(cells) + " |")
     print("|---|---|" + "---|" * len(cells))
     for c in CLAIMS:
-        row = [f"**{c.id}** {c.text}", c.rule]
+        if not any(x["claim"] == c.id for x in claims):
+            continue
+        row = [f"**{c.id}** {c.text}", RULES_V1.get(c.id, c.rule) if old else c.rule]
         for cell in cells:
             r = next(x for x in claims if x["cell"] == cell and x["claim"] == c.id)
             row.append(f"{r['holds']}/{r['runs']} [{float(r['wilson_lo']):.2f}, {float(r['wilson_hi']):.2f}] "
