@@ -72,6 +72,9 @@ def test_study_writes_its_runs_tables_and_page(reference, tmp_path):
     assert len(screening) == 3 and screening[1].startswith("default,default,0,2,")  # the default maze fails a check
     assert (reference / "choice.txt").read_text().startswith("none")
     assert images_loaded_in_chromium(reference / "study.html", tmp_path) == (4, 4)
+    page = (reference / "study.html").read_text()
+    # the page opens with what a researcher reads first: the claims x cells matrix, then the forest
+    assert page.index('alt="Claims x cells') < page.index('alt="Claims across seeds') < page.index("Key numbers")
 
 
 def test_study_runs_equal_standalone_runs(reference, tmp_path):

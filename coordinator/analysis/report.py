@@ -61,12 +61,14 @@ def _paragraphs(text: str) -> str:
 
 
 def write_report(out_dir: Path, figures: Sequence[tuple[str, Path]],
-                 numbers: Sequence[tuple[str, str]], title: str, notes: str = "") -> Path:
+                 numbers: Sequence[tuple[str, str]], title: str, notes: str = "",
+                 figures_first: bool = False) -> Path:
     """Write `out_dir/report.html` and return its path.
 
     figures: (caption, image path) in page order; the PNG is embedded (for an .svg path its .png
     sibling if present, else the SVG itself). numbers: (name, value) rows of the key-number table.
     title: page heading. notes: free text under the title (blank lines separate paragraphs).
+    figures_first: the figures before the table of numbers (a study's page opens with its claims).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -85,27 +87,28 @@ def write_report(out_dir: Path, figures: Sequence[tuple[str, Path]],
     ]
     if notes:
         parts.append(f'<div class="notes">{_paragraphs(notes)}</div>')
-    parts.append("<h2>Key numbers</h2>")
+    table = ["<h2>Key numbers</h2>"]
     if numbers:
-        parts.append('<table class="numbers">')
-        parts.append("<thead><tr><th>quantity</th><th>value</th></tr></thead><tbody>")
+        table.append('<table class="numbers">')
+        table.append("<thead><tr><th>quantity</th><th>value</th></tr></thead><tbody>")
         for name, value in numbers:
-            parts.append(f'<tr><td>{esc(str(name))}</td><td class="value">{esc(str(value))}</td></tr>')
-        parts.append("</tbody></table>")
+            table.append(f'<tr><td>{esc(str(name))}</td><td class="value">{esc(str(value))}</td></tr>')
+        table.append("</tbody></table>")
     else:
-        parts.append("<p><em>(no numbers)</em></p>")
-    parts.append("<h2>Figures</h2>")
+        table.append("<p><em>(no numbers)</em></p>")
+    figs = ["<h2>Figures</h2>"]
     for i, (caption, path) in enumerate(figures, 1):
         cap = esc(str(caption))
-        parts.append(f'<figure id="figure-{i}">')
+        figs.append(f'<figure id="figure-{i}">')
         try:
             uri = data_uri(Path(path))
             alt = esc(str(caption).split(".")[0][:120], quote=True)
-            parts.append(f'<img src="{uri}" alt="{alt}">')
+            figs.append(f'<img src="{uri}" alt="{alt}">')
         except FileNotFoundError:
-            parts.append(f'<p class="missing">missing figure file: {esc(Path(path).name)}</p>')
-        parts.append(f'<figcaption><span class="num">Figure {i}.</span> {cap}</figcaption>')
-        parts.append("</figure>")
+            figs.append(f'<p class="missing">missing figure file: {esc(Path(path).name)}</p>')
+        figs.append(f'<figcaption><span class="num">Figure {i}.</span> {cap}</figcaption>')
+        figs.append("</figure>")
+    parts += figs + table if figures_first else table + figs
     parts += ["</body>", "</html>", ""]
     out = out_dir / "report.html"
     out.write_text("\n".join(parts), encoding="utf-8")

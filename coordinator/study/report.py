@@ -130,7 +130,7 @@ def write_study(study: StudySpec, out: Path) -> Path:
     return write_report(out, figs, numbers, title=f"Study {study.name}", notes=(
         f"{len(runs)} finished runs in {len(study.cells)} cells ({', '.join(c.name for c in study.cells)}). "
         "Every number comes from the run directories under runs/ (metrics.csv, run_claims.csv, claims.csv, "
-        "screening.csv).")
+        "screening.csv)."), figures_first=True
     ).rename(out / "study.html")
 
 
