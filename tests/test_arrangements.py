@@ -130,3 +130,18 @@ def test_a_per_genome_run_is_the_same_with_any_number_of_workers(procs, tmp_path
     assert_same_run(one, tmp_path / "two" / "pg-4")
     shared, _ = undisturbed_run(tmp_path / "shared", RUN[:-2])
     assert (one / "history.csv").read_text() != (shared / "history.csv").read_text()
+
+
+def test_a_per_genome_run_survives_a_worker_killed_mid_run(procs, tmp_path):
+    from helpers import free_port, generation_of
+
+    (tmp_path / "ref").mkdir()
+    ref, _ = undisturbed_run(tmp_path / "ref", RUN)
+    port = free_port()
+    c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    w1 = procs.worker(port)
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 2)
+    procs.worker(port)
+    w1.kill()  # SIGKILL mid-run: its items are requeued and drawn again, with the same sets
+    assert c.wait() == 0, c.stderr()
+    assert_same_run(ref, tmp_path / "runs" / "pg-4")
