@@ -63,12 +63,46 @@ def main(study: Path, img: Path | None, copy: Path | None) -> None:
         rs = [r for r in runs if r["cell"] == cell]
         keys = [c if a == "-" or a == rules[0] else f"{c}@{a}" for c, a in cols]
         print(f"| {cell} | " + " ".join(str(sum(int(r[k]) for r in rs)) for k in keys) + " |")
+    _diagnostics(study, cells)
     if img is not None:
         _figures(study, claims, screen, cols, cells, img)
     if copy is not None:
         copy.mkdir(parents=True, exist_ok=True)
         for name in CSVS:
             shutil.copy(study / name, copy / name)
+
+
+def _diagnostics(study: Path, cells: list[str]) -> None:
+    """What the agents of each cell are, for the reasons a claim does not hold: Agent 1's class
+    (both rules), its single-token accuracy and crashes, the motor-output class (rule C13) of
+    both agents, and Agent 2's C11 shares."""
+    from collections import Counter
+
+    from coordinator.study.dynamics import motor_class, same_share
+    from coordinator.study.fingerprint import load_fingerprints
+
+    print("\n| cell | Agent 1 classes (gen 100) | Agent 1 classes (first-partial) | Agent 1 accuracy, median "
+          "| Agent 1 outputs (C13) | Agent 2 outputs | Agent 2 C11 share after sight / whole, median |")
+    print("|---|---|---|---|---|---|---|")
+    short = {"always-left": "L", "always-right": "R", "no-judgment": "0", "partial": "p",
+             "follows-first-token": "F", "any-L-left": "A", "other": "o"}
+    for cell in cells:
+        saved = [load_fingerprints(d) for d in sorted((study / "runs").glob(f"{cell}-*"))
+                 if d.name[len(cell) + 1:].isdigit()]
+        saved = [s for s in saved if s is not None]
+        if not saved:
+            continue
+        cls1 = Counter(short[s["fingerprints"][s["agent1"]].strategy()] for s in saved)
+        cls1p = Counter(short[s["fingerprints"][s["agent1_alt"]].strategy()] for s in saved)
+        acc = np.median([s["fingerprints"][s["agent1"]].single_accuracy() for s in saved])
+        m1 = Counter(motor_class(s["dynamics"][s["agent1"]]["motor"])[0] for s in saved)
+        m2 = Counter(motor_class(s["dynamics"][s["agent2"]]["motor"])[0] for s in saved)
+        after = np.median([same_share(s["dynamics"][s["agent2"]]["after"]) for s in saved])
+        whole = np.median([same_share(s["dynamics"][s["agent2"]]["whole"]) for s in saved])
+        fmt = lambda c: " ".join(f"{k}{v}" for k, v in sorted(c.items()))
+        print(f"| {cell} | {fmt(cls1)} | {fmt(cls1p)} | {acc:.2f} | {fmt(m1)} | {fmt(m2)} | {after:.2f} / {whole:.2f} |")
+    print("\nclasses: L always-left, R always-right, 0 no judgment, p partial, F follows-first-token, "
+          "A any-L-left, o other")
 
 
 def _figures(study, claims, screen, cols, cells, img: Path) -> None:
