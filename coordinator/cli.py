@@ -6,7 +6,7 @@ import logging
 import signal
 import sys
 
-from .errors import CLIError
+from .errors import CLIError, UsageError
 
 
 def parser() -> argparse.ArgumentParser:
@@ -26,13 +26,40 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def commands(p: argparse.ArgumentParser | None = None) -> dict[str, argparse.ArgumentParser]:
+    """{command: its parser}, read off the parser itself (the tests walk every one)."""
+    p = p or parser()
+    for a in p._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            return dict(a.choices)
+    return {}
+
+
+def parse(argv=None) -> argparse.Namespace:
+    """The arguments, parsed and validated: a command's `validate(args)` (set as the parser's
+    default `_validate`) checks every argument and the files they name before the command
+    writes or connects anything.  Bad input ends here with exit 2: a bad argument the argparse
+    way (usage line, then one error line), a bad file in one line."""
+    args = parser().parse_args(argv)
+    validate = getattr(args, "_validate", None)
+    if validate is not None:
+        try:
+            validate(args)
+        except UsageError as exc:
+            args._parser.error(" ".join(str(exc).split()))
+        except CLIError as exc:
+            print(f"coordinator {args.command}: {' '.join(str(exc).split())}", file=sys.stderr)
+            raise SystemExit(2) from None
+    return args
+
+
 def _terminate(signum, frame):
     raise SystemExit(128 + signum)  # unwind: local workers are stopped, files closed
 
 
 def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, _terminate)
-    args = parser().parse_args(argv)
+    args = parse(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         return args.func(args)

@@ -13,38 +13,59 @@ import json
 import logging
 import sys
 import time
+from dataclasses import dataclass
 
+from common.settings import add_flags, check, setting
 from common.wire import keys
-from common.wire.codec import ProtocolError
+from common.wire.codec import MAX_MESSAGE_BYTES, ProtocolError
 from common.wire.status import JobStatus
 from common.wire.zconfig import ZenohConfigError, add_zenoh_args, config_from_args
 
-from .errors import CLIError
+from .argcheck import settings_from_args
+from .errors import CLIError, UsageError
 from .progress import fmt_duration
 
 log = logging.getLogger("coordinator.status")
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
-def ask(session, ns: str, timeout: float) -> list[JobStatus]:
-    """The status of every job that answers within `timeout`, by job id."""
-    out = {}
-    for reply in session.get(keys.any_status(ns), timeout=timeout):
+def ask(session, ns: str, timeout: float) -> tuple[list[JobStatus], int]:
+    """The status of every job that answers within `timeout`, by job id, and how many answers
+    were dropped.  Every answer is received (no consolidation: a rogue answering on a real
+    job's key cannot replace that job's answer) and judged on its own: garbage, a message over
+    the wire's size limit, a status on another key than its job's, an error reply or a second
+    answer for one job is dropped and counted, and never hides another job."""
+    import zenoh
+
+    out: dict[str, JobStatus] = {}
+    dropped = 0
+    for reply in session.get(keys.any_status(ns), timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
         if reply.ok is None:
+            dropped += 1
+            log.info("dropped an error reply to the status query")
             continue
+        key = str(reply.ok.key_expr)
         try:
-            st = JobStatus.decode(reply.ok.payload.to_bytes())
+            payload = reply.ok.payload
+            if len(payload) > MAX_MESSAGE_BYTES:
+                raise ProtocolError(f"status of {len(payload)} bytes is larger than {MAX_MESSAGE_BYTES}")
+            st = JobStatus.decode(payload.to_bytes())
+            if key != keys.job_status(ns, st.job):
+                raise ProtocolError(f"status of job {st.job!r} on another key")
+            if st.job in out:
+                raise ProtocolError(f"a second status of job {st.job!r}")
         except ProtocolError as exc:
-            log.warning("dropped a malformed status from %s: %s", reply.ok.key_expr, exc)
+            dropped += 1
+            log.info("dropped a status answer on %s: %s", key, exc)
             continue
-        if str(reply.ok.key_expr) == keys.job_status(ns, st.job):
-            out[st.job] = st
-    return [out[k] for k in sorted(out)]
+        out[st.job] = st
+    return [out[k] for k in sorted(out)], dropped
 
 
-def as_json(jobs: list[JobStatus]) -> dict:
+def as_json(jobs: list[JobStatus], dropped: int = 0) -> dict:
     return {"jobs": [{k: v for k, v in j.to_obj().items() if k != "workers"} for j in jobs],
-            "workers": [{"job": j.job, **w} for j in jobs for w in j.to_obj()["workers"]]}
+            "workers": [{"job": j.job, **w} for j in jobs for w in j.to_obj()["workers"]],
+            "dropped": dropped}
 
 
 def _table(header: list[str], rows: list[list]) -> list[str]:
@@ -53,9 +74,11 @@ def _table(header: list[str], rows: list[list]) -> list[str]:
     return ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in cells]
 
 
-def render(jobs: list[JobStatus]) -> str:
+def render(jobs: list[JobStatus], dropped: int = 0) -> str:
+    note = [] if not dropped else ["", f"{dropped} answers dropped (malformed, too large, on another job's key, "
+                                       "a job's second answer, or errors); see --log-level INFO"]
     if not jobs:
-        return "no job answered (is a coordinator running on this network and namespace?)"
+        return "\n".join(["no job answered (is a coordinator running on this network and namespace?)"] + note)
     lines = _table(["job", "kind", "name", "seed", "progress", "items done", "in flight", "queued", "requeued",
                     "M steps/s", "ETA"],
                    [[j.job, j.kind, j.name, "-" if j.seed is None else j.seed, f"{j.unit} {j.done}/{j.total}",
@@ -65,22 +88,44 @@ def render(jobs: list[JobStatus]) -> str:
             for j in jobs for w in j.workers]
     lines += [""] + (_table(["worker", "host", "job", "items", "leases", "M steps/s", "last seen", "errors"], rows)
                      if rows else ["no worker has asked these jobs for work yet"])
-    return "\n".join(lines)
+    return "\n".join(lines + note)
 
 
-def cmd_status(args) -> int:
-    import zenoh
+@dataclass(frozen=True)
+class StatusSettings:
+    """`coordinator status`."""
 
+    timeout: float = setting(2.0, "seconds to wait for the jobs' answers", lo=0.01, hi=3600.0)
+    connect_timeout: float = setting(5.0, "seconds to wait for the router before giving up", lo=0.01, hi=3600.0)
+
+    def __post_init__(self):
+        check(self)
+
+
+def validate(args) -> None:
+    """Every argument of `coordinator status` (coordinator/argcheck.py); the Zenoh config as args._cfg."""
+    st = settings_from_args(StatusSettings, args)
+    args.timeout, args.connect_timeout = st.timeout, st.connect_timeout
     if not args.connect and not args.listen and not args.zenoh_config:
         args.connect = [DEFAULT_CONNECT]
     try:
         keys.check_ns(args.namespace)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    try:
         cfg = config_from_args(args, mode="client")
         # a probe: give up on a router that is not there instead of waiting for it
         cfg.insert_json5("connect/timeout_ms", str(int(args.connect_timeout * 1000)))
         cfg.insert_json5("connect/exit_on_failure", "true")
     except (ValueError, ZenohConfigError) as exc:
         raise CLIError(str(exc)) from None
+    args._cfg = cfg
+
+
+def cmd_status(args) -> int:
+    import zenoh
+
+    cfg = args._cfg
     try:
         session = zenoh.open(cfg)
     except Exception as exc:
@@ -89,8 +134,8 @@ def cmd_status(args) -> int:
     with session:
         try:
             while True:
-                jobs = ask(session, args.namespace, args.timeout)
-                text = json.dumps(as_json(jobs)) if args.json else render(jobs)
+                jobs, dropped = ask(session, args.namespace, args.timeout)
+                text = json.dumps(as_json(jobs, dropped)) if args.json else render(jobs, dropped)
                 if not args.watch:
                     print(text, flush=True)
                     return 0
@@ -106,8 +151,6 @@ def add_commands(sub) -> None:
     s = sub.add_parser("status", help="the jobs and workers on the Zenoh network")
     s.add_argument("--json", action="store_true", help="one JSON object: {jobs: [...], workers: [...]}")
     s.add_argument("--watch", action="store_true", help="redraw every second until Ctrl-C")
-    s.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the jobs' answers (default: 2)")
-    s.add_argument("--connect-timeout", type=float, default=5.0,
-                   help="seconds to wait for the router before giving up (default: 5)")
+    add_flags(s, StatusSettings)
     add_zenoh_args(s, default_mode="client")
-    s.set_defaults(func=cmd_status)
+    s.set_defaults(func=cmd_status, _validate=validate, _parser=s)

@@ -3,15 +3,18 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from common.model.genome import N_IN
-from common.settings import SettingsError
+from common.settings import add_flags, check, setting
 
-from .errors import CLIError
-from .spec import RunSpec, add_spec_flags, given_flat
+from .argcheck import limits, settings_from_args, spec_from_flags
+from .errors import CLIError, UsageError
+from .pool.session import PoolSettings
+from .spec import RunSpec, add_spec_flags
 
 MODEL = ("model", "maze")  # the spec groups a single-genome tool takes
 
@@ -38,10 +41,7 @@ def _init_arg(v: str) -> np.ndarray:
 
 def model_spec(args) -> RunSpec:
     """The spec of a single-genome command: the model flags and --maze over the defaults."""
-    try:
-        return RunSpec().with_flat(given_flat(args, MODEL))
-    except SettingsError as exc:
-        raise CLIError(str(exc)) from None
+    return spec_from_flags(args, MODEL)
 
 
 def load_genome_arg(path):
@@ -55,19 +55,48 @@ def load_genome_arg(path):
 
 def check_position(maze, name, p):
     if p and not 1 <= p <= maze.positions:
-        raise CLIError(f"--{name} {p} is outside the maze's Positions 1..{maze.positions}")
+        raise UsageError(f"--{name} {p} is outside the maze's Positions 1..{maze.positions}")
 
 
-def cmd_maze(args) -> int:
+@dataclass(frozen=True)
+class BenchSettings:
+    """`coordinator bench`."""
+
+    seconds: float = setting(3.0, "minimum seconds per measurement", lo=0.01, hi=3600.0)
+    cores: int | None = setting(None, "cores for the all-cores figure (default: all)", lo=1,
+                                hi=limits(PoolSettings, "workers")[1])
+
+    def __post_init__(self):
+        check(self)
+
+
+def _validate_model(args) -> None:
+    """The model flags and --maze as a spec (args._spec), and --left/--right inside its maze."""
+    args._spec = model_spec(args)
+    maze = args._spec.maze.load()
+    for name in ("left", "right"):
+        check_position(maze, name, getattr(args, name, 0))
+
+
+def validate_maze(args) -> None:
     if args.file is not None:
         if args.maze is not None:
             raise CLIError("give the maze once: as FILE or as --maze FILE, not both")
         args.maze = args.file
-    maze = model_spec(args).maze.load()
+    if args.check and (args.left or args.right):
+        raise CLIError("--check places the tokens itself: it takes no --left or --right")
+    _validate_model(args)
+
+
+def validate_bench(args) -> None:
+    b = settings_from_args(BenchSettings, args)
+    args.seconds, args.cores = b.seconds, b.cores
+
+
+def cmd_maze(args) -> int:
+    maze = args._spec.maze.load()
     if args.check:
         return maze_check(maze, args)
-    check_position(maze, "left", args.left)
-    check_position(maze, "right", args.right)
     if args.json:
         print(json.dumps(maze.to_json(args.left, args.right)))
     else:
@@ -79,8 +108,6 @@ def maze_check(maze, args) -> int:
     """`coordinator maze FILE --check`: the paper's statements about the maze (docs/MODEL.md section 10)."""
     from common.model.mazecheck import check_maze
 
-    if args.left or args.right:
-        raise CLIError("--check places the tokens itself: it takes no --left or --right")
     checks = check_maze(maze)
     if args.json:
         print(json.dumps([c.to_json() for c in checks]))
@@ -94,10 +121,8 @@ def maze_check(maze, args) -> int:
 def cmd_trace(args) -> int:
     from common.model.evaluate import trace_episode
 
-    spec = model_spec(args)
+    spec = args._spec
     maze = spec.maze.load()
-    check_position(maze, "left", args.left)
-    check_position(maze, "right", args.right)
     g = load_genome_arg(args.genome)
     t = trace_episode(g, args.left, args.right, args.init, maze, spec.model)
     if args.json:
@@ -113,7 +138,7 @@ def cmd_trace(args) -> int:
 def cmd_evaluate(args) -> int:
     from common.model.evaluate import check_arrangements, evaluate_population
 
-    spec = model_spec(args)
+    spec = args._spec
     maze = spec.maze.load()
     g = load_genome_arg(args.genome)
     try:
@@ -126,7 +151,10 @@ def cmd_evaluate(args) -> int:
         arr = check_arrangements(arr, maze.positions)
     except ValueError as exc:
         raise CLIError(f"{args.arrangements}: {exc}") from None
-    scores, _ = evaluate_population(g[None, :], arr, maze, spec.model)
+    try:
+        scores, _ = evaluate_population(g[None, :], arr, maze, spec.model)
+    except ValueError as exc:  # e.g. no arrangement of task 1 or 2 at all
+        raise CLIError(f"{args.arrangements}: {exc}") from None
     s = {"task1": int(scores[0, 0]), "task2": int(scores[0, 1]), "task3": int(scores[0, 2]), "total": int(scores[0, 3])}
     print(json.dumps(s) if args.json else "  ".join(f"{k} {v}" for k, v in s.items()))
     return 0
@@ -162,7 +190,7 @@ def add_commands(sub) -> None:
                         "statements hold'; exit 0 when all hold, 1 when some fail")
     m.add_argument("--json", action="store_true", help="JSON output (with --check: a list of the checks)")
     add_spec_flags(m, ("maze",))
-    m.set_defaults(func=cmd_maze)
+    m.set_defaults(func=cmd_maze, _validate=validate_maze, _parser=m)
 
     t = sub.add_parser("trace", help="run one episode in-process and show it")
     t.add_argument("--genome", required=True, help="genome .npz")
@@ -171,17 +199,16 @@ def add_commands(sub) -> None:
     t.add_argument("--init", type=_init_arg, default=None, metavar="x1,...,x12", help="initial inputs")
     t.add_argument("--json", action="store_true")
     add_spec_flags(t, MODEL)
-    t.set_defaults(func=cmd_trace)
+    t.set_defaults(func=cmd_trace, _validate=_validate_model, _parser=t)
 
     e = sub.add_parser("evaluate", help="score one genome on given arrangements")
     e.add_argument("--genome", required=True)
     e.add_argument("--arrangements", required=True, metavar="A.json")
     e.add_argument("--json", action="store_true")
     add_spec_flags(e, MODEL)
-    e.set_defaults(func=cmd_evaluate)
+    e.set_defaults(func=cmd_evaluate, _validate=_validate_model, _parser=e)
 
     b = sub.add_parser("bench", help="time the kernel on one core and on all cores")
     b.add_argument("--json", action="store_true")
-    b.add_argument("--seconds", type=float, default=3.0, help="minimum seconds per measurement")
-    b.add_argument("--cores", type=int, default=None, help="cores for the all-cores figure (default: all)")
-    b.set_defaults(func=cmd_bench)
+    add_flags(b, BenchSettings)
+    b.set_defaults(func=cmd_bench, _validate=validate_bench, _parser=b)

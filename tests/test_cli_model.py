@@ -185,13 +185,17 @@ def bad_inputs(tmp_path_factory, genome_file):
     (["run", "--config", "{d}/pop.toml", "--out", "{d}/out"], "population must be an integer"),
     (["run", "--config", "{d}/bin.bin", "--out", "{d}/out"], "not a text file"),
     (["run", "--maze", "{d}/bin.bin", "--out", "{d}/out"], "not a text file"),
-    (["run", "--trials", "20000", "--out", "{d}/out"], "trials = 20000 is outside"),
-    (["run", "--t-max", "1000000000", "--out", "{d}/out"], "t_max"),
+    (["run", "--trials", "20000", "--out", "{d}/out"], "--trials 20000 is outside"),
+    (["run", "--t-max", "1000000000", "--out", "{d}/out"], "--t-max 1000000000 is outside"),
     (["run", "--resume", "{d}/flip.npz"], "not a run directory"),
 ])
 def test_every_bad_input_is_one_line_exit_2_and_nothing_written(bad_inputs, genome_file, args, message):
     args = [a.format(d=bad_inputs, g=genome_file[0]) for a in args]
     out = cli(*args)
     assert out.returncode == 2, out.stderr
-    assert message in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert message in lines[-1] and "Traceback" not in out.stderr, out.stderr
+    # one line (a bad file), or a bad argument the argparse way: usage, then one error line
+    assert len(lines) == 1 or lines[0].startswith("usage: coordinator ") and \
+        all(x.startswith(" ") for x in lines[1:-1]) and ": error: " in lines[-1], out.stderr
     assert not (bad_inputs / "out").exists()

@@ -399,24 +399,30 @@ def _from_template(src: Path, dst: Path, replace: dict) -> Path:
     return dst
 
 
-@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI")
-def test_tls_on_loopback_and_plain_tcp_refused(reference, procs, tmp_path):
-    from common.wire.zconfig import make_config
-
+def _tls_router(procs, tmp_path) -> tuple[str, dict, Path, int]:
+    """deploy/tls/router.json5 with certificates made by deploy/tls/make-certs.sh, on a free
+    loopback port: (endpoint, {role: client config}, certificate directory, port)."""
     certs = tmp_path / "certs"
     # the CA and certificates, made by the script docs/DEPLOY.md describes (openssl CLI)
     subprocess.run(["sh", str(ROOT / "deploy" / "tls" / "make-certs.sh"), str(certs), "localhost", "127.0.0.1"],
                    check=True, capture_output=True, cwd=tmp_path)
-    for name in ("ca", "router", "coordinator", "worker"):
+    for name in ("ca", "router", "coordinator", "worker", "monitor"):
         assert (certs / f"{name}.crt").is_file() and (certs / f"{name}.key").is_file()
     port = free_port()
     paths = {"deploy/tls/certs/": f"{certs}/"}
     router_conf = _from_template(ROOT / "deploy/tls/router.json5", tmp_path / "router.json5",
                                  {**paths, "tls/0.0.0.0:7447": f"tls/127.0.0.1:{port}"})
     conf = {r: _from_template(ROOT / f"deploy/tls/{r}.json5", tmp_path / f"{r}.json5", paths)
-            for r in ("coordinator", "worker")}
+            for r in ("coordinator", "worker", "monitor")}
     _router(procs, None, "--zenoh-config", str(router_conf))
-    ep = f"tls/127.0.0.1:{port}"
+    return f"tls/127.0.0.1:{port}", conf, certs, port
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI")
+def test_tls_on_loopback_and_plain_tcp_refused(reference, procs, tmp_path):
+    from common.wire.zconfig import make_config
+
+    ep, conf, certs, port = _tls_router(procs, tmp_path)
     # the templates' endpoint (tls/zenohd:7447) is replaced by --connect
     c = _coordinator(procs, tmp_path / "runs", ep, "--zenoh-config", str(conf["coordinator"]))
     w = _worker(procs, ep, "--zenoh-config", str(conf["worker"]))
@@ -433,6 +439,41 @@ def test_tls_on_loopback_and_plain_tcp_refused(reference, procs, tmp_path):
     assert _refused(no_cert)
     assert not _refused(make_config(connect=[ep], config_file=conf["worker"]))
     assert "serving namespace" in w.stderr()
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI")
+def test_status_through_a_tls_router(procs, tmp_path):
+    """Through the TLS router, `coordinator status` with the coordinator's certificate or the
+    monitor's sees the job and its worker (docs/DEPLOY.md); with a worker's certificate the
+    access rules hide every job's status; the monitor's certificate can take no work."""
+    import zenoh
+
+    from common.wire.envelope import Request
+    from common.wire.zconfig import make_config
+
+    ep, conf, _, _ = _tls_router(procs, tmp_path)
+    c = procs.coordinator(tmp_path / "runs", "--name", "tls", "--seed", "1", "--population", "100",
+                          "--generations", "100000", "--workers", "0", "--connect", ep,
+                          "--zenoh-config", str(conf["coordinator"]))
+    _worker(procs, ep, "--zenoh-config", str(conf["worker"]))
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 2)
+
+    def status(role):
+        out = subprocess.run([sys.executable, "-m", "coordinator", "status", "--json", "--connect", ep,
+                              "--zenoh-config", str(conf[role])], capture_output=True, text=True, timeout=60, cwd=ROOT)
+        assert out.returncode == 0, out.stderr
+        return json.loads(out.stdout)
+
+    for role in ("coordinator", "monitor"):
+        got = status(role)
+        assert [j["name"] for j in got["jobs"]] == ["tls"] and len(got["workers"]) == 1, (role, got)
+        assert got["workers"][0]["items"] > 0 and got["dropped"] == 0
+    assert status("worker") == {"jobs": [], "workers": [], "dropped": 0}
+    with zenoh.open(make_config(connect=[ep], config_file=conf["monitor"])) as s:
+        replies = [r for _ in range(3) for r in s.get("tmaze/job/*/work", payload=Request("m").encode(), timeout=2)
+                   if r.ok is not None]
+    assert replies == []
+    c.stop()
 
 
 def _usrpwd_router(procs, tmp_path) -> tuple[str, dict]:
@@ -504,7 +545,7 @@ def test_status_through_a_user_password_router(procs, tmp_path):
     got = status("monitor")
     assert [j["name"] for j in got["jobs"]] == ["secure"] and len(got["workers"]) == 1
     assert got["workers"][0]["items"] > 0
-    assert status("worker") == {"jobs": [], "workers": []}
+    assert status("worker") == {"jobs": [], "workers": [], "dropped": 0}
     # a monitor can read the status but never take work (so it can hold no lease to forge results for)
     import zenoh
 

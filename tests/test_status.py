@@ -116,3 +116,58 @@ def test_watch_redraws_the_page_in_a_terminal(procs, tmp_path):
     assert text.count("coordinator status") >= 3, text[-2000:]  # redrawn every second
     assert "\x1b[2J" in text and "generation" in text and "worker" in text
     assert os.WIFEXITED(code) and os.WEXITSTATUS(code) == 0  # Ctrl-C ends it cleanly
+
+
+def test_rogue_status_answers_are_dropped_and_counted_and_the_real_job_still_shown(procs, tmp_path):
+    """A rogue queryable on every job's status key answers every status query with garbage, a
+    message larger than any message may be and statuses on the wrong keys, all under the real
+    job's key or its own, and an error; the real run beside it is still listed, with its worker,
+    and the bad answers are dropped and counted (not shown as jobs)."""
+    import threading
+
+    import zenoh
+
+    from common.wire.codec import MAX_MESSAGE_BYTES
+    from common.wire.zconfig import make_config
+
+    port = free_port()
+    c = procs.coordinator(tmp_path / "runs", *LONG, "--workers", "1", "--listen", f"tcp/127.0.0.1:{port}")
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 2)
+    real = wait_status(port, lambda s: len(s["jobs"]) == 1 and len(s["workers"]) == 1)["jobs"][0]["job"]
+    forged = JobStatus("forged", "run", "forged", 1, 1, 2, "generation", 0, 0, 0, 0, 0.0, None, 1.0)
+    impostor = JobStatus(real, "run", "impostor", 1, 1, 2, "generation", 0, 0, 0, 0, 0.0, None, 1.0)
+    answered = threading.Event()
+    mine = f"tmaze/job/{real}/status"
+
+    def rogue(query):
+        query.reply(mine, b"\xc1 not msgpack at all")
+        query.reply(mine, b"\x00" * (MAX_MESSAGE_BYTES + 1))
+        query.reply(mine, forged.encode())  # job "forged" under the real job's key
+        query.reply("tmaze/job/rogue/status", impostor.encode())  # the real job's id under another key
+        query.reply_err("rogue error")
+        answered.set()
+
+    session = zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"]))
+    try:
+        queryable = session.declare_queryable("tmaze/job/*/status", rogue)
+        time.sleep(1.0)  # the router knows the queryable
+        for attempt in range(5):
+            out = subprocess.run([sys.executable, "-m", "coordinator", "status", "--connect",
+                                  f"tcp/127.0.0.1:{port}", "--json", "--timeout", "5"],
+                                 capture_output=True, text=True, timeout=120, cwd=ROOT)
+            assert out.returncode == 0, out.stderr
+            got = json.loads(out.stdout)
+            if got.get("dropped", 0) >= 5:
+                break
+        assert answered.is_set()
+        assert [j["job"] for j in got["jobs"]] == [real], got
+        assert len(got["workers"]) == 1 and got["workers"][0]["job"] == real
+        assert got["dropped"] == 5, got  # garbage, huge, two on the wrong key, an error
+        assert "Traceback" not in out.stderr
+        text = subprocess.run([sys.executable, "-m", "coordinator", "status", "--connect", f"tcp/127.0.0.1:{port}",
+                               "--timeout", "5"], capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert text.returncode == 0 and real in text.stdout and "forged" not in text.stdout, text.stderr
+        assert "impostor" not in text.stdout and "5 answers dropped" in text.stdout
+        queryable.undeclare()
+    finally:
+        session.close()

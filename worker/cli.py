@@ -11,28 +11,102 @@ import sys
 import threading
 import time
 import uuid
+from dataclasses import dataclass
+
+from common.settings import check, setting
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
+MAX_JOBS = 4096  # processes of one worker: as many as a coordinator may start (PoolSettings.workers)
+MAX_PID = 2**22  # Linux's pid_max limit
+
+
+@dataclass(frozen=True)
+class WorkerSettings:
+    """The worker's own settings, their bounds written once."""
+
+    jobs: int = setting(min(os.cpu_count() or 1, MAX_JOBS), "evaluation processes to run (default: all cores)",
+                        lo=1, hi=MAX_JOBS, flag=False)  # its flag also answers to -j
+    warn_after: float = setting(15.0, "warn every WARN_AFTER seconds while no job answers, e.g. when the router "
+                                "cannot be reached or refuses us (0: never)", lo=0.0, hi=86_400.0)
+    parent_pid: int | None = setting(None, "stop when this process is gone (set by a coordinator for its local "
+                                     "workers)", lo=1, hi=MAX_PID)
+    max_items: int | None = setting(None, "stop after this many items (tests)", lo=1, hi=2**62, flag=False)
+
+    def __post_init__(self):
+        check(self)
+
+
 def parser() -> argparse.ArgumentParser:
+    from common.settings import add_flags
     from common.wire.zconfig import add_zenoh_args
 
     p = argparse.ArgumentParser(prog="worker", description=__doc__)
-    p.add_argument("--jobs", "-j", type=int, default=os.cpu_count() or 1,
-                   help="evaluation processes to run (default: all cores)")
+    p.add_argument("--jobs", "-j", type=int, default=None, help="evaluation processes to run (default: all cores)")
     p.add_argument("--max-items", type=int, default=None, help=argparse.SUPPRESS)
-    p.add_argument("--parent-pid", type=int, default=None,
-                   help="stop when this process is gone (set by a coordinator for its local workers)")
+    add_flags(p, WorkerSettings)
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
-    p.add_argument("--warn-after", type=float, default=15.0, metavar="S",
-                   help="warn every S seconds while no job answers, e.g. when the router cannot be "
-                        "reached or refuses us (default: 15; 0: never)")
     add_zenoh_args(p, default_mode="client")
     return p
 
 
-def _child(args: argparse.Namespace, index: int, spawned: bool = True) -> None:
+def parse(argv=None) -> argparse.Namespace:
+    """The worker's arguments, every one checked: bad input ends here with argparse's usage line
+    and one error line, exit 2."""
+    from common.settings import SettingsError, from_mapping, given, to_mapping
+    from common.wire.keys import check_ns
+    from common.wire.zconfig import ZenohConfigError, config_from_args
+
+    p = parser()
+    args = p.parse_args(argv)
+    values = {k: getattr(args, k) for k in ("jobs", "max_items") if getattr(args, k) is not None}
+    try:
+        vars(args).update(to_mapping(from_mapping(WorkerSettings, {**values, **given(WorkerSettings, args)},
+                                                  "argument")))
+    except SettingsError as exc:
+        head, _, rest = str(exc).partition(" ")
+        p.error(f"--{head.replace('_', '-')} {rest.removeprefix('= ')}")
+    if not args.connect and not args.listen and not args.zenoh_config:
+        args.connect = [DEFAULT_CONNECT]
+    try:
+        check_ns(args.namespace)
+        config_from_args(args)  # fail early on a bad configuration
+    except (ValueError, ZenohConfigError) as exc:
+        p.error(str(exc))
+    return args
+
+
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _die_with_parent(parent: int) -> None:
+    """End this compute process as soon as the worker process that started it (`parent`) is
+    gone, however it went (SIGKILL included): the kernel sends us SIGKILL when it dies (Linux's
+    PR_SET_PDEATHSIG; the worker starts every process from its main thread), and a thread
+    checks our parent every second where that is not available."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # gone already, before the line above took effect
+        os._exit(0)
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+
+
+def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: int | None = None) -> None:
+    if parent is not None:
+        _die_with_parent(parent)
     logging.basicConfig(level=args.log_level, format=f"%(asctime)s worker[{index}] %(levelname)s %(message)s")
     if spawned:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us with SIGTERM
@@ -89,21 +163,7 @@ def _alive(pid: int) -> bool:
 
 
 def main(argv=None) -> int:
-    args = parser().parse_args(argv)
-    if args.jobs < 1:
-        print("worker: --jobs must be at least 1", file=sys.stderr)
-        return 2
-    if not args.connect and not args.listen and not args.zenoh_config:
-        args.connect = [DEFAULT_CONNECT]
-    from common.wire.keys import check_ns
-    from common.wire.zconfig import ZenohConfigError, config_from_args
-
-    try:
-        check_ns(args.namespace)
-        config_from_args(args)  # fail early on a bad configuration
-    except (ValueError, ZenohConfigError) as exc:
-        print(f"worker: {exc}", file=sys.stderr)
-        return 2
+    args = parse(argv)
     if args.jobs == 1 and not args.parent_pid:
         try:
             _child(args, 0, spawned=False)
@@ -123,7 +183,7 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGINT, stop)
     procs = {}
     for i in range(args.jobs):
-        procs[i] = ctx.Process(target=_child, args=(args, i), daemon=False)
+        procs[i] = ctx.Process(target=_child, args=(args, i, True, os.getpid()), daemon=False)
         procs[i].start()
     try:
         while not stopping.is_set():
@@ -133,7 +193,7 @@ def main(argv=None) -> int:
                         del procs[i]
                         continue
                     print(f"worker: process {i} exited ({p.exitcode}); restarting", file=sys.stderr)
-                    procs[i] = ctx.Process(target=_child, args=(args, i))
+                    procs[i] = ctx.Process(target=_child, args=(args, i, True, os.getpid()))
                     procs[i].start()
             if not procs:
                 break

@@ -12,11 +12,33 @@ from pathlib import Path
 
 import numpy as np
 
-from common.settings import to_mapping
+from dataclasses import dataclass
+from math import isqrt
 
-from ..errors import CLIError
-from ..spec import RunSpec, add_spec_flags, given_flat
+from common.model.genome import N_IN
+from common.settings import add_flags, check, setting, to_mapping
+from common.wire.tmaze import MAX_ITEM_EPISODES
+
+from ..argcheck import limits, settings_from_args, validate_transport
+from ..errors import CLIError, UsageError
+from ..spec import MAX_GENERATIONS, GASettings, RunSpec, add_spec_flags, given_flat
 from .sweeps import LEVELS, Runner, sweep_basin, sweep_default, sweep_single, sweep_task3
+
+# A sweep holds the initial inputs and outcomes of all its episodes at once (about 150 bytes an
+# episode, as on the wire): at most this many, some 1.5 GB.
+MAX_SWEEP_EPISODES = 10 * MAX_ITEM_EPISODES
+
+
+@dataclass(frozen=True)
+class SweepSettings:
+    """The sizes and the seed of `sweep` and `analyze`."""
+
+    episodes: int = setting(100, "episodes per noisy setting", lo=1, hi=MAX_ITEM_EPISODES)
+    seed: int = setting(0, "seed of the noise", lo=0, hi=limits(GASettings, "seed")[1])
+    grid: int = setting(41, "basins: grid points per axis", lo=2, hi=isqrt(MAX_ITEM_EPISODES))
+
+    def __post_init__(self):
+        check(self)
 
 
 class Progress:
@@ -93,15 +115,73 @@ def _genomes(args) -> tuple[dict[str, np.ndarray], RunSpec, Path | None]:
     if getattr(args, "run", None):
         flags = given_flat(args, ("model", "maze"))
         if flags or args.genome:
-            raise CLIError("--run analyses the run's agents in its own maze and parameters; drop "
+            raise UsageError("--run analyses the run's agents in its own maze and parameters; drop "
                            + ", ".join(["--" + k.replace("_", "-") for k in flags] + (["--genome"] if args.genome else [])))
         rd = _open_run(Path(args.run))
         agents = _agents_of_run(rd, args.agents)
         return {k: v[1] for k, v in agents.items()}, rd.spec, rd.path
     if not args.genome:
-        raise CLIError("give --genome FILE.npz (repeatable) or --run RUN_DIR")
+        raise UsageError("give --genome FILE.npz (repeatable) or --run RUN_DIR")
     spec = model_spec(args)
     return {Path(f).stem: load_genome_arg(f) for f in args.genome}, spec, None
+
+
+def _episodes_per_genome(kind: str, levels, episodes: int, positions: int, grid: int) -> int:
+    """Episodes one genome costs in sweep `kind` (noiseless settings run once)."""
+    per_setting = sum(1 if e == 0 else episodes for e in levels)
+    return {"default": per_setting, "single": 2 * positions * per_setting,
+            "task3": positions * positions * per_setting, "basin": grid * grid}[kind]
+
+
+def _check_size(total: int) -> None:
+    if total > MAX_SWEEP_EPISODES:
+        raise UsageError(f"this asks for {total:,} episodes, more than {MAX_SWEEP_EPISODES:,} at once; "
+                       "lower --episodes or --grid, or give fewer noise levels or genomes")
+
+
+def _check_out(args, default: Path) -> Path:
+    out = Path(args.out) if args.out else default
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} exists and is not a directory")
+    return out
+
+
+def _validate_common(args, positions: int) -> None:
+    """The options `sweep` and `analyze` share: sizes, seed, local workers, Zenoh flags."""
+    from ..pool.session import PoolSettings
+
+    st = settings_from_args(SweepSettings, args)
+    args.episodes, args.seed, args.grid = st.episodes, st.seed, st.grid
+    for name in ("left", "right"):  # basins' tokens (sweep basin --left/--right)
+        if getattr(args, name, 0) > positions:
+            raise UsageError(f"--{name} {getattr(args, name)} is outside the maze's Positions 1..{positions}")
+    workers = args.workers if args.workers is not None else (0 if args.connect else -1)  # --connect: join a pool
+    args._transport = validate_transport(args, settings_from_args(PoolSettings, args, workers=workers))
+
+
+def validate_sweep(args) -> None:
+    """Every argument of `coordinator sweep`, before anything is written (coordinator/argcheck.py)."""
+    args._genomes, args._spec, args._run_dir = _genomes(args)
+    positions = args._spec.maze.load().positions
+    _validate_common(args, positions)
+    if args.kind == "basin" and args.task is None:
+        raise UsageError("sweep basin needs --task 1, 2 or 3")
+    _check_size(len(args._genomes) * _episodes_per_genome(args.kind, args.levels, args.episodes, positions, args.grid))
+    args._out = _check_out(args, args._run_dir / "analysis" if args._run_dir else Path("analysis"))
+
+
+def validate_analyze(args) -> None:
+    """Every argument of `coordinator analyze`, before anything is written."""
+    rd = _open_run(Path(args.run))
+    args._rundir, args._agents = rd, _agents_of_run(rd, args.agents)
+    positions = rd.spec.maze.load().positions
+    _validate_common(args, positions)
+    per = sum(_episodes_per_genome(k, args.levels, args.episodes, positions, args.grid)
+              for k in ("default", "single", "task3"))
+    basins = sum(max(left, right) <= positions for k in range(len(args._agents))
+                 for _, left, right in (BASINS_AGENT1 if k == 0 else BASINS_OTHERS))
+    _check_size(len(args._agents) * per + basins * args.grid * args.grid)
+    args._out = _check_out(args, Path(args.run) / "analysis")
 
 
 def write_settings(out: Path, spec: RunSpec, **extra) -> dict:
@@ -125,17 +205,28 @@ def _levels(v: str) -> tuple[float, ...]:
 
 def _gens(v: str) -> list[int]:
     try:
-        return [int(x) for x in v.split(",")]
+        gens = [int(x) for x in v.split(",")]
     except ValueError:
         raise argparse.ArgumentTypeError(f"--agents needs generation numbers like 100,1500, got {v!r}") from None
+    if any(not 1 <= g <= MAX_GENERATIONS for g in gens):
+        raise argparse.ArgumentTypeError(f"generations lie in 1..{MAX_GENERATIONS}, got {v!r}")
+    return gens
+
+
+def _inputs(v: str) -> tuple[int, int]:
+    try:
+        inputs = tuple(int(x) for x in v.split(","))
+    except ValueError:
+        inputs = ()
+    if len(inputs) != 2 or inputs[0] == inputs[1] or not all(0 <= i < N_IN for i in inputs):
+        raise argparse.ArgumentTypeError(f"--inputs needs two different input indices in 0..{N_IN - 1}, got {v!r}")
+    return inputs
 
 
 @contextmanager
 def _runner(args, genomes: dict[str, np.ndarray], spec: RunSpec, out: Path):
     """A Runner in `spec`'s maze and parameters, on the pool (or in-process with --in-process)."""
-    from common.wire.zconfig import ZenohConfigError
-
-    from ..pool.session import PoolSettings, Transport, open_pool
+    from ..pool.session import open_pool
 
     g = np.stack(list(genomes.values()))
     progress = Progress(args.quiet)
@@ -143,12 +234,7 @@ def _runner(args, genomes: dict[str, np.ndarray], spec: RunSpec, out: Path):
     if args.in_process:
         yield Runner(g, args.seed, spec, cache_dir=cache, progress=progress)
         return
-    workers = args.workers if args.workers is not None else (0 if args.connect else -1)  # --connect: join a pool
-    try:
-        tr = Transport.from_args(args, PoolSettings(workers=workers))
-    except (ValueError, ZenohConfigError) as exc:
-        raise CLIError(str(exc)) from None
-    with open_pool(tr, f"sweep-{uuid.uuid4().hex[:8]}", log_path=out / "workers.log") as server:
+    with open_pool(args._transport, f"sweep-{uuid.uuid4().hex[:8]}", log_path=out / "workers.log") as server:
         server.describe = lambda: {"kind": "sweep", "name": f"{progress.label or 'sweep'}: {', '.join(genomes)}",
                                    "seed": args.seed, "done": progress.done, "total": progress.total,
                                    "unit": "episode", "eta_s": progress.eta()}
@@ -220,8 +306,7 @@ def run_basins(r: Runner, specs: list[tuple[int, str, int, int, int]], inputs, g
 def cmd_sweep(args) -> int:
     from ..pool.server import PoolError
 
-    genomes, spec, run_dir = _genomes(args)
-    out = Path(args.out) if args.out else (run_dir / "analysis" if run_dir else Path("analysis"))
+    genomes, spec, run_dir, out = args._genomes, args._spec, args._run_dir, args._out
     out.mkdir(parents=True, exist_ok=True)
     names = list(genomes)
     write_settings(out, spec, run=None if run_dir is None else str(run_dir), genomes=names, seed=args.seed,
@@ -235,8 +320,6 @@ def cmd_sweep(args) -> int:
             elif args.kind == "task3":
                 run_task3(r, names, args.levels, args.episodes, out)
             else:
-                if args.task is None:
-                    raise CLIError("sweep basin needs --task 1, 2 or 3")
                 specs = [(k, f"{n}: task {args.task}", args.task, args.left, args.right) for k, n in enumerate(names)]
                 run_basins(r, specs, args.inputs, args.grid, out)
     except (ValueError, PoolError) as exc:
@@ -274,13 +357,11 @@ def cmd_analyze(args) -> int:
     from .report import write_report
 
     run_dir = Path(args.run)
-    rd = _open_run(run_dir)
+    rd, agents, out = args._rundir, args._agents, args._out
     spec = rd.spec
     maze = spec.maze.load()
-    agents = _agents_of_run(rd, args.agents)
     names = list(agents)
     genomes = {n: agents[n][1] for n in names}
-    out = Path(args.out) if args.out else run_dir / "analysis"
     out.mkdir(parents=True, exist_ok=True)
     levels = args.levels
     settings = write_settings(out, spec, run=str(run_dir), agents={n: agents[n][0] for n in names},
@@ -358,18 +439,18 @@ def _report_numbers(numbers, names, levels, hi, pd, ps, p3):
 def add_commands(sub) -> None:
     from common.wire.zconfig import add_zenoh_args
 
+    from ..tools import positions_arg
+
     def common(p):
-        p.add_argument("--episodes", type=int, default=100, help="episodes per noisy setting (default: 100)")
+        add_flags(p, SweepSettings)
         p.add_argument("--levels", type=_levels, default=LEVELS, help="noise levels (default: 0,0.1,...,0.5)")
-        p.add_argument("--seed", type=int, default=0, help="seed of the noise (default: 0)")
         p.add_argument("--out", help="output directory (default: RUN_DIR/analysis or ./analysis)")
         p.add_argument("--workers", type=int, default=None,
                        help="local worker processes (default: one per core, or none with --connect)")
         p.add_argument("--in-process", action="store_true", help="compute here, without Zenoh (for small sweeps)")
         p.add_argument("--quiet", action="store_true")
-        p.add_argument("--inputs", type=lambda v: tuple(int(x) for x in v.split(",")), default=(0, 1),
+        p.add_argument("--inputs", type=_inputs, default=(0, 1),
                        help="basins: the two initial inputs varied (default: 0,1)")
-        p.add_argument("--grid", type=int, default=41, help="basins: grid points per axis (default: 41)")
         add_zenoh_args(p)
 
     s = sub.add_parser("sweep", help="one analysis sweep through the worker pool")
@@ -378,14 +459,14 @@ def add_commands(sub) -> None:
     s.add_argument("--run", help="a run directory: its Agent 1 and Agent 2")
     s.add_argument("--agents", type=_gens, default=None, help="generations of the agents of --run (e.g. 100,1500)")
     s.add_argument("--task", type=int, choices=(1, 2, 3), help="basin: task")
-    s.add_argument("--left", type=int, default=15, help="basin: token L Position")
-    s.add_argument("--right", type=int, default=15, help="basin: token R Position")
+    s.add_argument("--left", type=positions_arg, default=15, help="basin: token L Position")
+    s.add_argument("--right", type=positions_arg, default=15, help="basin: token R Position")
     common(s)
     add_spec_flags(s, ("model", "maze"))
-    s.set_defaults(func=cmd_sweep)
+    s.set_defaults(func=cmd_sweep, _validate=validate_sweep, _parser=s)
 
     a = sub.add_parser("analyze", help="every sweep and figure of the paper for a run, plus report.html")
     a.add_argument("run", metavar="RUN_DIR")
     a.add_argument("--agents", type=_gens, default=None, help="generations of the agents (default: 100 and the last)")
     common(a)
-    a.set_defaults(func=cmd_analyze)
+    a.set_defaults(func=cmd_analyze, _validate=validate_analyze, _parser=a)

@@ -9,9 +9,9 @@ from pathlib import Path
 from common.settings import SettingsError, add_flags, from_mapping, given, load_toml, to_mapping
 from common.wire.zconfig import ZenohConfigError, add_zenoh_args
 
-from ..errors import CLIError
+from ..errors import CLIError, UsageError
 from ..pool.server import PoolError
-from ..pool.session import PoolSettings, Transport
+from ..pool.session import PoolSettings
 from ..spec import RunSpec, add_spec_flags, given_flat
 from .rundir import RunDirError
 
@@ -35,16 +35,30 @@ def settings_of(args) -> tuple[RunSpec, PoolSettings]:
     return spec, pool
 
 
-def cmd_run(args) -> int:
-    from .run import run
+def validate(args) -> None:
+    """Every argument of `coordinator run`, before anything is written (coordinator/argcheck.py)."""
+    from ..argcheck import check_flags, check_spec_flags, validate_transport
+    from ..spec import MAX_GENERATIONS
 
     if args.resume:
         flags = ["--" + k.replace("_", "-") for k in given_flat(args)] + (["--config"] if args.config else [])
         if flags:
-            raise CLIError("--resume takes the run's settings from RUN_DIR/settings.json; drop " + ", ".join(flags))
-    spec, pool = settings_of(args)
+            raise UsageError("--resume takes the run's settings from RUN_DIR/settings.json; drop " + ", ".join(flags))
+    if args.stop_after is not None and not 1 <= args.stop_after <= MAX_GENERATIONS:
+        raise UsageError(f"--stop-after {args.stop_after} is outside its range 1..{MAX_GENERATIONS}")
+    check_spec_flags(args)  # each flag in its bounds; then with the file (one line for a bad file)
+    check_flags(PoolSettings, args)
+    args._spec, pool = settings_of(args)
+    args._transport = validate_transport(args, pool)
+
+
+def cmd_run(args) -> int:
+    from .run import run
+
+    if not hasattr(args, "_transport"):
+        validate(args)
+    spec, tr = args._spec, args._transport
     try:
-        tr = Transport.from_args(args, pool)
         summary = run(spec, tr, out=Path(args.out), resume=Path(args.resume) if args.resume else None,
                       quiet=args.quiet, jsonl=args.jsonl, stop_after=args.stop_after)
     except (RunDirError, ZenohConfigError, PoolError, ValueError) as exc:
@@ -70,5 +84,5 @@ def add_commands(sub) -> None:
     add_spec_flags(r)
     add_flags(r, PoolSettings, "local pool")
     add_zenoh_args(r)
-    r.set_defaults(func=cmd_run)
+    r.set_defaults(func=cmd_run, _validate=validate, _parser=r)
 

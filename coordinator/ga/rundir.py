@@ -95,10 +95,31 @@ class RunDir:
 
     # ------------------------------------------------------------ create / open
     @staticmethod
-    def free(out: Path, spec: RunSpec) -> Path:
-        """The directory a new run of `spec` gets under `out`, or RunDirError if it holds a run."""
+    def unstarted(path: Path) -> bool:
+        """Whether `path` holds a run that has nothing to lose: settings.json but no checkpoint,
+        no generation in history.csv and no best genome (a coordinator stopped between making
+        the directory and its first checkpoint).  Such a directory is resumed from generation 1
+        or taken over by a fresh start."""
+        path = Path(path)
+        if not (path / "settings.json").exists() or (path / "checkpoint.npz").exists():
+            return False
+        if any((path / "best").glob("gen_*.npz")):
+            return False
+        try:
+            with open(path / "history.csv", newline="", encoding="utf-8") as fh:
+                rows = [r for r in csv.reader(fh) if r]
+        except FileNotFoundError:
+            return True
+        except (OSError, ValueError, csv.Error):
+            return False
+        return len(rows) <= 1 and (not rows or tuple(rows[0]) == HISTORY_COLUMNS)
+
+    @classmethod
+    def free(cls, out: Path, spec: RunSpec) -> Path:
+        """The directory a new run of `spec` gets under `out`, or RunDirError if it holds a run
+        (one that never got to its first checkpoint does not count: `unstarted`)."""
         path = Path(out) / spec.run_name
-        if (path / "settings.json").exists():
+        if (path / "settings.json").exists() and not cls.unstarted(path):
             raise RunDirError(f"{path} already holds a run; use --resume {path} or another --name/--seed")
         return path
 
@@ -112,13 +133,30 @@ class RunDir:
         except RunDirError:
             rd.unlock()
             raise
+        previous = None
+        if (path / "settings.json").exists():  # unstarted: taken over; other settings are kept beside
+            old = (path / "settings.json").read_bytes()
+            try:
+                same = json.loads(old).get("spec_hash") == rd.hash
+            except (ValueError, AttributeError):
+                same = False
+            previous = "the same settings" if same else f"settings.unstarted-{int(time.time())}.json"
+            if not same:
+                atomic_write(path / previous, lambda fh: fh.write(old))
         settings = {"format": FORMAT, "spec": spec.to_json(), "spec_hash": rd.hash, "runtime": runtime or {}}
         atomic_write(path / "settings.json", lambda fh: fh.write(json.dumps(settings, indent=2).encode()))
-        with open(path / "history.csv", "w", newline="") as fh:
-            csv.writer(fh).writerow(HISTORY_COLUMNS)
-        with open(path / "timing.csv", "w", newline="") as fh:
-            csv.writer(fh).writerow(TIMING_COLUMNS)
+        rd._headers()
+        if previous is not None:
+            rd.event("taken_over", reason="the run in this directory stopped before its first checkpoint",
+                     previous_settings=previous)
         return rd
+
+    def _headers(self) -> None:
+        """history.csv and timing.csv with their headers only."""
+        with open(self.path / "history.csv", "w", newline="") as fh:
+            csv.writer(fh).writerow(HISTORY_COLUMNS)
+        with open(self.path / "timing.csv", "w", newline="") as fh:
+            csv.writer(fh).writerow(TIMING_COLUMNS)
 
     @classmethod
     def open(cls, path: Path) -> "RunDir":
@@ -187,6 +225,12 @@ class RunDir:
         checkpoint was written after, and only then cut history.csv and timing.csv back to it."""
         self.lock()
         try:
+            if self.resumable and self.unstarted(self.path):  # stopped before its first checkpoint
+                from .ga import GA
+
+                self._history = hashlib.sha256()
+                self._headers()
+                return 1, GA(self.spec.ga, self.spec.maze.load().positions).init().population
             gen, pop = self.load_checkpoint()
             rows = [r for r in self._rows("history.csv")[1:] if r and int(r[0]) < gen]
             digest = hashlib.sha256()

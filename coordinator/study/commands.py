@@ -6,29 +6,41 @@ import json
 import sys
 from pathlib import Path
 
-from common.settings import SettingsError, add_flags, from_mapping, given
+from common.settings import SettingsError, add_flags
 from common.wire.zconfig import ZenohConfigError, add_zenoh_args
 
-from ..errors import CLIError
+from ..errors import CLIError, UsageError
 from ..ga.rundir import RunDirError
 from ..pool.server import PoolError
-from ..pool.session import PoolSettings, Transport
+from ..pool.session import PoolSettings
+
+
+def validate(args) -> None:
+    """Every argument of `coordinator study` and every run of its file, before anything is
+    written (coordinator/argcheck.py)."""
+    from ..argcheck import settings_from_args, validate_transport
+    from .spec import MAX_SEEDS, load_study
+
+    try:
+        study = load_study(Path(args.study))
+        for cell, seed in study.runs():  # every run's spec is built now: a bad seed fails here
+            cell.run_spec(seed)
+    except SettingsError as exc:
+        raise CLIError(str(exc)) from None
+    if args.concurrency is not None and not 1 <= args.concurrency <= MAX_SEEDS:  # more would be the same
+        raise UsageError(f"--concurrency {args.concurrency} is outside its range 1..{MAX_SEEDS}")
+    out = Path(args.out) if args.out else Path("studies") / study.name
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} exists and is not a directory")
+    args._study, args._out = study, out
+    args._transport = validate_transport(args, settings_from_args(PoolSettings, args))
 
 
 def cmd_study(args) -> int:
     from .run import StudyError, run_study
-    from .spec import load_study
 
+    study, out, tr = args._study, args._out, args._transport
     try:
-        study = load_study(Path(args.study))
-        pool = from_mapping(PoolSettings, given(PoolSettings, args))
-    except SettingsError as exc:
-        raise CLIError(str(exc)) from None
-    if args.concurrency is not None and args.concurrency < 1:
-        raise CLIError("--concurrency must be at least 1")
-    out = Path(args.out) if args.out else Path("studies") / study.name
-    try:
-        tr = Transport.from_args(args, pool)
         summary = run_study(study, out, tr, concurrency=args.concurrency, quiet=args.quiet)
     except (StudyError, RunDirError, ZenohConfigError, PoolError, ValueError) as exc:
         raise CLIError(str(exc)) from None
@@ -51,4 +63,4 @@ def add_commands(sub) -> None:
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     add_flags(s, PoolSettings, "local pool")
     add_zenoh_args(s)
-    s.set_defaults(func=cmd_study)
+    s.set_defaults(func=cmd_study, _validate=validate, _parser=s)

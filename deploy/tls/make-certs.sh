@@ -4,6 +4,7 @@
 #   router.crt / router.key           the router; valid for every name and IP given
 #   coordinator.crt / .key            the coordinator's client certificate (CN=coordinator)
 #   worker.crt / worker.key           the workers' client certificate (CN=worker)
+#   monitor.crt / monitor.key         `coordinator status` only (CN=monitor): reads the status, nothing else
 #
 #   sh deploy/tls/make-certs.sh [OUT_DIR] [ROUTER_NAME_OR_IP ...]
 #   sh deploy/tls/make-certs.sh deploy/tls/certs zenohd router.example.org 10.0.0.5
@@ -50,5 +51,6 @@ sign() {
 sign router serverAuth,clientAuth "$SAN"
 sign coordinator clientAuth
 sign worker clientAuth
+sign monitor clientAuth
 chmod 600 ./*.key
 echo "certificates in $OUT (router names: $SAN)" >&2
