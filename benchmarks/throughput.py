@@ -31,28 +31,8 @@ def coordinator(*args) -> str:
 
 
 def own_genomes_rate(run_dir: Path, size: int = 50) -> float:
-    """agent-steps/s of the kernel on one core, on a run's checkpointed population and the
-    arrangements of its generation, in items of `size` genomes (best of 3)."""
-    import time
-
-    import numpy as np
-
-    from common.model.evaluate import evaluate_population
-    from common.model.warmup import warm_kernel
-    from coordinator.ga.ga import GA
-    from coordinator.ga.rundir import RunDir
-
-    rd = RunDir.open(run_dir)
-    gen, pop = rd.load_checkpoint()
-    arr = GA(rd.spec.ga, rd.spec.maze.load().positions).arrangements(gen)
-    warm_kernel()
-    best = 0.0
-    for _ in range(3):
-        t0, steps = time.perf_counter(), 0
-        for s in range(0, len(pop), size):
-            steps += evaluate_population(np.ascontiguousarray(pop[s:s + size]), arr)[1]
-        best = max(best, steps / (time.perf_counter() - t0))
-    return best
+    """K_run: `coordinator bench --run` (the run's own population, maze and arrangements)."""
+    return float(json.loads(coordinator("bench", "--run", str(run_dir), "--json"))["agent_steps_per_s_1core"])
 
 
 def main(argv=None) -> None:

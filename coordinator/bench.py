@@ -73,3 +73,34 @@ def bench_kernel(seconds: float = 3.0, cores: int | None = None) -> dict:
         p.join()
     return {"agent_steps_per_s_1core": round(one), "agent_steps_per_s_all": round(sum(rates)),
             "cores": cores, "machine": machine(), "workload": WORKLOAD}
+
+
+def bench_run(run_dir, size: int = 50, repeats: int = 3) -> dict:
+    """K_run: agent-steps/s of the kernel on one core on a run's last checkpointed population,
+    in the run's own maze, model parameters and arrangements (its generation's), in items of
+    `size` genomes as the pool cuts them (best of `repeats`)."""
+    from common.model.evaluate import evaluate_population, maze_arrays
+    from common.model.warmup import warm_kernel
+
+    from .ga.ga import GA
+    from .ga.rundir import RunDir
+
+    rd = RunDir.open(run_dir)
+    gen, pop = rd.load_checkpoint()
+    spec = rd.spec
+    maze = spec.maze.load()
+    m = maze_arrays(maze if spec.maze.text is not None else None)
+    ga = GA(spec.ga, maze.positions)
+    parts = [(s, np.ascontiguousarray(pop[s:s + size]), ga.arrangements_of(gen, s, min(size, len(pop) - s)))
+             for s in range(0, len(pop), size)]
+    warm_kernel()
+    best, steps = 0.0, 0
+    for _ in range(repeats):
+        t0, steps = time.perf_counter(), 0
+        for _, g, arr in parts:
+            steps += evaluate_population(g, arr, m, spec.model)[1]
+        best = max(best, steps / (time.perf_counter() - t0))
+    return {"agent_steps_per_s_1core": round(best), "run": str(rd.path), "generation": int(gen),
+            "genomes": int(len(pop)), "agent_steps": int(steps), "item_genomes": size, "machine": machine(),
+            "workload": f"the checkpointed population of {rd.path.name} (generation {gen}), its maze "
+                        f"({spec.maze.name}) and arrangements, items of {size} genomes, best of {repeats}"}

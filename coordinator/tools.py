@@ -161,8 +161,22 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import bench_kernel
+    from .bench import bench_kernel, bench_run
 
+    if args.run is not None:
+        from .ga.rundir import RunDirError
+
+        try:
+            res = bench_run(args.run)
+        except RunDirError as exc:
+            raise CLIError(str(exc)) from None
+        if args.json:
+            print(json.dumps({k: res[k] for k in ("agent_steps_per_s_1core", "generation", "genomes", "agent_steps")}))
+        else:
+            print(f"machine: {res['machine']}")
+            print(f"workload: {res['workload']}")
+            print(f"1 core : {res['agent_steps_per_s_1core'] / 1e6:8.2f} M agent-steps/s (K_run)")
+        return 0
     res = bench_kernel(seconds=args.seconds, cores=args.cores)
     if args.json:
         print(json.dumps({k: res[k] for k in ("agent_steps_per_s_1core", "agent_steps_per_s_all", "cores")}))
@@ -208,7 +222,10 @@ def add_commands(sub) -> None:
     add_spec_flags(e, MODEL)
     e.set_defaults(func=cmd_evaluate, _validate=_validate_model, _parser=e)
 
-    b = sub.add_parser("bench", help="time the kernel on one core and on all cores")
+    b = sub.add_parser("bench", help="time the kernel on one core and on all cores, or on a run's own population")
     b.add_argument("--json", action="store_true")
+    b.add_argument("--run", metavar="RUN_DIR", default=None,
+                   help="the kernel on one core on this run's last checkpointed population, its maze and "
+                        "arrangements (K_run, docs/PERFORMANCE.md)")
     add_flags(b, BenchSettings)
     b.set_defaults(func=cmd_bench, _validate=validate_bench, _parser=b)

@@ -267,9 +267,11 @@ def test_sweep_sharing_the_pool_with_a_run_mixes_nothing(reference, procs, tmp_p
     assert np.array_equal(got, local)
 
 
-def test_an_item_that_fails_everywhere_stops_the_run_with_its_error(procs, tmp_path):
+def test_items_reported_failed_everywhere_are_computed_by_the_coordinator(reference, procs, tmp_path):
     """Workers report items they cannot compute; the coordinator requeues them and, after the
-    same range failed on three different workers, stops with the workers' error instead of looping."""
+    same range was reported failed three times, computes it itself (issue 20: a batch never gives
+    up on workers' say-so): the run ends with the undisturbed history, the reporters quarantined.
+    (A range the coordinator cannot compute either stops the run with its error: test_pool.py.)"""
     import zenoh
 
     from common.wire.envelope import Item, Request, Result, decode_reply
@@ -295,8 +297,10 @@ def test_an_item_that_fails_everywhere_stops_the_run_with_its_error(procs, tmp_p
                         failed += 1
             time.sleep(0.05)
         token.undeclare()
-    assert c.wait(60) == 2, c.stderr()
-    assert "simulated failure" in c.stderr() and "failed on workers 3 times" in c.stderr()
+    assert c.wait(120) == 0, c.stderr()
+    assert_same_run(reference[0], tmp_path / "runs" / "t-11")
+    summary = json.loads(c.all_lines[-1])["summary"]
+    assert summary["liars"] and summary["evaluated_in_process"] > 0 and "is quarantined" in c.stderr()
     assert "Traceback" not in c.stderr() and failed >= 3
 
 
@@ -387,3 +391,21 @@ def test_checkpoints_are_rate_limited_but_written_when_a_run_stops(reference, tm
     garun.run(spec, tr, resume=Path(s["run_dir"]), quiet=True)
     assert saved == [1, 5, 11]  # and at the end
     assert_same_run(reference[0], Path(s["run_dir"]))
+
+
+def test_bench_measures_the_kernel_on_a_runs_own_population(reference):
+    """K_run of docs/PERFORMANCE.md: the run's last checkpoint, its maze and arrangements."""
+    import subprocess
+    import sys
+
+    from helpers import ROOT
+
+    out = subprocess.run([sys.executable, "-m", "coordinator", "bench", "--run", str(reference[0]), "--json"],
+                         capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    assert res["generation"] == 11 and res["genomes"] == 120 and res["agent_steps"] > 0
+    assert res["agent_steps_per_s_1core"] > 0
+    bad = subprocess.run([sys.executable, "-m", "coordinator", "bench", "--run", str(reference[0].parent)],
+                         capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
