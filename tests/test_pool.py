@@ -1,9 +1,11 @@
 """The leased work queue: every unit computed exactly once, whatever happens to workers, and
-only the holder of a lease can answer for it."""
+only the holder of a lease can answer for it; what a worker may hold follows what it delivered;
+results are checked, liars quarantined and their results computed again."""
 import numpy as np
+import pytest
 
 from common.wire.envelope import Item, Result
-from coordinator.pool.queue import Batch, ChunkPolicy, WorkQueue
+from coordinator.pool.queue import COORDINATOR, Batch, ChunkPolicy, WorkQueue
 
 
 class Q(WorkQueue):
@@ -23,22 +25,57 @@ class Q(WorkQueue):
         return it.item, start, count
 
 
-def R(q, item, count, batch=1, elapsed=0.01, token=None, kind="ok"):
-    """The result of `item` as its holder sends it (or with another token)."""
+def truth(start, count):
+    """The true result of units start..start+count-1 of a test batch (a value per unit)."""
+    return ",".join(str(u * u + 1) for u in range(start, start + count)).encode()
+
+
+def R(q, item, count, batch=1, elapsed=0.01, token=None, kind="ok", body=None):
+    """The result of `item` as its honest holder sends it (or with another token or body)."""
+    lease = q.leases.get(item)
+    if body is None:
+        body = truth(lease.start, lease.count) if lease is not None and lease.count == count else str(count).encode()
     return Result("job", item, batch, q.tokens.get(item, bytes(16)) if token is None else token, kind,
-                  work=count * 10, elapsed_s=elapsed, body=str(count).encode(), error="boom" if kind == "error" else "")
+                  work=count * 10, elapsed_s=elapsed, body=body, error="boom" if kind == "error" else "")
 
 
-def make_batch(n, absorbed):
+class Evaluator:
+    """The coordinator's own evaluation of a test batch (or an error, if `broken`)."""
+
+    def __init__(self, broken=False):
+        self.broken, self.calls = broken, 0
+
+    def compute(self, kind, body, fetch):
+        self.calls += 1
+        if self.broken:
+            raise RuntimeError("this range cannot be computed anywhere")
+        start, count = map(int, body.decode().split(":"))
+        return truth(start, count), count * 10
+
+    def units(self, kind, body):
+        return body.split(b",")
+
+
+def make_batch(n, absorbed, evaluator=None, critical=None, values=None):
     def body(start, count):
         return f"{start}:{count}".encode()
 
     def absorb(start, count, data):
-        if int(data) != count:
+        parts = data.split(b",")
+        if len(parts) != count:
             raise ValueError("result does not fit its item")
         absorbed.append((start, count))
+        if values is not None:
+            values[start:start + count] = [int(x) for x in parts]
 
-    return Batch(n, "test", body, absorb)
+    return Batch(n, "test", body, absorb, evaluator=evaluator, critical=critical)
+
+
+def deliver_one(q, worker, t=0.0):
+    """`worker` takes an item and delivers it honestly (it has delivered, then)."""
+    it = q.request(worker, t)
+    assert it is not None and q.result(R(q, it[0], it[2]), t)
+    return it
 
 
 def test_units_are_handed_out_exactly_once_and_batch_finishes():
@@ -102,17 +139,71 @@ def test_results_from_another_batch_or_unknown_items_are_ignored():
 def test_straggler_is_duplicated_and_first_result_wins():
     q = Q(ChunkPolicy(straggler_min_s=1.0))
     got = []
-    q.start(make_batch(4, got))
+    q.start(make_batch(40, got))
     q.workers |= {"a", "b"}
+    deliver_one(q, "a")
+    deliver_one(q, "b")
     items = []
     while (it := q.request("a", 0.0)) is not None:
         items.append(it)
+    assert len(items) == q.policy.max_held  # what one worker may hold
+    while (it := q.request("b", 0.1)) is not None:
+        assert q.result(R(q, it[0], it[2]), 0.1)
     assert q.request("b", 0.5) is None  # nothing late yet
     dup = q.request("b", 5.0)
     assert dup is not None and (dup[1], dup[2]) == (items[0][1], items[0][2])
     assert q.result(R(q, dup[0], dup[2]), 5.1)
     assert not q.result(R(q, items[0][0], items[0][2]), 5.2)
     assert got.count((items[0][1], items[0][2])) == 1
+
+
+def test_a_new_identity_holds_one_item_and_more_once_it_delivered():
+    q = Q()
+    q.start(make_batch(1000, []))
+    first = q.request("new", 0.0)
+    assert first is not None and q.request("new", 0.0) is None  # one item until it delivers
+    assert q.result(R(q, first[0], first[2]), 0.1)
+    held = [q.request("new", 0.2) for _ in range(10)]
+    assert sum(h is not None for h in held) == q.policy.max_held
+
+
+def test_expired_leases_cut_what_a_worker_may_hold_then_suspend_it():
+    q = Q(ChunkPolicy(lease_min_s=1.0, lease_factor=0.0, suspend_s=60.0))
+    q.start(make_batch(1000, []))
+    deliver_one(q, "w")
+    for k in range(q.policy.max_held):
+        assert q.request("w", 1.0) is not None
+    assert q.expire(3.0) == q.policy.max_held  # every lease expired: max_held strikes
+    assert q.allowance("w", 3.0) == 0 and q.request("w", 3.0) is None  # suspended for a while
+    assert q.request("w", 62.0) is None and q.allowance("w", 64.0) == 1  # then one chance
+    it = q.request("w", 64.0)
+    assert it is not None and q.result(R(q, it[0], it[2]), 64.1)
+    assert q.allowance("w", 64.2) == q.policy.max_held  # a result wipes the strikes
+
+
+def test_items_only_unproven_identities_hold_are_copied_at_once_for_a_worker_that_delivered():
+    """Hoarders: every new identity takes one item and never answers; when nothing else is left,
+    a worker that has delivered gets copies of theirs at once, and the batch finishes."""
+    q = Q()
+    got = []
+    q.start(make_batch(200, got))
+    deliver_one(q, "honest")
+    k = 0
+    while q.batch.next_start < 200:  # the hoarders take every fresh range
+        assert q.request(f"hoarder-{k}", 0.2) is not None
+        k += 1
+    t = 0.3
+    while not q.batch.finished:
+        it = q.request("honest", t)
+        assert it is not None, "the honest worker was left without work"
+        assert q.result(R(q, it[0], it[2]), t)
+        t += 0.001
+    assert t < 1.0 + 0.3 and k >= 3  # no straggler delay: copies went out at once
+    covered = np.zeros(200, int)
+    for s_, c in got:
+        covered[s_:s_ + c] += 1
+    assert (covered == 1).all()
+    assert q.request("hoarder-new", t) is None  # an unproven identity gets no copies
 
 
 def test_invalid_result_requeues_the_range():
@@ -224,3 +315,117 @@ def test_items_grow_with_the_pool_past_what_one_coordinator_serves():
         assert q.target_s() == want
         item, start, count = q.request("w0", 0.0)
         assert count == round(want / 0.001)
+
+
+def test_a_range_reported_failed_is_computed_by_the_coordinator_and_the_reporters_quarantined():
+    """A lease holder rotating its identity cannot make a batch give up: after MAX_FAILURES
+    reports the coordinator computes the range itself, and every reporter is a liar."""
+    from coordinator.pool.queue import MAX_FAILURES
+
+    q = Q()
+    got, ev = [], Evaluator()
+    q.start(make_batch(10, got, ev))
+    for k in range(MAX_FAILURES):
+        it = q.request(f"sybil-{k}", float(k))
+        assert it is not None and it[1] == 0 and q.fail(R(q, it[0], it[2], kind="error"))
+    assert q.batch.error is None and ev.calls == 1 and q.batch.done[:it[2]].all()
+    assert set(q.liars) == {f"sybil-{k}" for k in range(MAX_FAILURES)}
+    assert q.request("sybil-0", 5.0) is None  # quarantined
+
+
+def test_a_range_the_coordinator_cannot_compute_either_gives_the_batch_up_with_its_error():
+    from coordinator.pool.queue import MAX_FAILURES
+
+    q = Q()
+    q.start(make_batch(10, [], Evaluator(broken=True)))
+    for k in range(MAX_FAILURES):
+        it = q.request(f"w{k}", float(k))
+        q.fail(R(q, it[0], it[2], kind="error"))
+    assert "cannot be computed by the coordinator either" in q.batch.error
+    assert "this range cannot be computed anywhere" in q.batch.error and not q.liars
+
+
+def _drive(q, workers, liar=None, lie=lambda body: body, t0=0.0, steps=100_000, checks_only=False):
+    """Serve the open batch with `workers` in turn until it is finished; `liar` alters its bodies
+    (only its second opinions on others' results, with `checks_only`)."""
+    t = t0
+    for _ in range(steps):
+        if q.batch.finished:
+            return t
+        for w in workers:
+            it = q.request(w, t)
+            if it is not None:
+                res = R(q, it[0], it[2])
+                if w == liar and (q.leases[it[0]].check or not checks_only):
+                    res.body = lie(res.body)
+                q.result(res, t)
+        q.settle(t)
+        t += 0.01
+    raise AssertionError("the batch did not finish")
+
+
+@pytest.mark.parametrize("mode", ["max", "zero", "off-by-one-on-one-range"])
+def test_a_liar_is_caught_by_second_opinions_and_its_results_computed_again(mode):
+    n = 300
+    values = np.zeros(n, np.int64)
+    ev = Evaluator()
+    q = Q(ChunkPolicy(recheck=0.0, probation=2))
+    q.start(make_batch(n, [], ev, values=values))
+    lied = []
+
+    def lie(body):
+        parts = body.split(b",")
+        lied.append(1)
+        if mode == "max":
+            return b",".join([b"999999"] * len(parts))
+        if mode == "zero":
+            return b",".join([b"0"] * len(parts))
+        return b",".join([str(int(parts[0]) + 1).encode()] + parts[1:]) if len(lied) == 1 else body
+
+    _drive(q, ["h1", "liar", "h2"], liar="liar", lie=lie)
+    assert list(q.liars) == ["liar"]
+    assert (values == [u * u + 1 for u in range(n)]).all()  # every unit true at the end
+    assert q.batch.work == sum(c * 10 for c in (a.count for a in q.batch.accepted.values()))
+
+
+def test_a_liar_on_a_critical_unit_is_caught_by_the_coordinator():
+    """No second opinions at all (recheck 0, no probation): the critical units (a generation's
+    elites) are still computed by the coordinator, so an inflated one cannot become a parent."""
+    n = 100
+    values = np.zeros(n, np.int64)
+    ev = Evaluator()
+    q = Q(ChunkPolicy(recheck=0.0, probation=0))
+    q.start(make_batch(n, [], ev, critical=lambda: np.argsort(-values, kind="stable")[:5], values=values))
+    _drive(q, ["h", "liar"], liar="liar", lie=lambda body: b",".join([b"10000000"] * len(body.split(b","))))
+    assert list(q.liars) == ["liar"] and (values == [u * u + 1 for u in range(n)]).all()
+    assert q.stats.evaluated >= 5
+
+
+def test_a_fraction_of_ranges_is_checked_by_a_keyed_hash_of_the_range():
+    q = Q(ChunkPolicy(recheck=0.1, probation=0, min_units=1))
+    b = q.start(make_batch(4000, [], Evaluator()))
+    chosen = sum(q._chosen(b, s, 1) for s in range(4000))
+    assert 300 < chosen < 500
+    assert [q._chosen(b, s, 1) for s in range(50)] == [q._chosen(b, s, 1) for s in range(50)]  # no clock, no worker
+
+
+def test_an_honest_pool_keeps_every_result_and_confirms_the_checked_ones():
+    n = 500
+    values = np.zeros(n, np.int64)
+    q = Q(ChunkPolicy(recheck=0.2))
+    q.start(make_batch(n, [], Evaluator(), values=values))
+    _drive(q, ["a", "b", "c"])
+    assert not q.liars and q.stats.mismatches == 0 and q.stats.confirmed > 0
+    assert (values == [u * u + 1 for u in range(n)]).all()
+    assert all(a.confirmed in (None, COORDINATOR, "a", "b", "c") for a in q.batch.accepted.values())
+
+
+def test_a_liar_giving_false_second_opinions_is_caught_and_the_batch_finishes():
+    n = 300
+    values = np.zeros(n, np.int64)
+    q = Q(ChunkPolicy(recheck=0.5, probation=2))
+    q.start(make_batch(n, [], Evaluator(), values=values))
+    _drive(q, ["h1", "liar", "h2"], liar="liar", lie=lambda body: b",".join([b"0"] * len(body.split(b","))),
+           checks_only=True)
+    assert list(q.liars) == ["liar"] and not q.batch.checking
+    assert (values == [u * u + 1 for u in range(n)]).all()

@@ -3,7 +3,8 @@ answers with the next item), and hold a liveliness token so jobs can requeue our
 die.  Stateless in what matters: nothing an item's result depends on survives between items,
 except a cache of the blobs jobs name by digest (what it lacks is fetched again; content is
 checked against its name).  The loop knows envelopes only; what an item means is the business
-of the `prepare(kind, body, fetch)` function it serves."""
+of the `prepare(kind, body, fetch)` function it serves.  Each job gives the worker an identity
+on first contact (a Credential in its reply); every later request proves it (`Credentials`)."""
 from __future__ import annotations
 
 import logging
@@ -16,7 +17,7 @@ import zenoh
 
 from common.wire import keys
 from common.wire.codec import digest as blob_name
-from common.wire.envelope import Item, NoWork, ProtocolError, Request, Result, decode_reply
+from common.wire.envelope import MAX_PROOFS, Credential, Item, NoWork, ProtocolError, Proof, Request, Result, decode_reply
 
 log = logging.getLogger("worker")
 
@@ -131,6 +132,33 @@ class NoJobWatch:
                        f"{keys.any_work(self.ns)} from this worker)")
 
 
+class Credentials:
+    """The identities jobs gave this worker (job -> credential and the last request counter):
+    a request to one job carries that job's proof, an idle poll of every job the proofs of the
+    jobs heard from most recently."""
+
+    def __init__(self, most: int = 1000):
+        self.data: OrderedDict[str, list] = OrderedDict()
+        self.most = most
+
+    def learn(self, job: str, cred: Credential) -> None:
+        self.data[job] = [cred, 0]
+        self.data.move_to_end(job)
+        while len(self.data) > self.most:
+            self.data.popitem(last=False)
+
+    def proofs(self, job: str | None = None) -> list[Proof]:
+        """Proofs for `job`, or for the most recent jobs (None); each counter goes up by one."""
+        jobs = [job] if job is not None else list(self.data)[-MAX_PROOFS:]
+        out = []
+        for j in jobs:
+            entry = self.data.get(j)
+            if entry is not None:
+                entry[1] += 1
+                out.append(Proof.make(j, entry[0], entry[1]))
+        return out
+
+
 def query(session: zenoh.Session, key: str, payload: bytes, timeout: float):
     """A get whose replies arrive as they come (no consolidation): a late replier on the same
     key (a rogue queryable) cannot hold back the job's own answer."""
@@ -138,10 +166,11 @@ def query(session: zenoh.Session, key: str, payload: bytes, timeout: float):
 
 
 def ask(session: zenoh.Session, key: str, payload: bytes, timeout: float,
-        watch: NoJobWatch | None = None, owners: dict | None = None) -> tuple[list[Item], list[NoWork], int]:
+        watch: NoJobWatch | None = None, owners: dict | None = None,
+        creds: Credentials | None = None) -> tuple[list[Item], list[NoWork], int]:
     """One query; returns (items, no-work answers, number of replies).  Malformed replies are
     logged and dropped."""
-    return _collect(query(session, key, payload, timeout), key, watch, owners)
+    return _collect(query(session, key, payload, timeout), key, watch, owners, creds)
 
 
 def _text(z) -> str:
@@ -156,8 +185,8 @@ def _replier(reply) -> str:
     return str(getattr(rid, "zid", rid))
 
 
-def _collect(handler, key: str, watch: NoJobWatch | None = None,
-             owners: dict | None = None) -> tuple[list[Item], list[NoWork], int]:
+def _collect(handler, key: str, watch: NoJobWatch | None = None, owners: dict | None = None,
+             creds: Credentials | None = None) -> tuple[list[Item], list[NoWork], int]:
     """The replies of a query sent earlier.  Returns (items, no-work answers, number of valid
     answers): error replies, such as zenoh's own "Timeout", and malformed ones do not count as
     answers.  A query to one job ends with that job's first valid answer; `owners` pins each
@@ -190,6 +219,8 @@ def _collect(handler, key: str, watch: NoJobWatch | None = None,
                 continue
             if len(owners) > 10_000:
                 owners.pop(next(iter(owners)))
+        if creds is not None and msg.auth is not None:
+            creds.learn(msg.job, msg.auth)
         (items if isinstance(msg, Item) else idle).append(msg)
         if job != "*":
             break  # the job has answered: nothing else is awaited
@@ -320,18 +351,20 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: thread
     jobs = Jobs()
     owners: dict[str, str] = {}  # job -> the session that answers for it
     blobs = BlobCache()
+    creds = Credentials()
     try:
         while not stop.is_set() and (max_items is None or done < max_items):
             if not queue:
                 if result is not None:
                     # deliver (answered at once) and take whatever comes back
-                    items, idle, n = _deliver(session, ns, worker_id, result, result_job, stop, watch, owners)
+                    items, idle, n = _deliver(session, ns, worker_id, result, result_job, stop, watch, owners, creds)
                     result = None
                     queue.extend(items)
                     if queue:
                         continue
-                items, idle, n = ask(session, keys.any_work(ns), Request(worker_id, wait=True).encode(),
-                                     POLL_TIMEOUT_S, watch, owners)
+                items, idle, n = ask(session, keys.any_work(ns),
+                                     Request(worker_id, wait=True, auth=creds.proofs()).encode(),
+                                     POLL_TIMEOUT_S, watch, owners, creds)
                 queue.extend(items)
                 if not items:
                     jobs.idle()
@@ -346,26 +379,27 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: thread
             # ask for the next item (and hand in the previous result) before computing this one
             key = keys.job_work(ns, item.job)
             if result is not None and result_job != item.job:
-                queue.extend(_deliver(session, ns, worker_id, result, result_job, stop, watch, owners)[0])
+                queue.extend(_deliver(session, ns, worker_id, result, result_job, stop, watch, owners, creds)[0])
                 result = None
-            pending = query(session, key, Request(worker_id, result).encode(), DELIVER_TIMEOUT_S)
+            pending = query(session, key, Request(worker_id, result, auth=creds.proofs(item.job)).encode(),
+                            DELIVER_TIMEOUT_S)
             delivered = result
             result = None
             try:
                 res = run_item(prepare, item, lambda d, job=item.job: blobs.get(session, ns, job, d))
             except OverBudget as over:  # tell the job, then let a fresh process take over
-                _collect(pending, key, watch, owners)
-                _deliver(session, ns, worker_id, over.args[0], item.job, stop, watch, owners)
+                _collect(pending, key, watch, owners, creds)
+                _deliver(session, ns, worker_id, over.args[0], item.job, stop, watch, owners, creds)
                 raise
-            items, idle, n = _collect(pending, key, watch, owners)
+            items, idle, n = _collect(pending, key, watch, owners, creds)
             queue.extend(items)
             if delivered is not None and not n:  # the job did not answer: send the result again
-                items, idle, n = _deliver(session, ns, worker_id, delivered, item.job, stop, watch, owners)
+                items, idle, n = _deliver(session, ns, worker_id, delivered, item.job, stop, watch, owners, creds)
                 queue.extend(items)
             done += res.kind != "error"
             result, result_job = res, item.job
         if result is not None and not stop.is_set():
-            _deliver(session, ns, worker_id, result, result_job, stop, watch, owners)
+            _deliver(session, ns, worker_id, result, result_job, stop, watch, owners, creds)
     finally:
         jobs.left()
         token.undeclare()
@@ -374,11 +408,11 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: thread
     return done
 
 
-def _deliver(session, ns, worker_id, result, job, stop, watch=None, owners=None):
+def _deliver(session, ns, worker_id, result, job, stop, watch=None, owners=None, creds=None):
     """Send a result with retries; returns the items the job answered with."""
-    payload = Request(worker_id, result).encode()
     for attempt in range(DELIVER_TRIES):
-        items, idle, n = ask(session, keys.job_work(ns, job), payload, DELIVER_TIMEOUT_S, watch, owners)
+        payload = Request(worker_id, result, auth=creds.proofs(job) if creds is not None else []).encode()
+        items, idle, n = ask(session, keys.job_work(ns, job), payload, DELIVER_TIMEOUT_S, watch, owners, creds)
         if n:
             return items, idle, n
         log.warning("job %s did not answer (try %d of %d)", job, attempt + 1, DELIVER_TRIES)

@@ -4,23 +4,100 @@
     Item     job -> worker   a unit of work: job, item id, batch, lease token, payload kind, body
     NoWork   job -> worker   nothing to hand out now; ask again after retry_ms
 
+Identities are the job's to give, not the worker's to claim: on a worker's first request a job
+answers with a Credential (an identity number and a secret key); every later request carries, for
+each job it knows, a Proof (that number, a counter that only grows, and an HMAC of both under the
+key), so no one who lacks the key can act under the identity, and a request seen on the network
+cannot be replayed.
+
 The pool (coordinator/pool, worker/loop.py) knows only these; what a body holds is the business
 of its kind (common/wire/tmaze.py for the T-maze).  Each message has its encoder and decoder;
 decoding validates every field and raises ProtocolError with the reason.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import hashlib
+import hmac
+from dataclasses import dataclass, field
 
 from .codec import VERSION, ProtocolError, chunk, count, framed, get, pack
 
-__all__ = ["VERSION", "ProtocolError", "Item", "Result", "Request", "NoWork", "decode_reply"]
+__all__ = ["VERSION", "ProtocolError", "Item", "Result", "Request", "NoWork", "Credential", "Proof",
+           "decode_reply"]
 
 LEASE_BYTES = 16  # an unguessable token per lease: only its holder can answer for it
 MAX_ITEM_ID = 2**62
 MAX_ERROR = 2000  # characters of an error text kept
 MAX_WORK = 10**15  # agent-steps one result may report
 MAX_ELAPSED_S = 86_400.0  # what a worker may say it spent (display only)
+KEY_BYTES = 16  # an identity's secret key, issued by the job
+MAC_BYTES = 16  # a Proof's HMAC-SHA256, cut to this
+MAX_PROOFS = 32  # proofs one request may carry (one per job the worker knows)
+MAX_COUNTER = 2**62
+
+
+@dataclass
+class Credential:
+    """Job -> worker, in the reply to a request that carried no valid proof for this job: the
+    identity the job gives the worker (`id`) and its secret `key`, known to the job and to the
+    one who asked only (a reply goes to its querier alone)."""
+
+    id: int
+    key: bytes
+
+    def to_obj(self) -> dict:
+        return {"id": int(self.id), "key": bytes(self.key)}
+
+    @classmethod
+    def from_obj(cls, obj) -> "Credential":
+        if not isinstance(obj, dict):
+            raise ProtocolError("credential is not a map")
+        key = get(obj, "key", bytes, "credential")
+        if len(key) != KEY_BYTES:
+            raise ProtocolError(f"credential key must be {KEY_BYTES} bytes")
+        return cls(count(obj, "id", MAX_ITEM_ID, "credential"), key)
+
+
+def proof_mac(key: bytes, job: str, ident: int, n: int) -> bytes:
+    """The HMAC a Proof carries: it binds the job, the identity and the counter to the key."""
+    return hmac.new(bytes(key), f"{job}\0{int(ident)}\0{int(n)}".encode(), hashlib.sha256).digest()[:MAC_BYTES]
+
+
+@dataclass
+class Proof:
+    """Worker -> job, in every request after the first: "I am identity `id` of `job`", with a
+    counter `n` larger than in any earlier request to that job and the HMAC of the three under the
+    identity's key.  A job checks the one proof that names it and ignores the others."""
+
+    job: str
+    id: int
+    n: int
+    mac: bytes
+
+    @classmethod
+    def make(cls, job: str, cred: Credential, n: int) -> "Proof":
+        return cls(job, cred.id, n, proof_mac(cred.key, job, cred.id, n))
+
+    def valid(self, key: bytes) -> bool:
+        return hmac.compare_digest(proof_mac(key, self.job, self.id, self.n), self.mac)
+
+    def to_obj(self) -> dict:
+        return {"job": self.job, "id": int(self.id), "n": int(self.n), "mac": bytes(self.mac)}
+
+    @classmethod
+    def from_obj(cls, obj) -> "Proof":
+        if not isinstance(obj, dict):
+            raise ProtocolError("proof is not a map")
+        mac = get(obj, "mac", bytes, "proof")
+        if len(mac) != MAC_BYTES:
+            raise ProtocolError(f"proof mac must be {MAC_BYTES} bytes")
+        return cls(chunk(obj, "job", "job id"), count(obj, "id", MAX_ITEM_ID, "proof"),
+                   count(obj, "n", MAX_COUNTER, "proof"), mac)
+
+
+def _credential(obj: dict) -> "Credential | None":
+    raw = obj.get("auth")
+    return None if raw is None else Credential.from_obj(raw)
 
 
 @dataclass
@@ -31,10 +108,12 @@ class Item:
     lease: bytes  # the lease token; the result must carry it back
     kind: str  # what the body is ("ga", "episodes")
     body: bytes
+    auth: Credential | None = None  # the identity the job gives the asker (first contact only)
 
     def encode(self) -> bytes:
         return pack({"v": VERSION, "t": "item", "job": self.job, "item": int(self.item), "batch": int(self.batch),
-                     "lease": bytes(self.lease), "kind": self.kind, "body": bytes(self.body)})
+                     "lease": bytes(self.lease), "kind": self.kind, "body": bytes(self.body),
+                     "auth": None if self.auth is None else self.auth.to_obj()})
 
     @classmethod
     def decode(cls, data: bytes) -> "Item":
@@ -47,7 +126,7 @@ class Item:
             raise ProtocolError(f"lease token must be {LEASE_BYTES} bytes")
         return cls(job=chunk(obj, "job", "job id"), item=count(obj, "item", MAX_ITEM_ID),
                    batch=count(obj, "batch", MAX_ITEM_ID), lease=lease, kind=_kind(obj),
-                   body=get(obj, "body", bytes))
+                   body=get(obj, "body", bytes), auth=_credential(obj))
 
 
 @dataclass
@@ -94,13 +173,19 @@ class Request:
     """Worker -> job.  `wait`: the job may hold the request until it has work (an idle
     worker's long poll); otherwise it answers at once, with an item or NoWork."""
 
-    worker: str
+    worker: str  # a name for logs and the status; what counts is the identity its proof shows
     result: Result | None = None
     wait: bool = False
+    auth: list = field(default_factory=list)  # Proofs, one per job the worker has an identity of
 
     def encode(self) -> bytes:
         return pack({"v": VERSION, "t": "req", "worker": self.worker, "wait": bool(self.wait),
-                     "result": None if self.result is None else self.result.to_obj()})
+                     "result": None if self.result is None else self.result.to_obj(),
+                     "auth": [p.to_obj() for p in self.auth]})
+
+    def proof(self, job: str) -> "Proof | None":
+        """The proof this request carries for `job`, if any."""
+        return next((p for p in self.auth if p.job == job), None)
 
     @classmethod
     def decode(cls, data: bytes) -> "Request":
@@ -112,7 +197,11 @@ class Request:
         if not isinstance(wait, bool):
             raise ProtocolError("field 'wait' must be a boolean")
         raw = obj.get("result")
-        return cls(worker=worker, result=None if raw is None else Result.from_obj(raw), wait=wait)
+        auth = obj.get("auth", [])
+        if not isinstance(auth, list) or len(auth) > MAX_PROOFS:
+            raise ProtocolError(f"field 'auth' must be a list of at most {MAX_PROOFS} proofs")
+        return cls(worker=worker, result=None if raw is None else Result.from_obj(raw), wait=wait,
+                   auth=[Proof.from_obj(p) for p in auth])
 
 
 @dataclass
@@ -122,10 +211,11 @@ class NoWork:
     job: str
     retry_ms: int = 20
     accepted: bool = True  # whether the result sent with the request was used
+    auth: Credential | None = None  # the identity the job gives the asker (first contact only)
 
     def encode(self) -> bytes:
         return pack({"v": VERSION, "t": "none", "job": self.job, "retry_ms": int(self.retry_ms),
-                     "accepted": bool(self.accepted)})
+                     "accepted": bool(self.accepted), "auth": None if self.auth is None else self.auth.to_obj()})
 
     @classmethod
     def decode(cls, data: bytes) -> "NoWork":
@@ -136,7 +226,8 @@ class NoWork:
         accepted = obj.get("accepted", True)
         if not isinstance(accepted, bool):
             raise ProtocolError("field 'accepted' must be a boolean")
-        return cls(job=chunk(obj, "job", "job id"), retry_ms=count(obj, "retry_ms", 60_000), accepted=accepted)
+        return cls(job=chunk(obj, "job", "job id"), retry_ms=count(obj, "retry_ms", 60_000), accepted=accepted,
+                   auth=_credential(obj))
 
 
 def decode_reply(data: bytes) -> Item | NoWork:

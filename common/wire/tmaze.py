@@ -197,13 +197,32 @@ class GAScores:
         return pack({"n": int(len(self.scores)), "scores": to_bytes(self.scores, np.int64)})
 
     @classmethod
-    def decode(cls, body: bytes) -> "GAScores":
+    def decode(cls, body: bytes, bounds: tuple | None = None) -> "GAScores":
+        """`bounds` (from `score_bounds`): each task's score must lie within what the score rule
+        allows, or the result is refused."""
         obj = unpack(body, "ga result")
         n = count(obj, "n", MAX_ITEM_GENOMES)
         scores = array(obj, "scores", np.int64, (n, 4))
         if n and not (scores[:, 3] == scores[:, :3].sum(axis=1)).all():
             raise ProtocolError("result scores: total is not task1 + task2 + task3")
+        if n and bounds is not None:
+            lo, hi = bounds
+            bad = (scores[:, :3] < lo) | (scores[:, :3] > hi)
+            if bad.any():
+                row, task = map(int, np.argwhere(bad)[0])
+                raise ProtocolError(f"result scores: task {task + 1} score {int(scores[row, task])} is outside "
+                                    f"{int(lo[task])}..{int(hi[task])}, what the score rule allows")
         return cls(scores)
+
+
+def score_bounds(params: ModelParams, trials: int) -> tuple[np.ndarray, np.ndarray]:
+    """The lowest and highest score each task can have with `trials` trials (docs/MODEL.md
+    section 6): a trial scores perceive points or none, goal points or none, and crash points
+    for each of at most t_max crashes; task 3 may not run at all (0)."""
+    terms = np.array([[0, params.perceive_points], [0, params.goal_points], [0, params.crash_points * params.t_max]],
+                     dtype=np.int64)
+    lo, hi = int(terms.min(axis=1).sum()) * trials, int(terms.max(axis=1).sum()) * trials
+    return np.full(3, lo, dtype=np.int64), np.full(3, hi, dtype=np.int64)
 
 
 @dataclass

@@ -146,7 +146,10 @@ class Runner:
     def _pool(self, gi, left, right, x0, judg, owner, left_over, finished, label):
         from ..pool.queue import Batch
 
+        from ..inprocess import EVALUATOR
+
         genomes, params, maze = self.genomes, self.spec.model, self.spec.maze.text
+        counted = np.zeros(len(gi), dtype=bool)  # a range absorbed again (a false result replaced) counts once
 
         def body(start, count):
             sl = slice(start, start + count)
@@ -157,15 +160,18 @@ class Runner:
             if len(res.judgment) != count:
                 raise ValueError("result does not fit its item")
             judg[start:start + count] = res.judgment
+            fresh = ~counted[start:start + count]
+            counted[start:start + count] = True
             for k in np.unique(owner[start:start + count]):
-                left_over[int(k)] -= int(np.sum(owner[start:start + count] == k))
+                left_over[int(k)] -= int(np.sum((owner[start:start + count] == k) & fresh))
                 if left_over[int(k)] == 0:
                     finished(int(k))
             if self.progress is not None:
                 self.progress(label, int((judg >= 0).sum()), len(judg))
 
         batch = self.server.queue.start(Batch(len(gi), EpisodeBatch.kind, body, absorb,
-                                              max_units_episodes(params.t_max), stream=f"sweep-{label}"))
+                                              max_units_episodes(params.t_max), stream=f"sweep-{label}",
+                                              evaluator=EVALUATOR))
         self.server.wait_batch(batch)
         self.agent_steps += batch.work
 

@@ -11,8 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from common.wire.tmaze import DrawnArrangements, GAChunk, GAOffspring, GAScores, digest, genome_bytes, max_units_ga
+from common.wire.tmaze import (DrawnArrangements, GAChunk, GAOffspring, GAScores, digest, genome_bytes, max_units_ga,
+                                score_bounds)
 
+from ..inprocess import EVALUATOR
 from ..pool.queue import Batch
 from ..pool.session import Transport, open_pool
 from ..progress import eta_s, fmt_duration
@@ -169,15 +171,21 @@ class GARun:
                                    digest(genome_bytes(state.rows([start + count - 1]))), arr(start), spec.model,
                                    spec.maze.text).encode()
 
+        bounds = score_bounds(spec.model, spec.ga.trials)
+
         def absorb(start, count, data):
-            got = GAScores.decode(data).scores
+            got = GAScores.decode(data, bounds).scores
             if len(got) != count:
                 raise ValueError("result does not fit its item")
             scores[start:start + count] = got
 
         self.scores, self.t0 = scores, time.monotonic()
+        def elites():  # the units the next generation breeds from: confirmed by the coordinator
+            return self.ga.tell(state, scores[:, 3])[1][:spec.ga.elites]
+
         self.batch = queue.start(Batch(n, kind, body, absorb, max_units_ga(spec.ga.trials, spec.model.t_max),
-                                       stream=f"ga-{spec.run_name}", blobs=blobs))
+                                       stream=f"ga-{spec.run_name}", blobs=blobs, evaluator=EVALUATOR,
+                                       critical=elites))
         return self.batch
 
     def checkpoint(self) -> None:
@@ -283,7 +291,7 @@ def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: P
                "workers": server.computed(), "items": queue.stats.items, "items_requeued": queue.stats.requeued,
                "duplicates": queue.stats.duplicates, "ignored_results": queue.stats.ignored,
                "refused_results": queue.stats.refused, "bad_messages": server.bad_messages,
-               "blobs_served": server.blobs_served,
+               "blobs_served": server.blobs_served, **server.trust(),
                "coordinator_cpu_s": round(_cpu_s(), 3),
                "worker_compute_s": round(queue.stats.compute_s, 3), "eval_wall_s": round(eval_wall, 3)}
     rd.event("finished" if r.done else "stopped", **summary)

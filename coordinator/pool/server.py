@@ -3,22 +3,26 @@ liveliness watch.
 
 Queries and liveliness changes are taken from channel handlers in our own loop (`poll`), never
 in zenoh callbacks.  Every request is validated; a malformed one is answered with an error
-reply, logged (rate-limited) and dropped: a bad message never stops the job.  Workers are
-counted from their requests and accepted results, not from liveliness tokens alone.
+reply, logged and written to the events at a bounded rate, and dropped: a bad message never
+stops the job.  Workers are the identities this job gives them: a request without a valid proof
+for this job gets a new identity and its credential in the reply; a proof that does not check,
+or whose counter is not above the last, is refused.  Workers are counted from their accepted
+results, not from liveliness tokens or requests.
 """
 from __future__ import annotations
 
 import logging
 import queue as queue_mod
+import secrets
 import threading
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from dataclasses import dataclass, field
 
 import zenoh
 
 from common.wire import keys
-from common.wire.envelope import NoWork, ProtocolError, Request
+from common.wire.envelope import KEY_BYTES, Credential, NoWork, ProtocolError, Request
 from common.wire.status import MAX_WORKERS, JobStatus, WorkerStatus
 
 from .queue import WorkQueue
@@ -31,6 +35,42 @@ class PoolError(RuntimeError):
 
 
 RATE_WINDOW_S = 60.0  # agent-steps per second are measured over the last minute
+MAX_IDENTS = 10_000  # identities kept; past this, the longest silent one that holds nothing is forgotten
+EVENT_EVERY_S = 1.0  # a kind of event that a client can cause at will is written at most this often
+
+
+@dataclass
+class _Ident:
+    """An identity this job gave: its number, secret key, the highest request counter seen, and
+    the name it is shown under (the name the worker gave, and the number)."""
+
+    id: int
+    key: bytes
+    claimed: str
+    n: int = 0
+
+    @property
+    def name(self) -> str:
+        return f"{self.claimed[:180]}#{self.id}"
+
+
+class _Throttle:
+    """Events of one kind at most once per `every_s`, each with the number it stands for."""
+
+    def __init__(self, emit, every_s: float = EVENT_EVERY_S):
+        self.emit, self.every_s = emit, every_s
+        self.last: dict[str, float] = {}
+        self.held: dict[str, int] = {}
+
+    def __call__(self, kind: str, **kw) -> bool:
+        now = time.monotonic()
+        n = self.held.get(kind, 0) + 1
+        if now - self.last.get(kind, -1e9) < self.every_s:
+            self.held[kind] = n
+            return False
+        self.last[kind], self.held[kind] = now, 0
+        self.emit(kind, count=n, **kw)
+        return True
 
 
 @dataclass
@@ -63,6 +103,11 @@ class PoolServer:
         self.job = keys.check_chunk(queue.job, "job id")
         self.queue = queue
         self.events = events or (lambda kind, **kw: None)
+        self.throttled = _Throttle(self.events)
+        queue.events = self.events
+        self.idents: OrderedDict[int, _Ident] = OrderedDict()  # by number, the most recently heard last
+        self.by_claim: dict[str, set[str]] = {}  # a name workers gave -> the identities using it
+        self.next_ident = 1
         self.key = keys.job_work(ns, self.job)
         self.queryable = session.declare_queryable(self.key)
         self.status_key = keys.job_status(ns, self.job)
@@ -72,7 +117,7 @@ class PoolServer:
         self.live = session.liveliness().declare_subscriber(keys.workers(ns), history=True)
         # threads block on the queryables' channels (no busy polling); queries are handled here
         self.inbox: queue_mod.Queue = queue_mod.Queue()
-        self.parked: list = []  # (query, worker, since, accepted): requests waiting for work
+        self.parked: list = []  # (query, identity, since, accepted, credential): requests waiting for work
         self.hold_s = 1.0  # how long a request may wait for work before "no work, ask again"
         self._closed = False
         self._closing = threading.Lock()  # closing and queuing a query exclude each other
@@ -142,9 +187,11 @@ class PoolServer:
             if sample is None:
                 break
             self._liveliness(sample)
-        n = self.queue.expire(time.monotonic())
+        now = time.monotonic()
+        n = self.queue.expire(now)
         if n:
-            self.events("lease_expired", items=n)
+            self.throttled("lease_expired", items=n)
+        self.queue.settle(now)
         self._serve_parked()
         try:
             got = self.inbox.get(timeout=timeout) if timeout > 0 else self.inbox.get_nowait()
@@ -171,20 +218,20 @@ class PoolServer:
             return
         now = time.monotonic()
         keep = []
-        for query, worker, since, accepted in self.parked:
+        for query, worker, since, accepted, cred in self.parked:
             if now - since > self.hold_s:  # first: its asker may have stopped waiting
-                self._reply(query, NoWork(self.job, retry_ms=0, accepted=accepted).encode())
+                self._reply(query, NoWork(self.job, retry_ms=0, accepted=accepted, auth=cred).encode())
                 continue
-            item = self.queue.request(worker, now)
+            item = self.queue.request(worker, now, auth=cred)
             if item is not None:
                 self._reply(query, item)
             else:
-                keep.append((query, worker, since, accepted))
+                keep.append((query, worker, since, accepted, cred))
         self.parked = keep
 
     def release_parked(self) -> None:
-        for query, _, _, accepted in self.parked:
-            self._reply(query, NoWork(self.job, retry_ms=100, accepted=accepted).encode())
+        for query, _, _, accepted, cred in self.parked:
+            self._reply(query, NoWork(self.job, retry_ms=100, accepted=accepted, auth=cred).encode())
         self.parked = []
 
     def _reply(self, query, payload: bytes) -> None:
@@ -206,7 +253,8 @@ class PoolServer:
                 self.events("worker_joined", worker=worker)
         else:
             self.alive.discard(worker)
-            n = self.queue.worker_gone(worker)
+            self.queue.workers.discard(worker)
+            n = sum(self.queue.worker_gone(ident) for ident in self.by_claim.get(worker, ()))
             self.events("worker_left", worker=worker, requeued=n)
 
     def _bad(self, query, why: str) -> None:
@@ -215,7 +263,7 @@ class PoolServer:
         if now - self._last_bad_log > 1.0:
             log.warning("dropped a bad request on %s: %s (%d so far)", self.key, why, self.bad_messages)
             self._last_bad_log = now
-        self.events("bad_message", reason=why)
+        self.throttled("bad_message", reason=why, total=self.bad_messages)
         try:
             query.reply_err(f"bad request: {why}")
         except Exception:
@@ -234,9 +282,14 @@ class PoolServer:
             self._bad(query, str(exc))
             query.drop()
             return
+        ident, cred = self._identify(req, query)
+        if ident is None:
+            query.drop()
+            return
         now = time.monotonic()
         self.last_request = now
-        w = self._worker(req.worker, now)
+        name = ident.name
+        w = self._worker(name, now)
         accepted = True
         if req.result is not None:
             res = req.result
@@ -247,8 +300,8 @@ class PoolServer:
                 accepted = self.queue.fail(res)
                 if accepted:
                     w.errors += 1
-                    log.error("worker %s could not compute item %d: %s", req.worker, res.item, res.error)
-                    self.events("item_failed", worker=req.worker, item=res.item, error=res.error)
+                    if self.throttled("item_failed", worker=name, item=res.item, error=res.error):
+                        log.error("worker %s could not compute item %d: %s", name, res.item, res.error)
             else:
                 accepted = self.queue.result(res, now)
                 if accepted:
@@ -258,13 +311,60 @@ class PoolServer:
                         recent.append((now, res.work))
                         _prune(recent, now)
                     self.items_done += 1
-        item = self.queue.request(req.worker, now)
+        item = self.queue.request(name, now, auth=cred)
         if item is not None:
             self._reply(query, item)
         elif req.wait and not self._closed:
-            self.parked.append((query, req.worker, now, accepted))
+            self.parked.append((query, name, now, accepted, cred))
         else:
-            self._reply(query, NoWork(self.job, retry_ms=0 if req.wait else 5, accepted=accepted).encode())
+            self._reply(query, NoWork(self.job, retry_ms=0 if req.wait else 5, accepted=accepted, auth=cred).encode())
+
+    def _identify(self, req: Request, query) -> tuple[_Ident | None, Credential | None]:
+        """The identity a request acts under, and the credential to hand out if it is new: the
+        one its proof for this job shows, or, with no proof (or one of an identity this job has
+        forgotten), a new one.  A proof that does not check, or a counter not above the last
+        (a replay), refuses the request: (None, None)."""
+        p = req.proof(self.job)
+        if p is not None:
+            ident = self.idents.get(p.id)
+            if ident is not None:
+                if not p.valid(ident.key):
+                    self._bad(query, f"the proof for identity {p.id} does not check")
+                    return None, None
+                if p.n <= ident.n:
+                    self._bad(query, f"request counter {p.n} of identity {p.id} is not above the last ({ident.n})")
+                    return None, None
+                ident.n = p.n
+                self.idents.move_to_end(p.id)
+                return ident, None
+        ident = _Ident(self.next_ident, secrets.token_bytes(KEY_BYTES), req.worker)  # a secret, never seeded
+        self.next_ident += 1
+        self.idents[ident.id] = ident
+        self.by_claim.setdefault(ident.claimed, set()).add(ident.name)
+        self._forget_idents()
+        self.throttled("identity", worker=ident.name, identities=len(self.idents))
+        return ident, Credential(ident.id, ident.key)
+
+    def _forget_idents(self) -> None:
+        """Keep at most MAX_IDENTS identities: forget the longest silent ones that hold no lease,
+        never a quarantined one (it stays refused)."""
+        tries = 0
+        for num in list(self.idents):
+            if len(self.idents) <= MAX_IDENTS or tries > 1000:
+                return
+            tries += 1
+            ident = self.idents[num]
+            peer = self.queue.peers.get(ident.name)
+            if ident.name in self.queue.liars or (peer is not None and peer.held):
+                continue
+            del self.idents[num]
+            self.queue.forget(ident.name)
+            self.workers.pop(ident.name, None)
+            names = self.by_claim.get(ident.claimed)
+            if names is not None:
+                names.discard(ident.name)
+                if not names:
+                    del self.by_claim[ident.claimed]
 
     def _worker(self, worker: str, now: float) -> _Worker:
         w = self.workers.get(worker)
@@ -279,6 +379,13 @@ class PoolServer:
         """How many workers had results accepted."""
         return sum(1 for w in self.workers.values() if w.items)
 
+    def trust(self) -> dict:
+        """What the checks of results found, for a run's summary."""
+        st = self.queue.stats
+        return {"liars": sorted(self.queue.liars), "rechecks": st.rechecks, "confirmed": st.confirmed,
+                "mismatches": st.mismatches, "evaluated_in_process": st.evaluated,
+                "identities": self.next_ident - 1}
+
     def status(self) -> JobStatus:
         now = time.monotonic()
         d = self.describe()
@@ -290,7 +397,7 @@ class PoolServer:
         rows = [WorkerStatus(wid, wid.rsplit("-", 2)[0] if wid.count("-") >= 2 else "", w.items, w.work,
                              round(_rate(w.recent, now, self.started), 1), round(now - w.last_seen, 2), w.errors,
                              leases.get(wid, 0))
-                for wid, w in sorted(self.workers.items())]
+                for wid, w in sorted(self.workers.items()) if w.items]  # only workers that delivered
         return JobStatus(self.job, d["kind"], str(d["name"])[:200], d["seed"], int(d["done"]), int(d["total"]),
                          d["unit"], self.items_done, len(q.leases), int(queued), q.stats.requeued,
                          round(_rate(self.recent, now, self.started), 1), d["eta_s"], round(now - self.started, 2),
@@ -332,10 +439,10 @@ class PoolServer:
         warned_at = None
         t_start = time.monotonic()
         while not done():
+            self.poll()
             for b in batches if batches is not None else list(self.queue.batches.values()):
                 if b.error:
                     raise PoolError(b.error)
-            self.poll()
             now = time.monotonic()
             if not self.alive and now - max(self.last_request, t_start) > no_worker_warn_s:
                 if warned_at is None or now - warned_at > 30:

@@ -30,6 +30,9 @@ class PoolSettings:
                            lo=-1, hi=4096)
     item_seconds: float = setting(0.25, "compute time wanted per work item, in seconds (longer in pools of more "
                                   "than item_seconds x 2000 workers)", lo=0.001, hi=600.0)
+    recheck: float = setting(0.03, "fraction of every worker's results computed again on another worker, to catch "
+                             "false ones (besides every worker's first results and each generation's elites)",
+                             lo=0.0, hi=1.0)
 
     def __post_init__(self):
         check(self)
@@ -112,7 +115,7 @@ def open_pool(transport: Transport, job: str, events=None, log_path=None):
     finally:
         opened.set()
     with session:
-        queue = WorkQueue(job, ChunkPolicy(target_s=transport.pool.item_seconds))
+        queue = WorkQueue(job, ChunkPolicy(target_s=transport.pool.item_seconds, recheck=transport.pool.recheck))
         server = PoolServer(session, transport.namespace, queue, events=events)
         procs = None
         n_local = transport.pool.local_workers()

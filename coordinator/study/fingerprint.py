@@ -19,6 +19,7 @@ from common.model.genome import N_IN, genome_key
 from common.wire.tmaze import EpisodeBatch, EpisodeOutcomes, max_units_episodes
 
 from ..analysis.sweeps import Condition, initial_inputs
+from ..inprocess import EVALUATOR
 from ..pool.queue import Batch
 
 NOISE_LEVEL = 0.5  # the paper's highest noise level
@@ -146,7 +147,8 @@ class _Episodes:
             sl = slice(start, start + count)
             self.judgment[sl], self.steps[sl], self.crashes[sl] = res.judgment, res.steps, res.crashes
 
-        self.batch = Batch(n, EpisodeBatch.kind, body, absorb, max_units_episodes(params.t_max), stream=stream)
+        self.batch = Batch(n, EpisodeBatch.kind, body, absorb, max_units_episodes(params.t_max), stream=stream,
+                           evaluator=EVALUATOR)
 
 
 class FingerprintJob(_Episodes):

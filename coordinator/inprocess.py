@@ -1,0 +1,26 @@
+"""The T-maze evaluator the pool's clients give their batches (coordinator/pool/queue.py,
+`Evaluator`): the coordinator computes an item itself, with the worker's own compute function
+(worker/compute.py), to settle two results that differ, to confirm a generation's elites, or
+when workers keep reporting that a range cannot be computed.  The pool knows envelopes only; this
+is where it reaches the kernel."""
+from __future__ import annotations
+
+from common.wire.tmaze import EpisodeBatch, EpisodeOutcomes, GAScores
+
+
+class TMazeEvaluator:
+    def compute(self, kind: str, body: bytes, fetch) -> tuple[bytes, int]:
+        """(result body, agent-steps) of one item, as a worker computes it."""
+        from worker.compute import compute  # the kernel is loaded only when needed
+
+        return compute(kind, body, fetch)
+
+    def units(self, kind: str, body: bytes) -> list[bytes]:
+        """A result body as one comparable value per unit (a genome's scores, an episode's outcome)."""
+        if kind == EpisodeBatch.kind:
+            r = EpisodeOutcomes.decode(body)
+            return [f"{j},{s},{c},{p}".encode() for j, s, c, p in zip(r.judgment, r.steps, r.crashes, r.perceived)]
+        return [row.tobytes() for row in GAScores.decode(body).scores]
+
+
+EVALUATOR = TMazeEvaluator()

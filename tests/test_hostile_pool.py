@@ -1,0 +1,240 @@
+"""Hostile pool clients against a live run, on loopback (issue 20): a lease holder rotating its
+identity to make a range "fail on 3 workers", requests under an honest worker's name and forged
+proofs of its identity, 40 hoarders beside 2 honest workers, a flood of malformed requests, and
+scores the score rule does not allow.  Each run ends with the history of an undisturbed one."""
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from helpers import Procs, assert_same_run, free_port, generation_of, undisturbed_run
+
+RUN = ["--name", "hp", "--seed", "23", "--population", "120", "--generations", "12"]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    return undisturbed_run(tmp_path_factory.mktemp("ref"), RUN)[0]
+
+
+def _session(port):
+    import zenoh
+
+    from common.wire.zconfig import make_config
+
+    return zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"]))
+
+
+def _items(replies):
+    from common.wire.envelope import Item, decode_reply
+
+    out = []
+    for r in replies:
+        if r.ok is None:
+            continue
+        try:
+            msg = decode_reply(r.ok.payload.to_bytes())
+        except Exception:
+            continue
+        if isinstance(msg, Item):
+            out.append(msg)
+    return out
+
+
+def _status_rows(s):
+    from common.wire.status import JobStatus
+
+    rows = []
+    for r in s.get("tmaze/job/*/status", timeout=2):
+        if r.ok is not None:
+            try:
+                rows += JobStatus.decode(r.ok.payload.to_bytes()).workers
+            except Exception:
+                pass
+    return rows
+
+
+def _liar_events(run_dir):
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    return [e for e in events if e.get("event") == "liar"]
+
+
+def _sybil_and_impersonator(port, stop, counts):
+    """Takes items and reports an error for each, under a new identity every time and under the
+    names of the honest workers it reads from the status; forges proofs of their identities."""
+    from common.wire.envelope import Proof, Request, Result
+
+    rng = np.random.default_rng(1)
+    with _session(port) as s:
+        while not stop.is_set():
+            rows = _status_rows(s)
+            names = [r.id.rsplit("#", 1)[0] for r in rows] + [f"sybil-{counts['asked']}"]
+            for row in rows:  # "I am this honest worker": a proof with its number, without its key
+                job_num = int(row.id.rsplit("#", 1)[1])
+                for job in list(counts["jobs"]):
+                    forged = Proof(job, job_num, 10**12, bytes(rng.integers(0, 256, 16, dtype=np.uint8)))
+                    list(s.get(f"tmaze/job/{job}/work", payload=Request(row.id, auth=[forged]).encode(), timeout=1))
+                    counts["forged_proofs"] += 1
+            for name in names:
+                counts["asked"] += 1
+                todo = _items(s.get("tmaze/job/*/work", payload=Request(name).encode(), timeout=2))
+                while todo and not stop.is_set():  # each error's reply brings the range back: error it again
+                    it = todo.pop()
+                    counts["jobs"].add(it.job)
+                    err = Result(it.job, it.item, it.batch, it.lease, "error", error="RuntimeError: made up")
+                    todo += _items(s.get(f"tmaze/job/{it.job}/work", payload=Request(name, err).encode(), timeout=1))
+                    counts["errors"] += 1
+            time.sleep(0.02)
+
+
+def test_errors_from_rotating_and_borrowed_identities_neither_stop_the_run_nor_drop_honest_workers(
+        reference, procs, tmp_path):
+    """Today: "one range failed on 3 different workers", exit 2 in about 2 s, and honest workers
+    dropped for errors sent under their names.  Now: the coordinator computes the range itself,
+    the reporters are quarantined, and proofs without the key are refused."""
+    port = free_port()
+    c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    procs.worker(port)
+    procs.worker(port)
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 1)
+    stop, counts = threading.Event(), {"asked": 0, "errors": 0, "forged_proofs": 0, "jobs": set()}
+    t = threading.Thread(target=_sybil_and_impersonator, args=(port, stop, counts), daemon=True)
+    t.start()
+    try:
+        assert c.wait(300) == 0, c.stderr()
+    finally:
+        stop.set()
+        t.join(30)
+    run_dir = tmp_path / "runs" / "hp-23"
+    assert_same_run(reference, run_dir)
+    summary = json.loads(c.all_lines[-1])["summary"]
+    assert counts["errors"] >= 3 and counts["forged_proofs"] > 0, counts
+    assert summary["workers"] == 2  # both honest workers delivered to the end; no attacker did
+    assert summary["liars"] and summary["evaluated_in_process"] > 0 and summary["bad_messages"] > 0
+    assert _liar_events(run_dir)
+    assert "Traceback" not in c.stderr()
+
+
+def _hoarders(port, stop, counts, n=40):
+    """`n` fake workers that take items and never answer, each asking again under a new identity
+    (and under its old one, with its proof) as fast as it is answered."""
+    from common.wire.envelope import Proof, Request
+
+    creds = {}  # hoarder -> (job, credential, counter)
+    with _session(port) as s:
+        while not stop.is_set():
+            for k in range(n):
+                auth = []
+                if k in creds:
+                    job, cred, m = creds[k]
+                    creds[k] = (job, cred, m + 1)
+                    auth = [Proof.make(job, cred, m + 1)]
+                fresh = counts["asked"] % 2 == 0  # every other ask: a brand-new identity
+                counts["asked"] += 1
+                replies = s.get("tmaze/job/*/work", payload=Request(f"hoarder-{k}", wait=False,
+                                                                    auth=[] if fresh else auth).encode(), timeout=2)
+                for r in replies:
+                    if r.ok is None:
+                        continue
+                    from common.wire.envelope import decode_reply
+
+                    try:
+                        msg = decode_reply(r.ok.payload.to_bytes())
+                    except Exception:
+                        continue
+                    if msg.auth is not None and not fresh:
+                        creds[k] = (msg.job, msg.auth, 0)
+                    counts["held"] += type(msg).__name__ == "Item"
+            counts["rows"] = max(counts["rows"], len(_status_rows(s)))
+            time.sleep(0.05)
+
+
+RUN_HOARD = ["--name", "hh", "--seed", "24", "--population", "300", "--generations", "50"]
+
+
+@pytest.mark.slow
+def test_forty_hoarders_beside_two_honest_workers_cost_under_half_the_run_time(procs, tmp_path):
+    """Today: hoarders keep a run from finishing (each lease lasts 30 s and they take it again).
+    Now: a new identity holds one item, and when only held items are left the workers that
+    delivered get copies of them at once; the status lists only workers that delivered."""
+    (tmp_path / "ref").mkdir()
+    ref_dir, _ = undisturbed_run(tmp_path / "ref", RUN_HOARD)
+
+    def timed(attack: bool):
+        (tmp_path / ("attacked" if attack else "plain")).mkdir()
+        ps = Procs(tmp_path / ("attacked" if attack else "plain"))
+        stop, counts = threading.Event(), {"asked": 0, "held": 0, "rows": 0}
+        t = None
+        try:
+            port = free_port()
+            out = tmp_path / ("attacked" if attack else "plain") / "runs"
+            c = ps.coordinator(out, *RUN_HOARD, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+            ps.worker(port)
+            ps.worker(port)
+            if attack:
+                t = threading.Thread(target=_hoarders, args=(port, stop, counts), daemon=True)
+                t.start()
+            c.wait_line(lambda l: (generation_of(l) or 0) >= 1)
+            t0 = time.monotonic()
+            assert c.wait(600) == 0, c.stderr()
+            wall = time.monotonic() - t0
+        finally:
+            stop.set()
+            if t is not None:
+                t.join(30)
+            ps.close()
+        assert_same_run(ref_dir, out / "hh-24")
+        return wall, counts, json.loads(c.all_lines[-1])["summary"]
+
+    plain, _, _ = timed(False)
+    attacked, counts, summary = timed(True)
+    print(f"hoarders: undisturbed {plain:.2f} s, with 40 hoarders {attacked:.2f} s ({attacked / plain:.2f} x); "
+          f"{counts['held']} items taken by hoarders")
+    assert counts["held"] > 100, counts  # the hoarders did hold items
+    assert attacked <= 1.5 * plain + 1.0, (attacked, plain)
+    assert summary["workers"] == 2 and counts["rows"] <= 2  # the status lists who delivered only
+
+
+def test_a_flood_of_bad_requests_is_written_to_the_events_at_a_bounded_rate(reference, procs, tmp_path):
+    """Today: 3,274 malformed requests/s wrote 65,441 lines to events.jsonl in 20 s.  Now: at
+    most one bad_message event per second, each with the number it stands for."""
+    port = free_port()
+    c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    procs.worker(port)
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 1)
+    sent = 0
+    t0 = time.monotonic()
+    with _session(port) as s:
+        while c.p.poll() is None and time.monotonic() - t0 < 8:
+            for _ in range(50):
+                s.get("tmaze/job/*/work", payload=b"\x93garbage", timeout=1)
+                sent += 1
+            time.sleep(0.005)
+        span = time.monotonic() - t0
+    assert c.wait(300) == 0, c.stderr()
+    assert_same_run(reference, tmp_path / "runs" / "hp-23")
+    events = [json.loads(line) for line in (tmp_path / "runs" / "hp-23" / "events.jsonl").read_text().splitlines()]
+    bad = [e for e in events if e.get("event") == "bad_message"]
+    summary = json.loads(c.all_lines[-1])["summary"]
+    assert summary["bad_messages"] > 200, summary
+    assert len(bad) <= span + 3, len(bad)  # one a second, not one a request
+    assert sum(e.get("count", 1) for e in bad) <= summary["bad_messages"]
+
+
+def test_scores_the_score_rule_does_not_allow_are_refused_at_decode():
+    """49,800 where the maximum is 4,500 was accepted without a warning."""
+    from common.model.params import ModelParams
+    from common.wire.codec import ProtocolError
+    from common.wire.tmaze import GAScores, score_bounds
+
+    p = ModelParams()
+    lo, hi = score_bounds(p, 10)
+    assert int(hi.sum()) == 3 * 10 * (p.perceive_points + p.goal_points) == 4500
+    assert int(lo[0]) == 10 * p.crash_points * p.t_max
+    ok = np.array([[1500, 1500, 1500, 4500], [int(lo[0]), 0, 0, int(lo[0])]], np.int64)
+    assert (GAScores.decode(GAScores(ok).encode(), (lo, hi)).scores == ok).all()
+    for row in ([16600, 16600, 16600, 49800], [int(lo[0]) - 5, 0, 0, int(lo[0]) - 5]):
+        with pytest.raises(ProtocolError, match="what the score rule allows"):
+            GAScores.decode(GAScores(np.array([row], np.int64)).encode(), (lo, hi))

@@ -1,0 +1,114 @@
+"""One lying worker among three (issue 20, item 5): it computes its items, then returns false
+scores (all maximal, zero, noisy, inverted, or maximal on only 1 item in 50).  Re-checks on
+another worker, every identity's first results and each generation's elites computed by the
+coordinator catch it; it is quarantined, named in the summary and events.jsonl, and the run's
+history is byte-identical to an honest run's.
+
+Run as a script (`python tests/test_liar_matrix.py PORT MODE LOG`) this file is the liar."""
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+RUN = ["--name", "lm", "--seed", "25", "--population", "120", "--generations", "12"]
+MODES = ["max", "zero", "noisy", "inverted", "one-in-50"]
+
+
+def lie(mode: str, scores: np.ndarray, k: int, lo: np.ndarray, hi: np.ndarray, rng) -> np.ndarray | None:
+    """The false scores of the liar's k-th item (None: this one it returns true)."""
+    s = scores.copy()
+    if mode in ("max", "one-in-50"):
+        if mode == "one-in-50" and k % 50 != 7:
+            return None
+        s[:, :3] = hi
+    elif mode == "zero":
+        s[:, :3] = 0
+    elif mode == "noisy":
+        s[:, :3] = np.clip(s[:, :3] + rng.integers(-60, 61, s[:, :3].shape), lo, hi)
+    elif mode == "inverted":
+        s[:, :3] = lo + hi - s[:, :3]
+    s[:, 3] = s[:, :3].sum(axis=1)
+    return None if (s == scores).all() else s
+
+
+def liar_main(port: int, mode: str, log: str) -> None:
+    import threading
+
+    import zenoh
+
+    from common.wire.tmaze import PAYLOADS, GAScores, score_bounds
+    from common.wire.zconfig import make_config
+    from worker.compute import prepare
+    from worker.loop import serve
+
+    rng = np.random.default_rng(0)
+    seen = [0]
+
+    def lying(kind, body, fetch):
+        run, steps = prepare(kind, body, fetch)
+        p = PAYLOADS[kind].decode(body)
+        lo, hi = score_bounds(p.params, 10)  # the run's trials: scores it cannot tell from the maximal
+
+        def run_and_lie():
+            out, work = run()
+            k = seen[0]
+            seen[0] += 1
+            false = lie(mode, GAScores.decode(out).scores, k, lo, hi, rng)
+            if false is None:
+                return out, work
+            with open(log, "a") as fh:
+                fh.write(f"lied on item {k}\n")
+            return GAScores(false).encode(), work  # the agent-steps are true: only the scores lie
+
+        return run_and_lie, steps
+
+    with zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
+        with open(log, "a") as fh:
+            fh.write("ready\n")
+        serve(s, "tmaze", f"liar-{mode}", lying, threading.Event())
+
+
+@pytest.fixture(scope="module")
+def honest(tmp_path_factory):
+    from helpers import undisturbed_run
+
+    return undisturbed_run(tmp_path_factory.mktemp("honest"), RUN)[0]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", MODES)
+def test_one_liar_among_three_workers_changes_nothing(honest, procs, tmp_path, mode):
+    from helpers import assert_same_run, free_port
+
+    port = free_port()
+    log = tmp_path / "lies.txt"
+    c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    procs.start([str(Path(__file__).resolve()), str(port), mode, str(log)], f"liar-{mode}")
+    end = time.time() + 120
+    while not (log.exists() and "ready" in log.read_text()):  # the liar is in before the honest workers
+        assert time.time() < end and c.p.poll() is None, c.stderr()
+        time.sleep(0.1)
+    procs.worker(port)
+    procs.worker(port)
+    assert c.wait(300) == 0, c.stderr()
+    run_dir = tmp_path / "runs" / "lm-25"
+    lies = log.read_text().count("lied") if log.exists() else 0
+    summary = json.loads(c.all_lines[-1])["summary"]
+    print(f"liar {mode}: {lies} false items; summary liars {summary['liars']}, rechecks {summary['rechecks']}, "
+          f"mismatches {summary['mismatches']}, evaluated in process {summary['evaluated_in_process']}")
+    assert lies > 0, "the liar never lied: the case shows nothing"
+    assert_same_run(honest, run_dir)
+    assert len(summary["liars"]) == 1 and summary["liars"][0].startswith(f"liar-{mode}#"), summary["liars"]
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    named = [e for e in events if e.get("event") == "liar"]
+    assert [e["worker"] for e in named] == summary["liars"]
+
+
+if __name__ == "__main__":
+    liar_main(int(sys.argv[1]), sys.argv[2], sys.argv[3])
