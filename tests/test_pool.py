@@ -429,3 +429,29 @@ def test_a_liar_giving_false_second_opinions_is_caught_and_the_batch_finishes():
            checks_only=True)
     assert list(q.liars) == ["liar"] and not q.batch.checking
     assert (values == [u * u + 1 for u in range(n)]).all()
+
+
+def test_a_first_start_says_its_local_workers_are_starting_not_that_none_is_connected(caplog):
+    """While the job's own workers compile the kernel (about 20 s on a fresh machine), the
+    warning names them; with no local workers it asks for `worker --connect` as before."""
+    import logging
+    import time
+
+    import zenoh
+
+    from common.wire.zconfig import make_config
+    from coordinator.pool.queue import ChunkPolicy, WorkQueue
+    from coordinator.pool.server import PoolServer
+    from helpers import free_port
+
+    cfg = make_config(mode="router", listen=[f"tcp/127.0.0.1:{free_port()}"])
+    with zenoh.open(cfg) as session:
+        for local, words in ((2, "2 local worker processes starting"), (0, "no worker connected")):
+            server = PoolServer(session, "tmaze-test", WorkQueue(f"job-{local}", ChunkPolicy()))
+            server.local_workers = local
+            caplog.clear()
+            t_end = time.monotonic() + 0.4
+            with caplog.at_level(logging.WARNING):
+                server.wait(lambda: time.monotonic() > t_end, no_worker_warn_s=0.1)
+            server.close()
+            assert any(words in r.getMessage() for r in caplog.records), [r.getMessage() for r in caplog.records]

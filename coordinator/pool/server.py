@@ -126,6 +126,8 @@ class PoolServer:
         self.alive: set[str] = set()
         self.bad_messages = 0
         self.started = self.last_request = time.monotonic()
+        self.heard = False  # a request has come in
+        self.local_workers = 0  # worker processes this job started itself (open_pool)
         self._last_bad_log = 0.0
         self.workers: dict[str, _Worker] = {}  # every worker that asked for work
         self.recent: deque = deque()  # (time, agent-steps) of recent accepted results
@@ -287,7 +289,7 @@ class PoolServer:
             query.drop()
             return
         now = time.monotonic()
-        self.last_request = now
+        self.last_request, self.heard = now, True
         name = ident.name
         w = self._worker(name, now)
         accepted = True
@@ -446,8 +448,12 @@ class PoolServer:
             now = time.monotonic()
             if not self.alive and now - max(self.last_request, t_start) > no_worker_warn_s:
                 if warned_at is None or now - warned_at > 30:
-                    log.warning("no worker connected to %s for %.0f s; waiting (start `worker --connect ...`)",
-                                self.ns, now - max(self.last_request, t_start))
+                    if self.local_workers and not self.heard:  # ours, not heard from yet
+                        log.warning("%d local worker processes starting for %.0f s (the first start on a machine "
+                                    "compiles the kernel, about 20 s)", self.local_workers, now - t_start)
+                    else:
+                        log.warning("no worker connected to %s for %.0f s; waiting (start `worker --connect ...`)",
+                                    self.ns, now - max(self.last_request, t_start))
                     self.events("no_workers")
                     warned_at = now
             if progress is not None:

@@ -123,6 +123,7 @@ def open_pool(transport: Transport, job: str, events=None, log_path=None):
             if callable(log_path):
                 log_path = log_path()
             procs = start_workers(n_local, worker_eps, transport.namespace, transport.zenoh_config, log_path=log_path)
+            server.local_workers = n_local if procs is not None else 0
             if events:
                 events("pool", job=job, local_workers=n_local, endpoints=worker_eps)
             yield server
