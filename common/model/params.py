@@ -27,3 +27,15 @@ class ModelParams:
 
     def __post_init__(self):
         check(self)
+
+    def task_range(self, trials: int) -> tuple[int, int]:
+        """The lowest and highest score one task can have with `trials` trials (docs/MODEL.md
+        section 6, the rule of kernel.trial_score): per trial perceive points or none, goal
+        points or none, crash points for each of at most t_max crashes."""
+        terms = ((0, self.perceive_points), (0, self.goal_points), (0, self.crash_points * self.t_max))
+        return sum(min(t) for t in terms) * trials, sum(max(t) for t in terms) * trials
+
+    def max_total(self, trials: int) -> int:
+        """The best fitness there is: three tasks of `trials` trials, each perceived and correct
+        without a crash (4500 for the paper's points and 10 trials)."""
+        return 3 * trials * (max(0, self.perceive_points) + max(0, self.goal_points))

@@ -216,12 +216,9 @@ class GAScores:
 
 
 def score_bounds(params: ModelParams, trials: int) -> tuple[np.ndarray, np.ndarray]:
-    """The lowest and highest score each task can have with `trials` trials (docs/MODEL.md
-    section 6): a trial scores perceive points or none, goal points or none, and crash points
-    for each of at most t_max crashes; task 3 may not run at all (0)."""
-    terms = np.array([[0, params.perceive_points], [0, params.goal_points], [0, params.crash_points * params.t_max]],
-                     dtype=np.int64)
-    lo, hi = int(terms.min(axis=1).sum()) * trials, int(terms.max(axis=1).sum()) * trials
+    """The lowest and highest score of each task (`ModelParams.task_range`; task 3 may not run
+    at all, which scores 0, inside the range)."""
+    lo, hi = params.task_range(trials)
     return np.full(3, lo, dtype=np.int64), np.full(3, hi, dtype=np.int64)
 
 

@@ -48,8 +48,7 @@ def collect(study: StudySpec, out: Path) -> list[dict]:
 
 
 def _max_total(spec) -> int:
-    m = spec.model
-    return 3 * spec.ga.trials * (m.perceive_points + m.goal_points)
+    return spec.model.max_total(spec.ga.trials)
 
 
 def claim_columns(study: StudySpec) -> list[tuple[str, str]]:
