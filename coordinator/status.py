@@ -80,14 +80,18 @@ def render(jobs: list[JobStatus], dropped: int = 0) -> str:
     if not jobs:
         return "\n".join(["no job answered (is a coordinator running on this network and namespace?)"] + note)
     lines = _table(["job", "kind", "name", "seed", "progress", "items done", "in flight", "queued", "requeued",
-                    "M steps/s", "ETA"],
+                    "M steps/s", "ETA", "other ids"],
                    [[j.job, j.kind, j.name, "-" if j.seed is None else j.seed, f"{j.unit} {j.done}/{j.total}",
-                     j.items_done, j.in_flight, j.queued, j.requeued, f"{j.rate / 1e6:.2f}", fmt_duration(j.eta_s)]
+                     j.items_done, j.in_flight, j.queued, j.requeued, f"{j.rate / 1e6:.2f}", fmt_duration(j.eta_s),
+                     j.other_workers]
                     for j in jobs])
     rows = [[w.id, w.host, j.job, w.items, w.leases, f"{w.rate / 1e6:.2f}", f"{w.last_seen_s:.1f} s ago", w.errors]
             for j in jobs for w in j.workers]
     lines += [""] + (_table(["worker", "host", "job", "items", "leases", "M steps/s", "last seen", "errors"], rows)
-                     if rows else ["no worker has asked these jobs for work yet"])
+                     if rows else ["no worker has delivered a result to these jobs yet"])
+    others = sum(j.other_workers for j in jobs)
+    if others:  # identities that asked but delivered nothing are not listed (made-up ids cost nothing)
+        lines.append(f"(and {others} identities that have not delivered: 'other ids' above)")
     return "\n".join(lines + note)
 
 

@@ -60,23 +60,25 @@ def _attack(port: int, stop: threading.Event, counts: dict) -> None:
                     if isinstance(msg, Item):
                         items.append(msg)
             for it in items:
+                # (sent without waiting for the answers: its own rogue queryable would hold each query
+                # for its timeout, and the workers no longer wait for it, so the run is quick)
                 # forged results and errors, with random tokens: for its own item first (its lease is
                 # surely still out), then for items it did not get
                 for item_id in [it.item] + list(range(max(1, it.item - 5), it.item + 5)):
                     forged = bytes(rng.integers(0, 256, 16, dtype=np.uint8))
                     for res in (Result(it.job, item_id, it.batch, forged, "ok", work=1, body=body),
                                 Result(it.job, item_id, it.batch, forged, "error", error="forged")):
-                        list(s.get(f"tmaze/job/{it.job}/work", payload=Request("evil-forger", res).encode(), timeout=1))
+                        s.get(f"tmaze/job/{it.job}/work", payload=Request("evil-forger", res).encode(), timeout=1)
                         counts["forged"] += 1
                 # the lease it does hold: report an error for it, every time (it gets dropped)
                 err = Result(it.job, it.item, it.batch, it.lease, "error", error="RuntimeError: hostile")
-                list(s.get(f"tmaze/job/{it.job}/work", payload=Request("evil-probe", err).encode(), timeout=1))
+                s.get(f"tmaze/job/{it.job}/work", payload=Request("evil-probe", err).encode(), timeout=1)
                 # absurd counters, a version that is a boolean, a map of a million keys
                 obj = Result(it.job, it.item, it.batch, it.lease, "ok", elapsed_s=0.1, body=body).to_obj()
                 for raw in (msgpack.packb({"v": VERSION, "t": "req", "worker": "evil", "result": dict(obj, elapsed_s=1e300)}),
                             msgpack.packb({"v": True, "t": "req", "worker": "evil"}),
                             msgpack.packb({str(k): 0 for k in range(1_000_000)})):
-                    list(s.get(f"tmaze/job/{it.job}/work", payload=raw, timeout=1))
+                    s.get(f"tmaze/job/{it.job}/work", payload=raw, timeout=1)
                     counts["garbage"] += 1
             time.sleep(0.05)
         rogue.undeclare()

@@ -140,3 +140,27 @@ def test_offspring_items_round_trip_and_bad_fields_are_refused():
             GAOffspring.decode(_tamper(body, **{field: value}))
     with pytest.raises(ProtocolError, match="does not match"):
         it.parents_of(np.zeros((10, 360)).tobytes())
+
+
+def test_requests_and_proofs_name_the_session_they_are_for():
+    """`Request.to` and `Proof.to` name a Zenoh session (lowercase hex) or none; a request is for
+    the session it names, and a job finds the proof of its own session among several for its id."""
+    from common.wire.envelope import Credential, Proof
+
+    cred, other = Credential(7, bytes(16)), Credential(7, bytes(range(16)))
+    mine, theirs = "2659641953b982714d1524b04912b50e", "7641b9bd45e03e2aeabb60aeb7c025c5"
+    req = Request.decode(Request("w1", auth=[Proof.make("j1", other, 3, theirs), Proof.make("j1", cred, 4, mine)],
+                                 to=mine).encode())
+    assert req.to == mine and req.for_session(mine) and not req.for_session(theirs)
+    p = req.proof("j1", mine)
+    assert p.to == mine and p.n == 4 and p.valid(cred.key)
+    assert req.proof("j1", "abc") is None  # both proofs name another session
+    old = Request.decode(Request("w1", auth=[Proof.make("j1", cred, 1)]).encode())  # no session named: any
+    assert old.to is None and old.for_session(mine) and old.proof("j1", mine).n == 1
+    for bad in ("", "ABC", "x" * 10, "a" * 33, 5, True, ["a"]):
+        with pytest.raises(ProtocolError, match="session id"):
+            Request.decode(_tamper(Request("w1").encode(), to=bad))
+        raw = msgpack.unpackb(Request("w1", auth=[Proof.make("j1", cred, 1)]).encode(), raw=False)
+        raw["auth"][0]["to"] = bad
+        with pytest.raises(ProtocolError, match="session id"):
+            Request.decode(msgpack.packb(raw, use_bin_type=True))

@@ -46,6 +46,45 @@ def test_status_message_round_trips_and_refuses_garbage():
             JobStatus.decode(pack({"v": 2, "t": "status", **bad}))
 
 
+def test_identities_that_have_not_delivered_are_a_count_in_the_status_table_and_json():
+    """The status lists the workers that delivered and counts the others (`other_workers`), so its
+    size does not grow with made-up ids; the count is bounded on decode and shown by the command."""
+    import zenoh
+
+    from common.wire.codec import ProtocolError, pack
+    from common.wire.envelope import Request
+    from common.wire.zconfig import make_config
+    from coordinator.pool.queue import ChunkPolicy, WorkQueue
+    from coordinator.pool.server import PoolServer
+    from coordinator.status import as_json, render
+
+    with zenoh.open(make_config(mode="router", listen=[f"tcp/127.0.0.1:{free_port()}"])) as session:
+        server = PoolServer(session, "tmaze-test", WorkQueue("job-o", ChunkPolicy()))
+        handlers = [session.get("tmaze-test/job/job-o/work", payload=Request(f"made-up-{k}").encode(), timeout=2)
+                    for k in range(25)]
+        end = time.monotonic() + 5
+        while len(server.idents) < 25 and time.monotonic() < end:
+            server.poll(0.01)
+        for h in handlers:
+            list(h)
+        st = server.status()
+        server.close()
+    assert st.workers == [] and st.other_workers == 25  # 25 identities asked, none delivered
+    back = JobStatus.decode(st.encode())
+    assert back == st and back.other_workers == 25
+    obj = st.to_obj()
+    for bad in (-1, 2**62 + 1, True, 1.5, "3"):
+        with pytest.raises(ProtocolError):
+            JobStatus.decode(pack({"v": 2, "t": "status", **dict(obj, other_workers=bad)}))
+    del obj["other_workers"]  # a job of an older version: none counted
+    assert JobStatus.decode(pack({"v": 2, "t": "status", **obj})).other_workers == 0
+    assert as_json([st])["jobs"][0]["other_workers"] == 25
+    text = render([st])
+    header, row = text.splitlines()[:2]
+    assert header.split()[-2:] == ["other", "ids"] and row.split()[-1] == "25"
+    assert "25 identities that have not delivered" in text
+
+
 def test_status_lists_the_run_its_generation_and_both_workers(procs, tmp_path):
     port = free_port()
     c = procs.coordinator(tmp_path / "runs", *LONG, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")

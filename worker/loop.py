@@ -4,7 +4,16 @@ die.  Stateless in what matters: nothing an item's result depends on survives be
 except a cache of the blobs jobs name by digest (what it lacks is fetched again; content is
 checked against its name).  The loop knows envelopes only; what an item means is the business
 of the `prepare(kind, body, fetch)` function it serves.  Each job gives the worker an identity
-on first contact (a Credential in its reply); every later request proves it (`Credentials`)."""
+on first contact (a Credential in its reply); every later request proves it (`Credentials`).
+
+Anyone may answer on a job's key in its place (a rogue).  So the worker knows each answer by the
+Zenoh session that sent it: it takes at most one answer per session and job from a query, keeps
+the identities of each session apart, and addresses every request that carries a result, or
+asks for the next item, to the session whose item it was (`Request.to`; a job ignores requests
+addressed to another session, the worker every other session's answer to them).  Items of every
+answering session are computed in turn, so a session that answers "no work", garbage or bogus
+items gets its share of the worker's asks and no more (`Sessions` logs once a job answered by
+several sessions)."""
 from __future__ import annotations
 
 import logging
@@ -24,7 +33,11 @@ log = logging.getLogger("worker")
 POLL_TIMEOUT_S = 5.0
 DELIVER_TIMEOUT_S = 10.0
 DELIVER_TRIES = 3
-MAX_IDLE_SLEEP_S = 0.5
+MAX_IDLE_SLEEP_S = 0.5  # also the longest a "no work" answer's retry_ms makes an idle worker wait
+QUICK_POLL_S = 0.1  # an idle poll over sooner than this was held by no job: back off even on retry_ms 0
+MAX_JOBS_PER_SESSION = 4  # answers one session may give to one query (one per job)
+MAX_IN_HAND = 4  # items of one session the worker holds (a job leases at most 4 to one identity)
+RECENT_S = 10.0  # a (job, session) that gave an item this recently and has none in hand gets idle turns
 NO_JOB_WARN_S = 15.0  # warn when no job has answered for this long
 QUIET_S = 60.0  # refused or malformed replies are logged at most once a minute
 
@@ -51,35 +64,41 @@ _refused = Limited()
 
 
 class Jobs:
-    """One line when the worker joins a job (its first item) and when it leaves it (it serves
-    another job, or has had nothing to do for `leave_s`: a generation barrier is not leaving),
-    with the items done."""
+    """One line when the worker joins a job (its first item) and one when it leaves it (no item
+    of it for `leave_s`: a generation barrier is not leaving), with the items done.  Several jobs
+    may be served at once (items of every answering job are computed in turn)."""
 
-    def __init__(self, leave_s: float = 10.0):
-        self.job: str | None = None
-        self.items = 0
+    def __init__(self, leave_s: float = 10.0, most: int = 1000):
+        self.active: OrderedDict[str, list] = OrderedDict()  # job -> [items, last item's time]
         self.leave_s = leave_s
-        self.idle_since: float | None = None
+        self.most = most
 
     def serving(self, job: str) -> None:
-        self.idle_since = None
-        if job != self.job:
-            self.left()
+        now = time.monotonic()
+        entry = self.active.get(job)
+        if entry is None:
             log.info("joined job %s", job)
-            self.job, self.items = job, 0
-        self.items += 1
+            entry = self.active[job] = [0, now]
+        entry[0] += 1
+        entry[1] = now
+        self.active.move_to_end(job)
+        self._leave(now)
 
     def idle(self) -> None:
-        now = time.monotonic()
-        if self.idle_since is None:
-            self.idle_since = now
-        elif now - self.idle_since >= self.leave_s:
-            self.left()
+        self._leave(time.monotonic())
+
+    def _leave(self, now: float) -> None:
+        for job, (items, last) in list(self.active.items()):
+            if now - last >= self.leave_s or len(self.active) > self.most:
+                self._left(job)
+
+    def _left(self, job: str) -> None:
+        items, _ = self.active.pop(job)
+        log.info("left job %s after %d items", job, items)
 
     def left(self) -> None:
-        if self.job is not None:
-            log.info("left job %s after %d items", self.job, self.items)
-            self.job = None
+        for job in list(self.active):
+            self._left(job)
 
 
 class NoJobWatch:
@@ -133,44 +152,75 @@ class NoJobWatch:
 
 
 class Credentials:
-    """The identities jobs gave this worker (job -> credential and the last request counter):
-    a request to one job carries that job's proof, an idle poll of every job the proofs of the
-    jobs heard from most recently."""
+    """The identities jobs gave this worker, one per job and answering session ((job, session)
+    -> credential and the last request counter): a request to one session of a job carries the
+    proof of the identity that session gave, an idle poll of every job the proofs of the
+    (job, session) pairs heard from most recently.  Each proof names its session, so that an
+    identity a rogue hands out for a real job's id never stands in for the real one."""
 
     def __init__(self, most: int = 1000):
-        self.data: OrderedDict[str, list] = OrderedDict()
+        self.data: OrderedDict[tuple, list] = OrderedDict()
         self.most = most
 
-    def learn(self, job: str, cred: Credential) -> None:
-        self.data[job] = [cred, 0]
-        self.data.move_to_end(job)
+    def learn(self, job: str, session: str | None, cred: Credential) -> None:
+        self.data[(job, session)] = [cred, 0]
+        self.data.move_to_end((job, session))
         while len(self.data) > self.most:
             self.data.popitem(last=False)
 
-    def proofs(self, job: str | None = None) -> list[Proof]:
-        """Proofs for `job`, or for the most recent jobs (None); each counter goes up by one."""
-        jobs = [job] if job is not None else list(self.data)[-MAX_PROOFS:]
+    def proofs(self, job: str | None = None, session: str | None = None) -> list[Proof]:
+        """The proof for `job` at `session`, or for the most recent pairs (job None); each
+        counter goes up by one."""
+        pairs = [(job, session)] if job is not None else list(self.data)[-MAX_PROOFS:]
         out = []
-        for j in jobs:
-            entry = self.data.get(j)
+        for j, sid in pairs:
+            entry = self.data.get((j, sid))
             if entry is not None:
                 entry[1] += 1
-                out.append(Proof.make(j, entry[0], entry[1]))
+                out.append(Proof.make(j, entry[0], entry[1], sid))
         return out
 
 
-def query(session: zenoh.Session, key: str, payload: bytes, timeout: float):
-    """A get whose replies arrive as they come (no consolidation): a late replier on the same
-    key (a rogue queryable) cannot hold back the job's own answer."""
-    return session.get(key, payload=payload, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE)
+class Sessions:
+    """The Zenoh sessions that have answered for each job (job -> session ids, in the order
+    first heard; bounded).  A job answered by more than one session is logged once: another client
+    answers on its key (a rogue in the job's place, or a job id made up twice)."""
+
+    def __init__(self, most_jobs: int = 1000, per_job: int = 16):
+        self.data: OrderedDict[str, list[str]] = OrderedDict()
+        self.most_jobs, self.per_job = most_jobs, per_job
+
+    def seen(self, job: str, session: str | None) -> None:
+        if session is None:
+            return
+        got = self.data.get(job)
+        if got is None:
+            got = self.data[job] = []
+            while len(self.data) > self.most_jobs:
+                self.data.popitem(last=False)
+        if session in got or len(got) >= self.per_job:
+            return
+        got.append(session)
+        if len(got) == 2:
+            log.warning("job %s is answered by 2 sessions (%s): another client answers on its key; each "
+                        "session gets only the requests for its own items, and its turn", job, ", ".join(got))
 
 
-def ask(session: zenoh.Session, key: str, payload: bytes, timeout: float,
-        watch: NoJobWatch | None = None, owners: dict | None = None,
-        creds: Credentials | None = None) -> tuple[list[Item], list[NoWork], int]:
-    """One query; returns (items, no-work answers, number of replies).  Malformed replies are
-    logged and dropped."""
-    return _collect(query(session, key, payload, timeout), key, watch, owners, creds)
+def query(session: zenoh.Session, key: str, payload: bytes, timeout: float, everyone: bool = False):
+    """A get whose replies arrive as they come (no consolidation): a late replier on the same key
+    (a rogue queryable) cannot hold back the job's own answer, nor replace it.  `everyone`: the
+    query reaches every queryable on the key (target ALL), so that every session answering for a
+    job is heard (work queries)."""
+    kw = {"target": zenoh.QueryTarget.ALL} if everyone else {}
+    return session.get(key, payload=payload, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE, **kw)
+
+
+def ask(session: zenoh.Session, key: str, payload: bytes, timeout: float, to: str | None = None,
+        watch: NoJobWatch | None = None, sessions: Sessions | None = None,
+        creds: Credentials | None = None) -> tuple[list[tuple[Item, str | None]], list[NoWork], int]:
+    """One query (for the session `to`, or any); returns ((item, its session) pairs, no-work
+    answers, number of answers).  Malformed replies are logged and dropped."""
+    return _collect(query(session, key, payload, timeout, everyone=True), key, to, watch, sessions, creds)
 
 
 def _text(z) -> str:
@@ -180,53 +230,129 @@ def _text(z) -> str:
         return "<binary>"
 
 
-def _replier(reply) -> str:
+def _replier(reply) -> str | None:
+    """The Zenoh session that sent a reply (its id as zenoh prints it), or None."""
     rid = getattr(reply, "replier_id", None)
-    return str(getattr(rid, "zid", rid))
+    if rid is None:
+        return None
+    zid = getattr(rid, "zid", None)
+    return None if zid is None else str(zid)
 
 
-def _collect(handler, key: str, watch: NoJobWatch | None = None, owners: dict | None = None,
-             creds: Credentials | None = None) -> tuple[list[Item], list[NoWork], int]:
-    """The replies of a query sent earlier.  Returns (items, no-work answers, number of valid
-    answers): error replies, such as zenoh's own "Timeout", and malformed ones do not count as
-    answers.  A query to one job ends with that job's first valid answer; `owners` pins each
-    job to the session that first answered for it, so that another session replying on the
-    job's key is ignored."""
-    items, idle = [], []
-    prefix, job = key.rsplit("/job/", 1)
-    job = job[: -len("/work")]
-    for reply in handler:
+class Answers:
+    """The answers to one query, judged one reply at a time (`feed`): (item, session) pairs and
+    no-work answers; error replies, such as zenoh's own "Timeout", and malformed ones do not count
+    as answers.  A query for the session `to` takes that session's answer only and is over with
+    its first reply; every other session's reply to it is dropped unread (an honest job does not
+    answer a request for another session: a rogue answering on the job's key in its place does).
+    A query for any session (the idle poll) takes at most one answer per session and job, and
+    MAX_JOBS_PER_SESSION per session."""
+
+    def __init__(self, key: str, to: str | None = None, watch: NoJobWatch | None = None,
+                 sessions: Sessions | None = None, creds: Credentials | None = None):
+        self.key, self.to, self.watch, self.sessions, self.creds = key, to, watch, sessions, creds
+        self.prefix, job = key.rsplit("/job/", 1)
+        self.job = job[: -len("/work")]
+        self.taken: dict = {}  # session -> the jobs it answered for in this query
+        self.items: list = []
+        self.idle: list[NoWork] = []
+        self.n = 0
+
+    def take(self) -> tuple[list, list]:
+        """The answers fed since the last take."""
+        items, idle = self.items, self.idle
+        self.items, self.idle = [], []
+        return items, idle
+
+    def feed(self, reply) -> bool:
+        """Judge one reply; True when nothing more is awaited (the session asked has answered)."""
+        sid = _replier(reply)
+        key, to = self.key, self.to
+        if to is not None and sid != to:
+            if reply.ok is not None:
+                other = keys.job_of(self.prefix, str(reply.ok.key_expr))
+                if self.sessions is not None and other is not None and other == self.job:
+                    self.sessions.seen(other, sid)  # it answers for the job, in its place
+                _refused(logging.WARNING, "dropped a reply on %s from session %s: the request was for session %s",
+                         reply.ok.key_expr, sid, to)
+            return False
         if reply.ok is None:
             text = _text(reply.err.payload)
             if text == "Timeout":
                 log.debug("error reply on %s: %r", key, text)
             else:
                 _refused(logging.WARNING, "error reply on %s: %r", key, text)
-            continue
+            return to is not None and sid == to  # the session asked has answered (with an error)
         try:
             msg = decode_reply(reply.ok.payload.to_bytes())
         except ProtocolError as exc:
             _refused(logging.WARNING, "dropped a malformed reply from %s: %s", reply.ok.key_expr, exc)
-            continue
-        replier = keys.job_of(prefix, str(reply.ok.key_expr))
-        if replier is None or msg.job != replier or (job != "*" and replier != job):
+            return False
+        replier = keys.job_of(self.prefix, str(reply.ok.key_expr))
+        if replier is None or msg.job != replier or (self.job != "*" and replier != self.job):
             _refused(logging.WARNING, "dropped a reply from unexpected key %s (job %r)", reply.ok.key_expr, msg.job)
-            continue
-        if owners is not None:
-            session = _replier(reply)
-            if owners.setdefault(msg.job, session) != session:
-                _refused(logging.WARNING, "dropped a reply for job %s from another session (%s)", msg.job, session)
-                continue
-            if len(owners) > 10_000:
-                owners.pop(next(iter(owners)))
-        if creds is not None and msg.auth is not None:
-            creds.learn(msg.job, msg.auth)
-        (items if isinstance(msg, Item) else idle).append(msg)
-        if job != "*":
-            break  # the job has answered: nothing else is awaited
-    if watch is not None and (items or idle):
-        watch.answered()
-    return items, idle, len(items) + len(idle)
+            return False
+        answered = self.taken.setdefault(sid, set())
+        if msg.job in answered or len(answered) >= MAX_JOBS_PER_SESSION:
+            _refused(logging.WARNING, "dropped another answer of session %s for job %s to one query", sid, msg.job)
+            return False
+        answered.add(msg.job)
+        if self.sessions is not None:
+            self.sessions.seen(msg.job, sid)
+        if self.creds is not None and msg.auth is not None:
+            self.creds.learn(msg.job, sid, msg.auth)
+        if isinstance(msg, Item):
+            self.items.append((msg, sid))
+        else:
+            self.idle.append(msg)
+        self.n += 1
+        if self.watch is not None:
+            self.watch.answered()
+        return to is not None  # the session asked has answered: nothing else is awaited
+
+
+def _collect(handler, key: str, to: str | None = None, watch: NoJobWatch | None = None,
+             sessions: Sessions | None = None, creds: Credentials | None = None):
+    """The answers of a query sent earlier (see Answers), waiting for its end or, for a query to
+    one session, that session's first reply: ((item, session) pairs, no-work answers, number of
+    valid answers)."""
+    answers = Answers(key, to, watch, sessions, creds)
+    for reply in handler:
+        if answers.feed(reply):
+            break
+    return answers.items, answers.idle, answers.n
+
+
+class Poll:
+    """A waiting request to every job (`{ns}/job/*/work`), its answers taken as they come: the
+    worker does not wait for every session to end the query (a rogue may hold it until its
+    timeout), only, when it has nothing to do, for the first item."""
+
+    def __init__(self, session, ns: str, payload: bytes, watch=None, sessions=None, creds=None,
+                 timeout: float = POLL_TIMEOUT_S):
+        key = keys.any_work(ns)
+        self.handler = query(session, key, payload, timeout, everyone=True)
+        self.answers = Answers(key, None, watch, sessions, creds)
+        self.done = False
+        self.retry: list[int] = []  # the retry_ms of every no-work answer
+        self.sent = time.monotonic()
+
+    def drain(self, block: bool = False) -> list:
+        """The items that have arrived; `block`: wait for the first item, or the query's end."""
+        while not self.done:
+            try:
+                reply = self.handler.recv() if block else self.handler.try_recv()
+            except Exception:  # the query is over (zenoh: "channel is empty and closed")
+                self.done = True
+                break
+            if reply is None:
+                break
+            self.answers.feed(reply)
+            if block and self.answers.items:
+                break
+        items, idle = self.answers.take()
+        self.retry += [w.retry_ms for w in idle]
+        return items
 
 
 class BlobCache:
@@ -326,80 +452,163 @@ def run_item(prepare, item: Item, fetch=None, base_s: float = BUDGET_BASE_S, rat
                   elapsed_s=min(time.perf_counter() - t0, 86_400.0), body=body)
 
 
+class Hand:
+    """The items the worker holds, by the session that leased them (at most MAX_IN_HAND each: an
+    honest job leases no more to one identity, a rogue's extra items are dropped), taken in turn:
+    the next item comes from the session served least recently, so every session with items gets
+    the same share of the worker, however many it pushes."""
+
+    def __init__(self, most: int = MAX_IN_HAND):
+        self.by: OrderedDict[str | None, deque] = OrderedDict()
+        self.most = most
+        self.recent: OrderedDict[tuple, float] = OrderedDict()  # (job, session) -> when it last gave an item
+
+    def __bool__(self) -> bool:
+        return bool(self.by)
+
+    def add(self, items) -> int:
+        """Keep (item, session) pairs; returns how many came from a (job, session) with none in hand."""
+        fresh = 0
+        now = time.monotonic()
+        for item, sid in items:
+            q = self.by.setdefault(sid, deque())
+            if len(q) >= self.most:
+                _refused(logging.WARNING, "dropped an item of job %s from session %s: %d of its items in hand already",
+                         item.job, sid, len(q))
+                continue
+            fresh += not self.holds((item.job, sid))
+            q.append(item)
+            self.recent[(item.job, sid)] = now
+            self.recent.move_to_end((item.job, sid))
+            while len(self.recent) > 1000:
+                self.recent.popitem(last=False)
+        return fresh
+
+    def holds(self, pair: tuple) -> bool:
+        return any(it.job == pair[0] for it in self.by.get(pair[1], ()))
+
+    def pop(self) -> tuple[Item, str | None]:
+        sid, q = next(iter(self.by.items()))
+        item = q.popleft()
+        del self.by[sid]
+        if q:
+            self.by[sid] = q  # at the end: the other sessions' turns come first
+        return item, sid
+
+    def starved(self) -> bool:
+        """Whether a (job, session) that gave items lately has none in hand (its turn is due)."""
+        now = time.monotonic()
+        return any(now - t < RECENT_S and not self.holds(p) for p, t in self.recent.items())
+
+
 def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: threading.Event | None = None,
           max_items: int | None = None, watch: NoJobWatch | None = None) -> int:
     """Serve until `stop` is set (or `max_items` items are done); returns the items done.
     `prepare(kind, body, fetch) -> (run, most agent-steps)` is the compute function (see run_item);
     an item over its time budget is reported to its job and raises OverBudget.
 
-    Pipelined: while computing an item the worker has already asked for the next one, and
-    each request carries the result before it, so neither the round trip nor the result
-    delivery leaves the core idle.  Only an idle worker (nothing in hand, nothing to deliver)
-    sends a waiting request, which the job may hold until it has work.  While no job answers,
-    `watch` (by default a NoJobWatch started here) warns."""
+    Pipelined: while computing an item the worker has already asked its session for the next
+    one, and each request carries the result of the session's item before it, so neither the
+    round trip nor the result delivery leaves the core idle.  Every item is tied to the session
+    that leased it: its result goes to that session only, with the next request for that session
+    (or on its own when the worker holds no other item of it), and the sessions' items are
+    computed in turn (`Hand`).  An idle worker (nothing in hand, nothing to deliver) sends a
+    waiting request to every job (a `Poll`), which a job may hold until it has work; so does a busy
+    one while a session that gave it items lately has none in hand (a job at its generation
+    barrier while a rogue keeps the worker busy), so that the job gets its turn back as soon as it
+    has work.  While no job answers, `watch` (by default a NoJobWatch started here) warns."""
     stop = stop or threading.Event()
     own_watch = watch is None
     if own_watch:
         watch = NoJobWatch(ns=ns).start()
     watch.session = session
     token = session.liveliness().declare_token(keys.worker_token(ns, worker_id))  # keep alive
-    queue: deque[Item] = deque()
+    hand = Hand()
+    held: OrderedDict[tuple, Result] = OrderedDict()  # (job, session) -> a result not yet delivered
     done = 0
     sleep = 0.005
-    result = None  # the last result, not yet delivered
-    result_job = None
     jobs = Jobs()
-    owners: dict[str, str] = {}  # job -> the session that answers for it
+    sessions = Sessions()
     blobs = BlobCache()
     creds = Credentials()
+    ctx = (session, ns, worker_id, stop, watch, sessions, creds)
+    poll: Poll | None = None  # the waiting request to every job in flight
+    turn_due, turn_wait = 0.0, 0.0  # when a busy worker may poll again, and the back-off
+
+    def home(keep=None) -> None:
+        """Deliver the held results whose session has no item left in hand (but `keep`)."""
+        for k in list(held):
+            if k != keep and not hand.holds(k):
+                hand.add(_deliver(ctx, held.pop(k), *k)[0])
+
+    def new_poll() -> Poll:
+        return Poll(session, ns, Request(worker_id, wait=True, auth=creds.proofs()).encode(), watch, sessions, creds)
+
     try:
         while not stop.is_set() and (max_items is None or done < max_items):
-            if not queue:
-                if result is not None:
+            if poll is not None:
+                fresh = hand.add(poll.drain())
+                if fresh:
+                    turn_wait = 0.0
+                if poll.done:
+                    poll = None
+            if not hand:
+                if held:
                     # deliver (answered at once) and take whatever comes back
-                    items, idle, n = _deliver(session, ns, worker_id, result, result_job, stop, watch, owners, creds)
-                    result = None
-                    queue.extend(items)
-                    if queue:
+                    home()
+                    if hand:
                         continue
-                items, idle, n = ask(session, keys.any_work(ns),
-                                     Request(worker_id, wait=True, auth=creds.proofs()).encode(),
-                                     POLL_TIMEOUT_S, watch, owners, creds)
-                queue.extend(items)
-                if not items:
-                    jobs.idle()
-                    retry = min((w.retry_ms for w in idle), default=None)
-                    sleep = retry / 1000.0 if retry is not None else min(max(sleep, 0.005) * 2, MAX_IDLE_SLEEP_S)
-                    stop.wait(sleep)
-                else:
+                if poll is None:
+                    poll = new_poll()
+                hand.add(poll.drain(block=True))
+                if hand:
                     sleep = 0.005
+                    continue
+                # the poll is over and brought nothing
+                jobs.idle()
+                retry = min(poll.retry, default=None)
+                quick = time.monotonic() - poll.sent < QUICK_POLL_S  # no job held it: "no work" at once
+                poll = None
+                backoff = min(max(sleep, 0.005) * 2, MAX_IDLE_SLEEP_S)
+                if retry is None:
+                    sleep = backoff
+                elif quick:  # answered at once (no job waited for work): never a busy loop
+                    sleep = min(max(retry / 1000.0, backoff), MAX_IDLE_SLEEP_S)
+                else:
+                    sleep = min(retry / 1000.0, MAX_IDLE_SLEEP_S)
+                stop.wait(sleep)
                 continue
-            item = queue.popleft()
+            now = time.monotonic()
+            if poll is None and now >= turn_due and hand.starved():  # its turn, without waiting for it
+                poll = new_poll()
+                turn_wait = min(max(turn_wait * 2, 0.005), MAX_IDLE_SLEEP_S)  # reset when it brings an item
+                turn_due = now + turn_wait
+            item, sid = hand.pop()
             jobs.serving(item.job)
-            # ask for the next item (and hand in the previous result) before computing this one
+            mine = (item.job, sid)
+            home(keep=mine)  # results of sessions whose items ran out go home first
+            # ask the item's session for the next item (handing in its previous result) before computing
             key = keys.job_work(ns, item.job)
-            if result is not None and result_job != item.job:
-                queue.extend(_deliver(session, ns, worker_id, result, result_job, stop, watch, owners, creds)[0])
-                result = None
-            pending = query(session, key, Request(worker_id, result, auth=creds.proofs(item.job)).encode(),
-                            DELIVER_TIMEOUT_S)
-            delivered = result
-            result = None
+            carried = held.pop(mine, None)
+            ask_next = Request(worker_id, carried, auth=creds.proofs(item.job, sid), to=sid).encode()
+            pending = query(session, key, ask_next, DELIVER_TIMEOUT_S, everyone=True)
             try:
                 res = run_item(prepare, item, lambda d, job=item.job: blobs.get(session, ns, job, d))
             except OverBudget as over:  # tell the job, then let a fresh process take over
-                _collect(pending, key, watch, owners, creds)
-                _deliver(session, ns, worker_id, over.args[0], item.job, stop, watch, owners, creds)
+                _collect(pending, key, sid, watch, sessions, creds)
+                _deliver(ctx, over.args[0], item.job, sid)
+                for k in list(held):
+                    _deliver(ctx, held.pop(k), *k)
                 raise
-            items, idle, n = _collect(pending, key, watch, owners, creds)
-            queue.extend(items)
-            if delivered is not None and not n:  # the job did not answer: send the result again
-                items, idle, n = _deliver(session, ns, worker_id, delivered, item.job, stop, watch, owners, creds)
-                queue.extend(items)
+            items, idle, n = _collect(pending, key, sid, watch, sessions, creds)
+            hand.add(items)
+            if carried is not None and not n:  # the session did not answer: send the result again
+                hand.add(_deliver(ctx, carried, item.job, sid)[0])
             done += res.kind != "error"
-            result, result_job = res, item.job
-        if result is not None and not stop.is_set():
-            _deliver(session, ns, worker_id, result, result_job, stop, watch, owners, creds)
+            held[mine] = res
+        if held and not stop.is_set():
+            for k in list(held):
+                _deliver(ctx, held.pop(k), *k)
     finally:
         jobs.left()
         token.undeclare()
@@ -408,11 +617,14 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: thread
     return done
 
 
-def _deliver(session, ns, worker_id, result, job, stop, watch=None, owners=None, creds=None):
-    """Send a result with retries; returns the items the job answered with."""
+def _deliver(ctx, result, job, to):
+    """Send a result to the session `to` of `job` that leased its item, with retries; returns
+    what that session answered with ((item, session) pairs, no-work answers, answers).  `ctx`:
+    (session, ns, worker_id, stop, watch, sessions, creds)."""
+    session, ns, worker_id, stop, watch, sessions, creds = ctx
     for attempt in range(DELIVER_TRIES):
-        payload = Request(worker_id, result, auth=creds.proofs(job) if creds is not None else []).encode()
-        items, idle, n = ask(session, keys.job_work(ns, job), payload, DELIVER_TIMEOUT_S, watch, owners, creds)
+        payload = Request(worker_id, result, auth=creds.proofs(job, to), to=to).encode()
+        items, idle, n = ask(session, keys.job_work(ns, job), payload, DELIVER_TIMEOUT_S, to, watch, sessions, creds)
         if n:
             return items, idle, n
         log.warning("job %s did not answer (try %d of %d)", job, attempt + 1, DELIVER_TRIES)

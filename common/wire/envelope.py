@@ -10,6 +10,12 @@ each job it knows, a Proof (that number, a counter that only grows, and an HMAC 
 key), so no one who lacks the key can act under the identity, and a request seen on the network
 cannot be replayed.
 
+Several Zenoh sessions may answer on one job's key (a rogue in the job's place, or one that
+invents jobs).  A worker tells them apart by the session that sent each reply, keeps its identity
+with each session apart (a Proof names its session in `to`), and addresses every request that
+carries a result, or asks a session for the next item, to one session (`Request.to`); a job
+ignores a request addressed to another session and a proof naming another session.
+
 The pool (coordinator/pool, worker/loop.py) knows only these; what a body holds is the business
 of its kind (common/wire/tmaze.py for the T-maze).  Each message has its encoder and decoder;
 decoding validates every field and raises ProtocolError with the reason.
@@ -34,6 +40,17 @@ KEY_BYTES = 16  # an identity's secret key, issued by the job
 MAC_BYTES = 16  # a Proof's HMAC-SHA256, cut to this
 MAX_PROOFS = 32  # proofs one request may carry (one per job the worker knows)
 MAX_COUNTER = 2**62
+MAX_SESSION = 32  # hex digits of a Zenoh session id (16 bytes)
+
+
+def session_id(obj: dict, key: str, what: str = "message") -> "str | None":
+    """An optional field naming a Zenoh session: its id as zenoh prints it (lowercase hex), or nil."""
+    val = obj.get(key)
+    if val is None:
+        return None
+    if not isinstance(val, str) or not 1 <= len(val) <= MAX_SESSION or val.strip("0123456789abcdef"):
+        raise ProtocolError(f"{what} field {key!r} must be a session id (1..{MAX_SESSION} lowercase hex digits) or nil")
+    return val
 
 
 @dataclass
@@ -67,22 +84,26 @@ def proof_mac(key: bytes, job: str, ident: int, n: int) -> bytes:
 class Proof:
     """Worker -> job, in every request after the first: "I am identity `id` of `job`", with a
     counter `n` larger than in any earlier request to that job and the HMAC of the three under the
-    identity's key.  A job checks the one proof that names it and ignores the others."""
+    identity's key.  `to` names the Zenoh session that gave the identity (nil: whichever answers
+    for `job`), so that a worker can hold identities of several sessions answering for one job
+    id.  A job checks the one proof that names it (and its session, or none) and ignores the
+    others."""
 
     job: str
     id: int
     n: int
     mac: bytes
+    to: str | None = None
 
     @classmethod
-    def make(cls, job: str, cred: Credential, n: int) -> "Proof":
-        return cls(job, cred.id, n, proof_mac(cred.key, job, cred.id, n))
+    def make(cls, job: str, cred: Credential, n: int, to: str | None = None) -> "Proof":
+        return cls(job, cred.id, n, proof_mac(cred.key, job, cred.id, n), to)
 
     def valid(self, key: bytes) -> bool:
         return hmac.compare_digest(proof_mac(key, self.job, self.id, self.n), self.mac)
 
     def to_obj(self) -> dict:
-        return {"job": self.job, "id": int(self.id), "n": int(self.n), "mac": bytes(self.mac)}
+        return {"job": self.job, "id": int(self.id), "n": int(self.n), "mac": bytes(self.mac), "to": self.to}
 
     @classmethod
     def from_obj(cls, obj) -> "Proof":
@@ -92,7 +113,7 @@ class Proof:
         if len(mac) != MAC_BYTES:
             raise ProtocolError(f"proof mac must be {MAC_BYTES} bytes")
         return cls(chunk(obj, "job", "job id"), count(obj, "id", MAX_ITEM_ID, "proof"),
-                   count(obj, "n", MAX_COUNTER, "proof"), mac)
+                   count(obj, "n", MAX_COUNTER, "proof"), mac, session_id(obj, "to", "proof"))
 
 
 def _credential(obj: dict) -> "Credential | None":
@@ -171,21 +192,29 @@ class Result:
 @dataclass
 class Request:
     """Worker -> job.  `wait`: the job may hold the request until it has work (an idle
-    worker's long poll); otherwise it answers at once, with an item or NoWork."""
+    worker's long poll); otherwise it answers at once, with an item or NoWork.  `to`: the Zenoh
+    session the request is for (the one that leased the result's item, or whose next item is
+    asked for); every other session on the key ignores it.  Nil: any job may answer (the idle
+    poll)."""
 
     worker: str  # a name for logs and the status; what counts is the identity its proof shows
     result: Result | None = None
     wait: bool = False
     auth: list = field(default_factory=list)  # Proofs, one per job the worker has an identity of
+    to: str | None = None
 
     def encode(self) -> bytes:
         return pack({"v": VERSION, "t": "req", "worker": self.worker, "wait": bool(self.wait),
                      "result": None if self.result is None else self.result.to_obj(),
-                     "auth": [p.to_obj() for p in self.auth]})
+                     "auth": [p.to_obj() for p in self.auth], "to": self.to})
 
-    def proof(self, job: str) -> "Proof | None":
-        """The proof this request carries for `job`, if any."""
-        return next((p for p in self.auth if p.job == job), None)
+    def proof(self, job: str, session: str | None = None) -> "Proof | None":
+        """The proof this request carries for `job` (at `session`: one naming that session or none)."""
+        return next((p for p in self.auth if p.job == job and (p.to is None or p.to == session)), None)
+
+    def for_session(self, session: str) -> bool:
+        """Whether the session `session` is to answer: the request names it, or none."""
+        return self.to is None or self.to == session
 
     @classmethod
     def decode(cls, data: bytes) -> "Request":
@@ -201,7 +230,7 @@ class Request:
         if not isinstance(auth, list) or len(auth) > MAX_PROOFS:
             raise ProtocolError(f"field 'auth' must be a list of at most {MAX_PROOFS} proofs")
         return cls(worker=worker, result=None if raw is None else Result.from_obj(raw), wait=wait,
-                   auth=[Proof.from_obj(p) for p in auth])
+                   auth=[Proof.from_obj(p) for p in auth], to=session_id(obj, "to", "request"))
 
 
 @dataclass

@@ -1,7 +1,8 @@
 """The status of a job, as it answers `coordinator status` on `{ns}/job/{job}/status`.
 
 Read-only and free of genomes: what the job is, how far it has got, how fast the pool computes
-for it, and, per worker that asked it for work, what that worker has done.  Like every message,
+for it, and, per worker that has delivered a result it accepted, what that worker has done; the
+identities that only asked are a count (`other_workers`), so made-up ids do not grow the status.  Like every message,
 a msgpack map with the protocol version; decoding validates every field.
 """
 from __future__ import annotations
@@ -11,6 +12,7 @@ from dataclasses import asdict, dataclass, field
 from .codec import VERSION, ProtocolError, chunk, count, framed, get, pack
 
 MAX_WORKERS = 10_000  # worker rows in one status
+MAX_OTHERS = 2**62  # identities counted in `other_workers` (absent in an older job's status: 0)
 
 
 def _num(obj: dict, key: str, what: str, lo: float = 0.0, hi: float = 1e18) -> float:
@@ -60,7 +62,8 @@ class JobStatus:
     rate: float  # agent-steps/s over the last minute
     eta_s: float | None
     uptime_s: float
-    workers: list[WorkerStatus] = field(default_factory=list)
+    workers: list[WorkerStatus] = field(default_factory=list)  # the workers that delivered
+    other_workers: int = 0  # identities the job gave that have delivered nothing (asked only)
 
     def to_obj(self) -> dict:
         d = asdict(self)
@@ -92,4 +95,5 @@ class JobStatus:
                    count(obj, "total", 2**62, w), unit, count(obj, "items_done", 2**62, w),
                    count(obj, "in_flight", 2**62, w), count(obj, "queued", 2**62, w),
                    count(obj, "requeued", 2**62, w), _num(obj, "rate", w), eta, _num(obj, "uptime_s", w),
-                   [WorkerStatus.from_obj(x) for x in workers])
+                   [WorkerStatus.from_obj(x) for x in workers],
+                   count(obj, "other_workers", MAX_OTHERS, w) if "other_workers" in obj else 0)

@@ -7,7 +7,9 @@ reply, logged and written to the events at a bounded rate, and dropped: a bad me
 stops the job.  Workers are the identities this job gives them: a request without a valid proof
 for this job gets a new identity and its credential in the reply; a proof that does not check,
 or whose counter is not above the last, is refused.  Workers are counted from their accepted
-results, not from liveliness tokens or requests.
+results, not from liveliness tokens or requests.  Other sessions may answer on the job's key (a
+rogue in the job's place): a request addressed to another session (`Request.to`) is left to it
+untouched.
 """
 from __future__ import annotations
 
@@ -109,6 +111,8 @@ class PoolServer:
         self.by_claim: dict[str, set[str]] = {}  # a name workers gave -> the identities using it
         self.next_ident = 1
         self.key = keys.job_work(ns, self.job)
+        self.zid = str(session.zid())  # the session workers see as the replier (reply.replier_id)
+        self.elsewhere = 0  # requests addressed to another session on this key, left alone
         self.queryable = session.declare_queryable(self.key)
         self.status_key = keys.job_status(ns, self.job)
         self.status_queryable = session.declare_queryable(self.status_key)
@@ -284,6 +288,10 @@ class PoolServer:
             self._bad(query, str(exc))
             query.drop()
             return
+        if not req.for_session(self.zid):  # for another session answering on this key: not ours
+            self.elsewhere += 1
+            query.drop()
+            return
         ident, cred = self._identify(req, query)
         if ident is None:
             query.drop()
@@ -326,7 +334,7 @@ class PoolServer:
         one its proof for this job shows, or, with no proof (or one of an identity this job has
         forgotten), a new one.  A proof that does not check, or a counter not above the last
         (a replay), refuses the request: (None, None)."""
-        p = req.proof(self.job)
+        p = req.proof(self.job, self.zid)
         if p is not None:
             ident = self.idents.get(p.id)
             if ident is not None:
@@ -400,10 +408,11 @@ class PoolServer:
                              round(_rate(w.recent, now, self.started), 1), round(now - w.last_seen, 2), w.errors,
                              leases.get(wid, 0))
                 for wid, w in sorted(self.workers.items()) if w.items]  # only workers that delivered
+        others = max(0, len(self.idents) - len(rows))  # the identities that have not delivered: a count
         return JobStatus(self.job, d["kind"], str(d["name"])[:200], d["seed"], int(d["done"]), int(d["total"]),
                          d["unit"], self.items_done, len(q.leases), int(queued), q.stats.requeued,
                          round(_rate(self.recent, now, self.started), 1), d["eta_s"], round(now - self.started, 2),
-                         rows)
+                         rows, others)
 
     def _blob(self, query) -> None:
         """Answer a blob query: the bytes of an open batch's blob named in the key, else an error."""

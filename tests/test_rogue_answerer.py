@@ -1,0 +1,284 @@
+"""A rogue answering on the real job's work key (issue 20, item 4), on loopback, beside a live
+run with two workers.  The rogue is up before the workers first ask and answers every work query
+at once (it wins every race): with "no work" for the real job, with garbage (bytes that are no
+message, error replies, envelopes that hold a random credential for the real job or an item body
+of random bytes), or with bogus well-formed items that the workers can compute (of a job id it
+invents and of the real job id, with leases the real job never issued).  Each run finishes within
+a bound of an undisturbed run's time, with the history of an undisturbed run.
+
+On the code before item 4, workers pinned each job to the session that answered for it first, and
+a query to one job ended at the first answer: the runs stalled (no generation after the first in
+minutes).  Now a worker takes one answer per session per query, keeps the credentials of each
+session apart, addresses every request that carries a result (or asks for the next item of a
+leased one) to the session that leased it, and honest jobs ignore requests addressed to another
+session, so a rogue costs the real job at most its share of the asks."""
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from helpers import Procs, assert_same_run, free_port, generation_of, undisturbed_run
+
+RUN = ["--name", "ra", "--seed", "31", "--population", "400", "--generations", "10"]
+RUN_DIR = "ra-31"
+SLOW = 3.0  # an attacked run may take this many times the undisturbed one...
+SLACK_S = 20.0  # ...plus this (the 2 cores are shared with background studies)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    return undisturbed_run(tmp_path_factory.mktemp("ref"), RUN)[0]
+
+
+def _session(port):
+    import zenoh
+
+    from common.wire.zconfig import make_config
+
+    return zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"]))
+
+
+def _job_id(port, seconds=60.0) -> str:
+    """The real job's id, from its status answer (retried: the job may not be declared yet)."""
+    from common.wire.status import JobStatus
+
+    end, pause = time.monotonic() + seconds, 0.05
+    with _session(port) as s:
+        while time.monotonic() < end:
+            for r in s.get("tmaze/job/*/status", timeout=2):
+                if r.ok is not None:
+                    return JobStatus.decode(r.ok.payload.to_bytes()).job
+            time.sleep(pause)
+            pause = min(1.0, pause * 2)
+    raise AssertionError("the job never answered its status")
+
+
+class Rogue:
+    """A client with a queryable on every job key that answers every work query at once, in the
+    real job's place.  `mode`: "nowork", "garbage" or "bogus".  Queries are taken from the
+    queryable's channel on its own thread (never in a zenoh callback), each handled in `with`."""
+
+    def __init__(self, port: int, mode: str):
+        from common.model.params import ModelParams
+        from common.wire.envelope import Credential, Item, NoWork
+        from common.wire.tmaze import GAChunk
+
+        self.port, self.job, self.mode = port, None, mode  # the real job's id: set once known
+        self.counts = {"queries": 0, "answers": 0, "results": 0, "fake_job_results": 0}
+        self.rng = np.random.default_rng(7)
+        self.leases: set[bytes] = set()
+        self.fake = "rogue-job-1"
+        self.garbage: dict[str, list[bytes]] = {}
+        self.stopped = False
+        arr = {"task1": np.arange(1, 4), "task2": np.arange(1, 3), "task3": np.ones((1, 2), int)}
+        self.body = GAChunk(self.rng.uniform(-1, 1, (4, 360)), arr, ModelParams()).encode()
+        self._Item, self._NoWork, self._Credential = Item, NoWork, Credential
+        self.session = _session(port)
+        self.queryable = self.session.declare_queryable("tmaze/job/**")
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+        self._wait_live()
+
+    def _wait_live(self, seconds=30.0) -> None:
+        """A just-declared queryable may miss the first queries: ask a key only the rogue
+        answers until it does (with back-off)."""
+        end, pause = time.monotonic() + seconds, 0.02
+        with _session(self.port) as probe:
+            while time.monotonic() < end:
+                if any(r.ok is not None for r in probe.get("tmaze/job/probe/work", timeout=1)):
+                    return
+                time.sleep(pause)
+                pause = min(0.5, pause * 2)
+        raise AssertionError("the rogue's queryable never answered")
+
+    def _garbage(self, job: str) -> list[bytes]:
+        """Envelopes holding garbage (a random credential, an item body of random bytes) and bytes
+        that are no message."""
+        cred = self._Credential(1, bytes(self.rng.integers(0, 256, 16, dtype=np.uint8)))
+        junk = bytes(self.rng.integers(0, 256, 64, dtype=np.uint8))
+        return [self._NoWork(job, retry_ms=0, auth=cred).encode(), junk[:40],
+                self._Item(job, 1, 1, bytes(16), "ga", junk, auth=cred).encode()]
+
+    def _item(self, job: str) -> bytes:
+        lease = bytes(self.rng.integers(0, 256, 16, dtype=np.uint8))
+        self.leases.add(lease)
+        return self._Item(job, int(self.rng.integers(1, 2**40)), 1, lease, "ga", self.body).encode()
+
+    def _run(self) -> None:
+        from common.wire.envelope import Request
+
+        k = 0
+        while not self.stopped:
+            try:
+                q = self.queryable.recv()
+            except Exception:  # undeclared: the test is over
+                return
+            with q:
+                if self.stopped:
+                    break
+                key = str(q.key_expr)
+                if key == "tmaze/job/probe/work":
+                    q.reply(key, b"here")
+                    continue
+                if not key.endswith("/work") or self.job is None:
+                    continue
+                self.counts["queries"] += 1
+                target = key.split("/")[2]  # "*" on an idle poll
+                job = self.job if target in ("*", self.job) else target
+                at = f"tmaze/job/{job}/work"
+                k += 1
+                # answer first (to win the race with the real job), look at the request after
+                if self.mode == "nowork":
+                    q.reply(at, self._NoWork(job, retry_ms=60_000).encode())
+                elif self.mode == "garbage":
+                    for reply in self.garbage.get(job) or self.garbage.setdefault(job, self._garbage(job)):
+                        q.reply(at, reply)
+                    q.reply_err("garbage error")
+                else:  # bogus: computable items, of the real job (leases it never gave) and of a made-up job
+                    if target == "*":
+                        first, second = (self.job, self.fake) if k % 2 else (self.fake, self.job)
+                        q.reply(f"tmaze/job/{first}/work", self._item(first))
+                        q.reply(f"tmaze/job/{second}/work", self._item(second))
+                    else:
+                        q.reply(at, self._item(job))
+                self.counts["answers"] += 1
+                try:
+                    req = Request.decode(q.payload.to_bytes())
+                except Exception:
+                    req = None
+                if req is not None and req.result is not None and req.result.lease in self.leases:
+                    self.counts["results"] += 1  # a worker computed one of ours
+                    self.counts["fake_job_results"] += req.result.job == self.fake
+
+    def close(self) -> None:
+        self.stopped = True
+        with _session(self.port) as probe:  # wakes the thread up if it waits for a query
+            list(probe.get("tmaze/job/probe/work", timeout=1))
+        self.thread.join(10)
+        assert not self.thread.is_alive()
+        self.queryable.undeclare()
+        self.session.close()
+
+
+def _timed_run(tmp, mode: str | None):
+    """A run with two workers and, unless `mode` is None, a rogue that is up before they start,
+    all clients of one router (so that the job and the rogue are as far from the workers).
+    Returns (seconds from the workers' start to the run's end, the rogue's counts, summary, the
+    workers' logs)."""
+    ps = Procs(tmp)
+    rogue = c = None
+    try:
+        port = free_port()
+        ps.start(["-m", "common.wire.router", "--listen", f"tcp/127.0.0.1:{port}"], "router")
+        if mode is not None:  # the rogue's queryable is declared first (routed to first, too)
+            rogue = Rogue(port, mode)
+        c = ps.coordinator(tmp / "runs", *RUN, "--workers", "0", "--connect", f"tcp/127.0.0.1:{port}")
+        job = _job_id(port)
+        if rogue is not None:
+            rogue.job = job
+        t0 = time.monotonic()
+        w1, w2 = ps.worker(port), ps.worker(port)
+        bound = None if mode is None else SLOW * _timed_run.plain + SLACK_S
+        code = c.wait(bound if bound is not None else 600)
+        wall = time.monotonic() - t0
+        assert code == 0, c.stderr()
+        worker_logs = w1.stderr() + w2.stderr()
+    except AssertionError as exc:
+        gens = [g for g in map(generation_of, c.all_lines if c else []) if g is not None]
+        raise AssertionError(f"{mode}: the run did not finish within its bound (last generation "
+                             f"{max(gens, default=None)}; rogue {rogue and rogue.counts})\n{exc}") from None
+    finally:
+        if rogue is not None:
+            rogue.close()
+        ps.close()
+    return wall, (rogue.counts if rogue else {}), json.loads(c.all_lines[-1])["summary"], worker_logs
+
+
+@pytest.fixture(scope="module")
+def plain(tmp_path_factory):
+    """The undisturbed time of the same setup (two workers, no rogue)."""
+    tmp = tmp_path_factory.mktemp("plain")
+    wall, _, summary, _ = _timed_run(tmp, None)
+    _timed_run.plain = wall
+    return tmp / "runs" / RUN_DIR, wall
+
+
+def _attacked(mode, reference, plain, tmp_path):
+    wall, counts, summary, logs = _timed_run(tmp_path, mode)
+    assert_same_run(reference, tmp_path / "runs" / RUN_DIR)
+    assert_same_run(reference, plain[0])
+    print(f"rogue answering {mode}: {wall:.1f} s against {plain[1]:.1f} s undisturbed "
+          f"({wall / plain[1]:.2f} x); rogue {counts}")
+    assert counts["queries"] > 0 and counts["answers"] > 0, counts  # the rogue did answer the workers
+    assert summary["workers"] == 2  # both honest workers delivered
+    assert "answered by 2 sessions" in logs  # each worker saw the second session and said so
+    assert logs.count("answered by 2 sessions") <= 2  # once per worker and job, not per reply
+    return counts
+
+
+def test_a_rogue_answering_no_work_first_does_not_starve_the_run(reference, plain, tmp_path):
+    """Before: the workers pinned the job to the rogue's session and never got an item (the run
+    never finished)."""
+    _attacked("nowork", reference, plain, tmp_path)
+
+
+def test_a_rogue_answering_garbage_first_does_not_starve_the_run(reference, plain, tmp_path):
+    """Before: a well-formed answer holding garbage (a random credential for the real job) pinned
+    the job to the rogue or locked the worker out of its identity there."""
+    _attacked("garbage", reference, plain, tmp_path)
+
+
+def test_a_rogue_answering_bogus_items_costs_at_most_its_share(reference, plain, tmp_path):
+    """Before: the workers computed the rogue's items and nothing of the real job.  Now they compute
+    some of the rogue's (its share of the asks) and the run finishes."""
+    counts = _attacked("bogus", reference, plain, tmp_path)
+    assert counts["results"] > 0, counts  # the workers did compute bogus items, and sent them to the rogue
+
+
+def test_a_job_leaves_requests_for_another_session_alone():
+    """The job's side: a request addressed to another session on the job's key gets no answer and
+    changes nothing (no identity, no item, its result not looked at), and a proof naming another
+    session is not this job's."""
+    import zenoh
+
+    from common.wire.envelope import Item, Proof, Request, Result, decode_reply
+    from common.wire.zconfig import make_config
+    from coordinator.pool.queue import Batch, ChunkPolicy, WorkQueue
+    from coordinator.pool.server import PoolServer
+
+    absorbed = []
+    batch = Batch(8, "test", lambda start, count: f"{start}:{count}".encode(),
+                  lambda start, count, body: absorbed.append((start, count)))
+    with zenoh.open(make_config(mode="router", listen=[f"tcp/127.0.0.1:{free_port()}"])) as session:
+        server = PoolServer(session, "tmaze-test", WorkQueue("job-s", ChunkPolicy(min_units=2)))
+        server.queue.start(batch)
+        key = "tmaze-test/job/job-s/work"
+
+        def ask(req: Request):
+            handler = session.get(key, payload=req.encode(), timeout=2, consolidation=zenoh.ConsolidationMode.NONE)
+            end = time.monotonic() + 0.5
+            while time.monotonic() < end:
+                server.poll(0.01)
+            return [decode_reply(r.ok.payload.to_bytes()) for r in handler if r.ok is not None]
+
+        elsewhere = "abcdef0123456789"
+        assert server.zid != elsewhere
+        assert ask(Request("w", to=elsewhere)) == []  # not ours: no answer at all
+        assert server.elsewhere == 1 and not server.idents and not server.queue.leases
+        (a,) = ask(Request("w-a", to=server.zid))  # ours: an identity and an item
+        (b,) = ask(Request("w-b"))  # for any session: ours too
+        assert isinstance(a, Item) and isinstance(b, Item) and a.auth and b.auth and len(server.idents) == 2
+        ok = Result("job-s", a.item, a.batch, a.lease, "ok", work=1, body=b"x")
+        # its result, in a request for another session: not looked at, the lease stays out
+        assert ask(Request("w-a", ok, auth=[Proof.make("job-s", a.auth, 1, server.zid)], to=elsewhere)) == []
+        assert not absorbed and a.item in server.queue.leases and server.elsewhere == 2
+        # a proof of w-a's identity that names another session is not for this job: a new identity
+        n = len(server.idents)
+        ask(Request("w-a", auth=[Proof.make("job-s", a.auth, 2, elsewhere)]))
+        assert len(server.idents) == n + 1
+        # w-a hands it in to this session, with its proof for it: accepted
+        ask(Request("w-a", ok, auth=[Proof.make("job-s", a.auth, 3, server.zid)], to=server.zid))
+        assert absorbed == [tuple(map(int, a.body.decode().split(":")))] and a.item not in server.queue.leases
+        server.close()
