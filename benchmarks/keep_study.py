@@ -1,0 +1,85 @@
+"""Keep a study's finished runs in the repository, and put them back, so that a study longer
+than one sitting resumes on a fresh checkout without computing its finished runs again.
+
+    python benchmarks/keep_study.py studies/reconstruction-full            # finished runs -> docs/study/reconstruction-full/runs/
+    python benchmarks/keep_study.py studies/reconstruction-full --restore  # and back, before `coordinator study` resumes
+
+A finished run is one whose fingerprints are saved for its own spec: what `coordinator study`
+skips.  Kept of it (about 0.5 MB): settings.json, history.csv, events.jsonl, fingerprints.npz,
+and the best genome of every generation the fingerprints measured (so `coordinator analyze
+RUN --generation G` works on its agents).  Left out: the checkpoint and the other best genomes.
+A kept run is restored only where the study has no run directory of that name; either way the
+copy is checked against the spec hash its settings.json holds.
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from coordinator.ga.rundir import RunDir, RunDirError  # noqa: E402
+from coordinator.study.fingerprint import FINGERPRINTS, load_fingerprints  # noqa: E402
+
+FILES = ("settings.json", "history.csv", "events.jsonl", FINGERPRINTS)
+
+
+def finished(run: Path) -> list[int] | None:
+    """The generations a finished run's fingerprints measured, or None if it is not finished."""
+    saved = load_fingerprints(run)
+    try:
+        rd = RunDir.open(run)
+    except RunDirError:
+        return None
+    if saved is None or saved["spec_hash"] != rd.hash:
+        return None
+    return sorted(saved["fingerprints"])
+
+
+def copy_run(src: Path, dst: Path, gens: list[int]) -> None:
+    tmp = dst.with_name(dst.name + ".part")
+    shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / "best").mkdir(parents=True)
+    for name in FILES:
+        if (src / name).exists():
+            shutil.copy2(src / name, tmp / name)
+    for g in gens:
+        best = src / "best" / f"gen_{g:05d}.npz"
+        if best.exists():
+            shutil.copy2(best, tmp / "best" / best.name)
+    shutil.rmtree(dst, ignore_errors=True)
+    tmp.rename(dst)
+
+
+def main(study: Path, kept: Path, restore: bool) -> int:
+    src, dst = (kept, study / "runs") if restore else (study / "runs", kept)
+    if not src.is_dir():
+        print(f"nothing to {'restore' if restore else 'keep'}: {src} is not a directory")
+        return 0
+    dst.mkdir(parents=True, exist_ok=True)
+    n = 0
+    for run in sorted(p for p in src.iterdir() if p.is_dir() and not p.name.endswith(".part")):
+        gens = finished(run)
+        if gens is None:
+            continue
+        target = dst / run.name
+        if restore and target.exists():
+            continue  # the study's own directory (finished or resuming) wins
+        if not restore and finished(target) == gens:
+            continue  # kept already
+        copy_run(run, target, gens)
+        n += 1
+    print(f"{'restored' if restore else 'kept'} {n} finished runs: {src} -> {dst}")
+    return 0
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("study", type=Path, help="the study's directory (studies/NAME)")
+    ap.add_argument("--kept", type=Path, default=None, help="where kept runs live (default docs/study/NAME/runs)")
+    ap.add_argument("--restore", action="store_true", help="copy kept runs back into the study")
+    a = ap.parse_args()
+    kept = a.kept or Path("docs/study") / a.study.name / "runs"
+    sys.exit(main(a.study, kept, a.restore))
