@@ -206,6 +206,37 @@ def test_items_only_unproven_identities_hold_are_copied_at_once_for_a_worker_tha
     assert q.request("hoarder-new", t) is None  # an unproven identity gets no copies
 
 
+@pytest.mark.parametrize("evaluator", [False, True])
+def test_a_new_identity_outrun_by_its_backup_copy_is_proven_by_its_equal_late_result(evaluator):
+    """A far worker in short generations: it takes its one item, a proven worker gets a copy at
+    once (only an unproven identity holds the range) and delivers first.  The far worker's
+    late result, equal to the accepted one, still counts as delivered (before, it was dropped
+    and the far worker stayed at one item, outrun every time); a different late result proves
+    nothing, and with an evaluator it is settled as a second opinion (the liar quarantined)."""
+    for honest in (True, False):
+        q = Q(ChunkPolicy(recheck=0.0, probation=0))
+        ev = Evaluator() if evaluator else None
+        q.start(make_batch(8, [], ev))
+        deliver_one(q, "near")
+        while q.batch.next_start < 8:  # the far worker's one item, then the near one takes the rest
+            it = q.request("far" if "far" not in {v.worker for v in q.leases.values()} else "near", 0.1)
+            if q.leases[it[0]].worker == "near":
+                assert q.result(R(q, it[0], it[2]), 0.1)
+        (far_item, far_lease), = [(k, v) for k, v in q.leases.items() if v.worker == "far"]
+        copy = q.request("near", 0.2)  # nothing else left: a copy of the far worker's range
+        assert copy is not None and q.leases[copy[0]].start == far_lease.start
+        assert q.result(R(q, copy[0], copy[2]), 0.3) and q.batch.finished
+        body = truth(far_lease.start, far_lease.count) if honest else b",".join([b"7"] * far_lease.count)
+        late = Result("job", far_item, 1, q.tokens[far_item], "ok", work=far_lease.count * 10, elapsed_s=0.2, body=body)
+        forged = Result("job", far_item, 1, bytes(16), "ok", work=far_lease.count * 10, elapsed_s=0.2, body=body)
+        assert not q.result(forged, 0.35) and q.peer("far").delivered == 0  # a forged token proves nothing
+        assert not q.result(late, 0.4)  # the range was accepted already: nothing changes
+        assert q.peer("far").delivered == (1 if honest or evaluator else 0)  # (a second opinion counts)
+        assert q.allowance("far", 0.5) == (4 if honest else (0 if evaluator else 1))
+        assert ("far" in q.liars) == (evaluator and not honest)
+        assert q.batch.accepted[far_lease.start].body == truth(far_lease.start, far_lease.count)
+
+
 def test_invalid_result_requeues_the_range():
     q = Q()
     got = []

@@ -36,6 +36,7 @@ import hmac
 import logging
 import math
 import secrets
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
@@ -191,6 +192,7 @@ class Batch:
         return starts[k]
 
 
+MAX_OUTRUN = 10_000  # outrun copies remembered (an unproven identity holds one item at a time)
 MAX_FAILURES = 3  # error reports for one range: the coordinator computes it itself
 MAX_WORKER_ERRORS = 3  # errors from one worker without a success in between: that worker is bad, drop it
 
@@ -216,6 +218,8 @@ class WorkQueue:
         # changes no result, and no worker can tell which of its items will be checked)
         self._turn = 0  # round robin over open batches
         self._now = 0.0  # the latest time the queue was told
+        self.outrun: OrderedDict[int, tuple[Lease, Accepted]] = OrderedDict()  # item -> an unproven
+        # identity's copy whose range another worker delivered first, and what was accepted for it
 
     # ----------------------------------------------------------------- batches
     def start(self, batch: Batch) -> Batch:
@@ -436,6 +440,8 @@ class WorkQueue:
     # ----------------------------------------------------------------- results
     def result(self, res: Result, now: float) -> bool:
         """Store a result; False (not used) if it is unknown, stale, forged, a duplicate or invalid."""
+        if res.item in self.outrun and res.item not in self.leases:
+            return self._late(res, now)
         lease = self._lease_of(res)
         if lease is None:
             return False
@@ -472,7 +478,32 @@ class WorkQueue:
         else:  # copies of the same range still out are now pointless
             for v in others:
                 self._remove(v.item)
+                if not self.peer(v.worker).delivered:  # its late result may still prove it
+                    self.outrun[v.item] = (v, b.accepted[lease.start])
+                    while len(self.outrun) > MAX_OUTRUN:
+                        self.outrun.popitem(last=False)
         return True
+
+    def _late(self, res: Result, now: float) -> bool:
+        """A result for an unproven identity's copy that another worker's result outran.  Equal to
+        the accepted one, it counts as delivered (else a far worker, whose every range a proven
+        one copies and finishes first in short generations, would never be proven); the same as a
+        second opinion while its batch is open, so a different one is settled by the coordinator.
+        Returns False: the range was accepted already."""
+        lease, acc = self.outrun[res.item]
+        if not hmac.compare_digest(lease.token, res.lease) or res.batch != lease.batch.id or lease.worker in self.liars:
+            self.stats.refused += 1  # (kept: a forgery cannot take the holder's credit away)
+            return False
+        del self.outrun[res.item]
+        b = lease.batch
+        if b.evaluator is not None and b.id in self.batches and b.accepted.get(lease.start) is acc:
+            b.checking.add(lease.start)  # a second opinion (it confirms, or is settled)
+            self._opinion(lease, res, now)
+        elif bytes(res.body) == acc.body and int(res.work) == acc.work:
+            self._credit(lease.worker, res, lease, now)
+        else:
+            self.stats.ignored += 1
+        return False
 
     def _credit(self, worker: str, res: Result, lease: Lease, now: float) -> None:
         peer = self.peer(worker)
