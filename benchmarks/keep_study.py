@@ -5,9 +5,9 @@ than one sitting resumes on a fresh checkout without computing its finished runs
     python benchmarks/keep_study.py studies/reconstruction-full --restore  # and back, before `coordinator study` resumes
 
 A finished run is one whose fingerprints are saved for its own spec: what `coordinator study`
-skips.  Kept of it (about 0.5 MB): settings.json, history.csv, events.jsonl, fingerprints.npz,
-and the best genome of every generation the fingerprints measured (so `coordinator analyze
-RUN --generation G` works on its agents).  Left out: the checkpoint and the other best genomes.
+skips.  Kept of it (about 100 kB): settings.json, history.csv, events.jsonl, fingerprints.npz
+(the same arrays, compressed), and the best genomes of its agents (so `coordinator analyze RUN
+--generation G` works on them).  Left out: the checkpoint and the other best genomes.
 A kept run is restored only where the study has no run directory of that name; either way the
 copy is checked against the spec hash its settings.json holds.
 """
@@ -23,11 +23,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from coordinator.ga.rundir import RunDir, RunDirError  # noqa: E402
 from coordinator.study.fingerprint import FINGERPRINTS, load_fingerprints  # noqa: E402
 
-FILES = ("settings.json", "history.csv", "events.jsonl", FINGERPRINTS)
+import numpy as np  # noqa: E402
+
+FILES = ("settings.json", "history.csv", "events.jsonl")
 
 
 def finished(run: Path) -> list[int] | None:
-    """The generations a finished run's fingerprints measured, or None if it is not finished."""
+    """The generations of a finished run's agents, or None if it is not finished."""
     saved = load_fingerprints(run)
     try:
         rd = RunDir.open(run)
@@ -35,7 +37,7 @@ def finished(run: Path) -> list[int] | None:
         return None
     if saved is None or saved["spec_hash"] != rd.hash:
         return None
-    return sorted(saved["fingerprints"])
+    return sorted({saved["agent1"], saved["agent1_alt"], saved["agent2"]})
 
 
 def copy_run(src: Path, dst: Path, gens: list[int]) -> None:
@@ -45,6 +47,8 @@ def copy_run(src: Path, dst: Path, gens: list[int]) -> None:
     for name in FILES:
         if (src / name).exists():
             shutil.copy2(src / name, tmp / name)
+    with np.load(src / FINGERPRINTS, allow_pickle=False) as z:
+        np.savez_compressed(tmp / FINGERPRINTS, **{k: z[k] for k in z.files})
     for g in gens:
         best = src / "best" / f"gen_{g:05d}.npz"
         if best.exists():

@@ -116,6 +116,30 @@ def test_killed_study_resumes_to_the_same_tables(reference, tmp_path):
         assert_same_run(out / "runs" / r, reference / "runs" / r)
 
 
+def test_kept_runs_restored_on_a_fresh_checkout_resume_the_study_without_computing(reference, tmp_path):
+    """benchmarks/keep_study.py: a finished study's runs kept (about 100 kB each, no checkpoint)
+    and restored into an empty study directory are finished runs to `coordinator study`: it
+    computes nothing and writes the same tables."""
+    kept, out = tmp_path / "kept", tmp_path / "fresh"
+    keep = [sys.executable, str(ROOT / "benchmarks" / "keep_study.py")]
+    r = subprocess.run(keep + [str(reference), "--kept", str(kept)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and f"kept {len(RUNS)} finished runs" in r.stdout, r.stdout + r.stderr
+    assert sorted(p.name for p in kept.iterdir()) == sorted(RUNS)
+    assert not any(kept.rglob("checkpoint.npz")) and sum(f.stat().st_size for f in kept.rglob("*")) < 200_000 * len(RUNS)
+    r = subprocess.run(keep + [str(out), "--kept", str(kept), "--restore"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and f"restored {len(RUNS)} finished runs" in r.stdout, r.stdout + r.stderr
+    (tmp_path / "tiny.toml").write_text(TINY)
+    ps = Procs(tmp_path)
+    try:
+        again = study(ps, tmp_path / "tiny.toml", out, "--workers", "0", "--json")
+        assert again.wait(120) == 0, again.stderr()
+        assert json.loads(again.all_lines[-1])["computed"] == 0
+    finally:
+        ps.close()
+    for name in TABLES:
+        assert (out / name).read_text() == (reference / name).read_text(), name
+
+
 @pytest.mark.parametrize("text, message", [
     ("name = 'x'\nseeds = [1]\ncolour = 'blue'\n", "unknown keys colour"),
     ("name = 'x'\nseeds = [1]\n[settings]\npopulation = 'many'\n", "population must be an integer"),
