@@ -24,6 +24,7 @@ from collections import OrderedDict, deque
 
 import zenoh
 
+from common.ops import Call, StillWaiting, ThrottledLog
 from common.wire import keys
 from common.wire.codec import digest as blob_name
 from common.wire.envelope import MAX_PROOFS, Credential, Item, NoWork, ProtocolError, Proof, Request, Result, decode_reply
@@ -42,25 +43,7 @@ NO_JOB_WARN_S = 15.0  # warn when no job has answered for this long
 QUIET_S = 60.0  # refused or malformed replies are logged at most once a minute
 
 
-class Limited:
-    """A log line at most once per `every_s` seconds, with the count of those held back."""
-
-    def __init__(self, every_s: float = QUIET_S):
-        self.every_s = every_s
-        self.last = -float("inf")
-        self.held = 0
-
-    def __call__(self, level, fmt: str, *args) -> None:
-        now = time.monotonic()
-        if now - self.last < self.every_s:
-            self.held += 1
-            return
-        more = f" ({self.held} more like it since the last)" if self.held else ""
-        log.log(level, fmt + more, *args)
-        self.last, self.held = now, 0
-
-
-_refused = Limited()
+_refused = ThrottledLog(log, QUIET_S)
 
 
 class Jobs:
@@ -108,31 +91,19 @@ class NoJobWatch:
 
     def __init__(self, endpoints=(), after_s: float = NO_JOB_WARN_S, ns: str = keys.DEFAULT_NS):
         self.endpoints = list(endpoints)
-        self.after_s = after_s
         self.ns = ns
         self.session = None  # set once the session is open
-        self.last = self.warned = time.monotonic()
-        self._stop = threading.Event()
-        self._thread = None
+        self.waiting = StillWaiting(lambda silent_s: log.warning("%s", self.message(silent_s)), after_s)
 
     def answered(self) -> None:
-        self.last = time.monotonic()
+        self.waiting.heard()
 
     def start(self) -> "NoJobWatch":
-        if self.after_s > 0 and self._thread is None:
-            self._thread = threading.Thread(target=self._run, daemon=True, name="no-job-watch")
-            self._thread.start()
+        self.waiting.start("no-job-watch")
         return self
 
     def stop(self) -> None:
-        self._stop.set()
-
-    def _run(self) -> None:
-        while not self._stop.wait(min(1.0, self.after_s)):
-            now = time.monotonic()
-            if now - self.last >= self.after_s and now - self.warned >= self.after_s:
-                self.warned = now
-                log.warning("%s", self.message(now - self.last))
+        self.waiting.stop()
 
     def _connected(self) -> bool:
         try:
@@ -420,34 +391,22 @@ def run_item(prepare, item: Item, fetch=None, base_s: float = BUDGET_BASE_S, rat
     except Exception as exc:
         return error(f"{type(exc).__name__}: {exc}")
     budget = base_s + steps / rate
-    box: dict = {}
-    done = threading.Event()
-
-    def target():
-        try:
-            box["out"] = run()
-        except BaseException as exc:
-            box["err"] = exc
-        finally:
-            done.set()
-
     saved = {}
     if threading.current_thread() is threading.main_thread():
         saved = {s: signal.signal(s, signal.SIG_DFL) for s in (signal.SIGTERM, signal.SIGINT)
                  if s == signal.SIGTERM or signal.getsignal(s) is signal.default_int_handler}
     try:
-        threading.Thread(target=target, daemon=True, name="kernel").start()
-        finished = done.wait(budget)
+        call = Call(run, "kernel")
+        finished = call.wait(budget)
     finally:
         for s, h in saved.items():
             signal.signal(s, h)
     if not finished:
         raise OverBudget(error(f"the item ran over its time budget of {budget:.0f} s "
                                f"({steps:,} agent-steps at most)"))
-    if "err" in box:
-        exc = box["err"]
-        return error(f"{type(exc).__name__}: {exc}")
-    body, work = box["out"]
+    if call.error is not None:
+        return error(f"{type(call.error).__name__}: {call.error}")
+    body, work = call.value
     return Result(item.job, item.item, item.batch, item.lease, "ok", work=int(work),
                   elapsed_s=min(time.perf_counter() - t0, 86_400.0), body=body)
 

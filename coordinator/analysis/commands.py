@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 import time
@@ -16,6 +15,7 @@ from dataclasses import dataclass
 from math import isqrt
 
 from common.model.genome import N_IN
+from common.ops import write_csv
 from common.settings import add_flags, check, setting, to_mapping
 from common.wire.tmaze import MAX_ITEM_EPISODES
 
@@ -241,21 +241,14 @@ def _runner(args, genomes: dict[str, np.ndarray], spec: RunSpec, out: Path):
         yield Runner(g, args.seed, spec, cache_dir=cache, server=server, progress=progress)
 
 
-def _write_csv(path: Path, header: list[str], rows) -> None:
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(header)
-        w.writerows(rows)
-
-
 # ------------------------------------------------------------------------------ sweeps
 
 def run_default(r: Runner, names: list[str], levels, episodes: int, out: Path) -> dict:
     from .figures import fig5_default
 
     p = {n: sweep_default(r, k, levels, episodes) for k, n in enumerate(names)}
-    _write_csv(out / "default.csv", ["agent", "noise", "p_none", "p_left", "p_right"],
-               [[n, e, *map(float, p[n][i])] for n in names for i, e in enumerate(levels)])
+    write_csv(out / "default.csv", ["agent", "noise", "p_none", "p_left", "p_right"],
+              [[n, e, *map(float, p[n][i])] for n in names for i, e in enumerate(levels)])
     fig5_default(p, np.array(levels), out)
     return p
 
@@ -265,9 +258,9 @@ def run_single(r: Runner, names, levels, episodes, out: Path) -> dict:
 
     positions = r.positions
     p = {n: sweep_single(r, k, levels, episodes) for k, n in enumerate(names)}
-    _write_csv(out / "single.csv", ["agent", "task", "noise", "position", "p_none", "p_left", "p_right"],
-               [[n, t + 1, e, pos + 1, *map(float, p[n][t, i, pos])] for n in names for t in range(2)
-                for i, e in enumerate(levels) for pos in range(positions)])
+    write_csv(out / "single.csv", ["agent", "task", "noise", "position", "p_none", "p_left", "p_right"],
+              [[n, t + 1, e, pos + 1, *map(float, p[n][t, i, pos])] for n in names for t in range(2)
+               for i, e in enumerate(levels) for pos in range(positions)])
     fig6_single(p, np.array(levels), out)
     return p
 
@@ -282,7 +275,7 @@ def run_task3(r: Runner, names, levels, episodes, out: Path) -> dict:
     for n in names:
         d, pr = choice_curve(p[n])
         rows += [[n, e, int(dd), float(pr[i, m])] for i, e in enumerate(levels) for m, dd in enumerate(d)]
-    _write_csv(out / "choice.csv", ["agent", "noise", "d", "p_right"], rows)
+    write_csv(out / "choice.csv", ["agent", "noise", "d", "p_right"], rows)
     fig7_task3(p, np.array(levels), out)
     fig9_choice(p, np.array(levels), out)
     return p

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from common.model.genome import GENOME_LEN, save_genome
+from common.ops import append_event
 from common.settings import SettingsError
 
 from ..spec import MazeSource, RunSpec
@@ -294,9 +295,7 @@ class RunDir:
         atomic_write(p, lambda fh: fh.write("".join(",".join(r) + "\r\n" for r in keep).encode()))
 
     def event(self, kind: str, **fields_) -> None:
-        rec = {"time": round(time.time(), 3), "event": kind, **fields_}
-        with open(self.path / "events.jsonl", "a") as fh:
-            fh.write(json.dumps(rec, default=str) + "\n")
+        append_event(self.path / "events.jsonl", kind, **fields_)
 
 
 def read_history(path: Path) -> dict[str, np.ndarray]:

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import zenoh
 
+from common.ops import Limiter, StillWaiting
 from common.wire import keys
 from common.wire.envelope import KEY_BYTES, Credential, NoWork, ProtocolError, Request
 from common.wire.status import MAX_WORKERS, JobStatus, WorkerStatus
@@ -56,25 +57,6 @@ class _Ident:
         return f"{self.claimed[:180]}#{self.id}"
 
 
-class _Throttle:
-    """Events of one kind at most once per `every_s`, each with the number it stands for."""
-
-    def __init__(self, emit, every_s: float = EVENT_EVERY_S):
-        self.emit, self.every_s = emit, every_s
-        self.last: dict[str, float] = {}
-        self.held: dict[str, int] = {}
-
-    def __call__(self, kind: str, **kw) -> bool:
-        now = time.monotonic()
-        n = self.held.get(kind, 0) + 1
-        if now - self.last.get(kind, -1e9) < self.every_s:
-            self.held[kind] = n
-            return False
-        self.last[kind], self.held[kind] = now, 0
-        self.emit(kind, count=n, **kw)
-        return True
-
-
 @dataclass
 class _Worker:
     """What one worker has done for this job."""
@@ -105,7 +87,7 @@ class PoolServer:
         self.job = keys.check_chunk(queue.job, "job id")
         self.queue = queue
         self.events = events or (lambda kind, **kw: None)
-        self.throttled = _Throttle(self.events)
+        self.limit = Limiter(EVENT_EVERY_S)
         queue.events = self.events
         self.idents: OrderedDict[int, _Ident] = OrderedDict()  # by number, the most recently heard last
         self.by_claim: dict[str, set[str]] = {}  # a name workers gave -> the identities using it
@@ -132,7 +114,6 @@ class PoolServer:
         self.started = self.last_request = time.monotonic()
         self.heard = False  # a request has come in
         self.local_workers = 0  # worker processes this job started itself (open_pool)
-        self._last_bad_log = 0.0
         self.workers: dict[str, _Worker] = {}  # every worker that asked for work
         self.recent: deque = deque()  # (time, agent-steps) of recent accepted results
         self.items_done = 0
@@ -263,13 +244,18 @@ class PoolServer:
             n = sum(self.queue.worker_gone(ident) for ident in self.by_claim.get(worker, ()))
             self.events("worker_left", worker=worker, requeued=n)
 
+    def throttled(self, kind: str, **kw) -> bool:
+        """Write an event a client can cause at will, at most once per EVENT_EVERY_S for its kind,
+        with the `count` of those it stands for; True if written."""
+        n = self.limit(kind)
+        if n:
+            self.events(kind, count=n, **kw)
+        return bool(n)
+
     def _bad(self, query, why: str) -> None:
         self.bad_messages += 1
-        now = time.monotonic()
-        if now - self._last_bad_log > 1.0:
+        if self.throttled("bad_message", reason=why, total=self.bad_messages):
             log.warning("dropped a bad request on %s: %s (%d so far)", self.key, why, self.bad_messages)
-            self._last_bad_log = now
-        self.throttled("bad_message", reason=why, total=self.bad_messages)
         try:
             query.reply_err(f"bad request: {why}")
         except Exception:
@@ -447,23 +433,26 @@ class PoolServer:
     def wait(self, done, batches=None, no_worker_warn_s: float = 5.0, progress=None) -> None:
         """Poll until `done()`; raise PoolError when one of `batches` (default: every open
         batch) has failed; warn while no worker is connected."""
-        warned_at = None
         t_start = time.monotonic()
+        waiting = StillWaiting(lambda waited: self._no_workers(waited, t_start), no_worker_warn_s,
+                               every_s=30.0, since=t_start)
         while not done():
             self.poll()
             for b in batches if batches is not None else list(self.queue.batches.values()):
                 if b.error:
                     raise PoolError(b.error)
-            now = time.monotonic()
-            if not self.alive and now - max(self.last_request, t_start) > no_worker_warn_s:
-                if warned_at is None or now - warned_at > 30:
-                    if self.local_workers and not self.heard:  # ours, not heard from yet
-                        log.warning("%d local worker processes starting for %.0f s (the first start on a machine "
-                                    "compiles the kernel, about 20 s)", self.local_workers, now - t_start)
-                    else:
-                        log.warning("no worker connected to %s for %.0f s; waiting (start `worker --connect ...`)",
-                                    self.ns, now - max(self.last_request, t_start))
-                    self.events("no_workers")
-                    warned_at = now
+            waiting.heard(self.last_request)
+            if not self.alive:
+                waiting.check()
             if progress is not None:
                 progress()
+
+    def _no_workers(self, waited_s: float, t_start: float) -> None:
+        """The warning of a wait that has heard no worker for `waited_s` seconds."""
+        if self.local_workers and not self.heard:  # ours, not heard from yet
+            log.warning("%d local worker processes starting for %.0f s (the first start on a machine "
+                        "compiles the kernel, about 20 s)", self.local_workers, time.monotonic() - t_start)
+        else:
+            log.warning("no worker connected to %s for %.0f s; waiting (start `worker --connect ...`)",
+                        self.ns, waited_s)
+        self.events("no_workers")

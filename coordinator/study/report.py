@@ -5,7 +5,6 @@ of a resumed study equal those of one never interrupted.
 """
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +13,7 @@ from ..analysis import figures as F
 from ..analysis.report import write_report
 from ..ga.rundir import read_history
 from common.model.mazecheck import check_maze
+from common.ops import write_csv
 
 from .claims import AGENT1_CLAIMS, CLAIMS, IDS, decide, verdict, wilson
 from .fingerprint import CLASS_RULES, CLASSES, load_fingerprints
@@ -24,13 +24,6 @@ METRICS = ("cell", "seed", "generation", "agent", "best_total", "strategy", "sin
 PAPER_AGENT1_TOTAL = 2900  # about the paper's Agent 1: 20 of 60 single-token trials correct (issue 17)
 SCREENING = ("cell", "maze", "checks_hold", "runs", "gen1_median", "gen1_min", "gen1_max", "gen100_median",
              "gen100_min", "gen100_max", "reached_max", "first_max_median", "reproduced", "reproduced_second")
-
-
-def _write_csv(path: Path, header, rows) -> None:
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(header)
-        w.writerows(rows)
 
 
 def collect(study: StudySpec, out: Path) -> list[dict]:
@@ -86,9 +79,9 @@ def write_study(study: StudySpec, out: Path) -> Path:
         r["claims"] = judge(r, _max_total(r["spec"]))
         per_run.append([r["cell"], r["seed"], r["agent1"], r["agent1_alt"], r["agent2"],
                         *[int(r["claims"][c]) for c in cols]])
-    _write_csv(out / "metrics.csv", METRICS, metrics)
-    _write_csv(out / "run_claims.csv", ["cell", "seed", "agent1", "agent1_alt", "agent2",
-                                        *[c if a in ("-", rule1) else f"{c}@{a}" for c, a in cols]], per_run)
+    write_csv(out / "metrics.csv", METRICS, metrics)
+    write_csv(out / "run_claims.csv", ["cell", "seed", "agent1", "agent1_alt", "agent2",
+                                       *[c if a in ("-", rule1) else f"{c}@{a}" for c, a in cols]], per_run)
     table = []
     for cell in study.cells:
         rs = [r for r in runs if r["cell"] == cell.name]
@@ -96,10 +89,10 @@ def write_study(study: StudySpec, out: Path) -> Path:
             k, n = sum(r["claims"][(c, a)] for r in rs), len(rs)
             lo, hi = wilson(k, n)
             table.append([cell.name, c, a, k, n, f"{k / n:.3f}" if n else "", f"{lo:.3f}", f"{hi:.3f}", verdict(k, n)])
-    _write_csv(out / "claims.csv", ["cell", "claim", "agent1_rule", "holds", "runs", "fraction", "wilson_lo",
-                                    "wilson_hi", "verdict"], table)
+    write_csv(out / "claims.csv", ["cell", "claim", "agent1_rule", "holds", "runs", "fraction", "wilson_lo",
+                                   "wilson_hi", "verdict"], table)
     screening = screening_rows(study, runs, table)
-    _write_csv(out / "screening.csv", SCREENING, screening)
+    write_csv(out / "screening.csv", SCREENING, screening)
     chosen = choose_cell(screening)
     (out / "choice.txt").write_text((chosen or "none: no cell passes every maze check with finished runs") + "\n")
     figs = []
