@@ -37,7 +37,7 @@ def settings_of(args) -> tuple[RunSpec, PoolSettings]:
 
 def validate(args) -> None:
     """Every argument of `coordinator run`, before anything is written (coordinator/argcheck.py)."""
-    from ..argcheck import check_flags, check_spec_flags, validate_transport
+    from ..argcheck import validate_transport
     from ..spec import MAX_GENERATIONS
 
     if args.resume:
@@ -46,9 +46,7 @@ def validate(args) -> None:
             raise UsageError("--resume takes the run's settings from RUN_DIR/settings.json; drop " + ", ".join(flags))
     if args.stop_after is not None and not 1 <= args.stop_after <= MAX_GENERATIONS:
         raise UsageError(f"--stop-after {args.stop_after} is outside its range 1..{MAX_GENERATIONS}")
-    check_spec_flags(args)  # each flag in its bounds; then with the file (one line for a bad file)
-    check_flags(PoolSettings, args)
-    args._spec, pool = settings_of(args)
+    args._spec, pool = settings_of(args)  # each flag is in its bounds already; with the file: one line
     args._transport = validate_transport(args, pool)
 
 

@@ -44,6 +44,8 @@ import numpy as np
 
 from common.wire.envelope import LEASE_BYTES, Item, Result
 
+from .settings import ITEMS_PER_S, PoolSettings
+
 log = logging.getLogger("coordinator")
 
 COORDINATOR = "the coordinator"  # who confirmed a result that the job computed itself
@@ -75,10 +77,13 @@ class Lease:
 
 @dataclass
 class ChunkPolicy:
-    target_s: float = 0.25  # wanted compute time of one item...
-    items_per_s: float = 2000.0  # ...but longer with many workers: one coordinator serves about
-    # 2,500 items/s (docs/PERFORMANCE.md), so past target_s x this many workers, items grow with
-    # the pool (a thousand workers: 0.5 s items) and the coordinator does not become the limit
+    """How a queue cuts, leases and checks items: the pool settings' item time and re-check
+    share (`of`), and the queue's own constants."""
+
+    target_s: float = PoolSettings.item_seconds  # wanted compute time of one item...
+    items_per_s: float = ITEMS_PER_S  # ...but longer with many workers: past target_s x this many
+    # workers, items grow with the pool (a thousand workers: 0.5 s items) and the coordinator,
+    # which serves about this many items a second, does not become the limit
     min_units: int = 4  # (the last item of a batch may be smaller)
     lease_min_s: float = 30.0  # a lease lasts at least this long...
     lease_factor: float = 20.0  # ...or this many times the expected item time
@@ -87,11 +92,16 @@ class ChunkPolicy:
     max_copies: int = 3  # leases of one range at once
     max_held: int = 4  # items one worker that has delivered may hold (a new identity: 1)
     suspend_s: float = 60.0  # no items for this long (doubling) once expired leases use up the allowance
-    recheck: float = 0.03  # fraction of ranges computed again on another worker (PoolSettings.recheck)
+    recheck: float = PoolSettings.recheck  # fraction of ranges computed again on another worker
     probation: int = 2  # the first results of every identity are all computed again
     check_wait_s: float = 2.0  # a second opinion no other worker took this long, in a batch with
     # nothing else left, is computed by the coordinator (at once when no other worker has delivered lately)
     active_s: float = 5.0  # a worker seen this recently may still take a second opinion
+
+    @classmethod
+    def of(cls, pool: PoolSettings) -> "ChunkPolicy":
+        """The policy of a job whose pool settings are `pool`."""
+        return cls(target_s=pool.item_seconds, recheck=pool.recheck)
 
 
 @dataclass

@@ -25,12 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from common.settings import SettingsError, load_toml
+from common.settings import SettingsError, check, fields, from_mapping, load_toml, setting
 from common.wire.keys import check_chunk
 
-from ..spec import RunSpec
+from ..spec import MAX_GENERATIONS, RunSpec
 
-TOP_KEYS = {"name", "seeds", "settings", "agents", "cell", "fingerprint_every"}
 CELL_KEYS = {"name", "seeds"}
 MAX_SEEDS = 10_000
 
@@ -54,6 +53,9 @@ def parse_seeds(v, where: str) -> tuple[int, ...]:
     return tuple(v)
 
 
+_NUMBERED = re.compile(r"(generation|first-total-at-least):(-?\d+)")
+
+
 @dataclass(frozen=True)
 class AgentRule:
     """Which generation's best genome is an agent: "generation:G", "first-total-at-least:S"
@@ -65,16 +67,20 @@ class AgentRule:
     value: int = 0
 
     @classmethod
-    def parse(cls, text, where: str) -> "AgentRule":
-        if not isinstance(text, str):
-            raise SettingsError(f"{where} must be text such as \"generation:100\"")
-        if text in ("last", "first-partial"):
-            return cls(text)
-        m = re.fullmatch(r"(generation|first-total-at-least):(-?\d+)", text)
-        if not m or (m.group(1) == "generation" and int(m.group(2)) < 1):
-            raise SettingsError(f"{where}: {text!r} is not \"generation:G\", \"first-total-at-least:SCORE\", "
-                                "\"first-partial\" or \"last\"")
-        return cls(m.group(1), int(m.group(2)))
+    def parse(cls, text: str, where: str) -> "AgentRule":
+        err = cls.error(text)
+        if err:
+            raise SettingsError(f"{where}: {err}")
+        m = _NUMBERED.fullmatch(text)
+        return cls(m.group(1), int(m.group(2))) if m else cls(text)
+
+    @staticmethod
+    def error(text: str) -> str | None:
+        """Why `text` names no rule (None: it names one)."""
+        m = _NUMBERED.fullmatch(text)
+        if text in ("last", "first-partial") or m and (m.group(1) != "generation" or int(m.group(2)) >= 1):
+            return None
+        return f"{text!r} is not \"generation:G\", \"first-total-at-least:SCORE\", \"first-partial\" or \"last\""
 
     @property
     def needs_fingerprints(self) -> bool:
@@ -112,6 +118,32 @@ def second_agent1(rule: AgentRule) -> AgentRule:
 
 
 @dataclass(frozen=True)
+class StudyOptions:
+    """The study file's top-level settings besides its name, seeds, [settings] and [[cell]]."""
+
+    fingerprint_every: int = setting(10, "fingerprint the best genome of every N-th generation (and of the last)",
+                                     lo=1, hi=MAX_GENERATIONS, flag=False)
+
+    def __post_init__(self):
+        check(self)
+
+
+@dataclass(frozen=True)
+class AgentSettings:
+    """[agents]: which generation's best genome each agent is (AgentRule)."""
+
+    agent1: str = setting(str(PAPER_AGENT1), "Agent 1: generation:G, first-total-at-least:SCORE, first-partial or last",
+                          check=AgentRule.error, flag=False)
+    agent2: str = setting("last", "Agent 2, in the same forms", check=AgentRule.error, flag=False)
+
+    def __post_init__(self):
+        check(self)
+
+
+TOP_KEYS = {"name", "seeds", "settings", "agents", "cell"} | {f.name for f in fields(StudyOptions)}
+
+
+@dataclass(frozen=True)
 class Cell:
     name: str
     spec: RunSpec  # the cell's settings; ga.name is the cell name, ga.seed set per run
@@ -127,7 +159,7 @@ class StudySpec:
     cells: tuple[Cell, ...]
     agent1: AgentRule
     agent2: AgentRule
-    fingerprint_every: int = 10
+    fingerprint_every: int
 
     def runs(self) -> list[tuple[Cell, int]]:
         """Every (cell, seed), seeds first: the first seeds of every cell finish first."""
@@ -158,14 +190,12 @@ def parse_study(data: dict, where: str = "study") -> StudySpec:
             raise SettingsError(f"{where}: [settings] cannot set {k!r} (cells name the runs, seeds number them)")
     base = RunSpec().with_flat(settings, f"settings in {where}")
     seeds = parse_seeds(data["seeds"], f"{where}: seeds") if "seeds" in data else None
-    agents = data.get("agents", {})
-    if not isinstance(agents, dict) or set(agents) - {"agent1", "agent2"}:
-        raise SettingsError(f"{where}: [agents] holds agent1 and agent2 only")
-    a1 = AgentRule.parse(agents.get("agent1", "generation:100"), f"{where}: agent1")
-    a2 = AgentRule.parse(agents.get("agent2", "last"), f"{where}: agent2")
-    every = data.get("fingerprint_every", 10)
-    if type(every) is not int or every < 1:
-        raise SettingsError(f"{where}: fingerprint_every must be a positive integer")
+    try:
+        agents = from_mapping(AgentSettings, data.get("agents", {}), "[agents]")
+        options = from_mapping(StudyOptions, {f.name: data[f.name] for f in fields(StudyOptions) if f.name in data})
+    except SettingsError as exc:
+        raise SettingsError(f"{where}: {exc}") from None
+    a1, a2 = (AgentRule.parse(r, f"{where}: [agents]") for r in (agents.agent1, agents.agent2))
     raw_cells = data.get("cell", [{"name": "default"}])
     if not isinstance(raw_cells, list) or not raw_cells:
         raise SettingsError(f"{where}: the study needs at least one [[cell]]")
@@ -190,4 +220,4 @@ def parse_study(data: dict, where: str = "study") -> StudySpec:
         if cseeds is None:
             raise SettingsError(f"{cw}: no seeds (give seeds at the top or in the cell)")
         cells.append(Cell(cname, spec, cseeds))
-    return StudySpec(name, tuple(cells), a1, a2, every)
+    return StudySpec(name, tuple(cells), a1, a2, options.fingerprint_every)

@@ -1,0 +1,31 @@
+"""The pool's settings (flags, or keys of a run's TOML file): the local workers, the time of an
+item and the share of results computed twice.  A job's chunk policy is built from them
+(`queue.ChunkPolicy.of`).  Nothing here changes results."""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+from common.settings import check, setting
+
+# items one coordinator serves per second, with room to spare (docs/PERFORMANCE.md: about 2,500)
+ITEMS_PER_S = 2000.0
+
+
+@dataclass(frozen=True)
+class PoolSettings:
+    """The local side of the pool (flags, or keys of a run's TOML file)."""
+
+    workers: int = setting(-1, "local worker processes (-1: one per core; 0: none, wait for external ones)",
+                           lo=-1, hi=4096)
+    item_seconds: float = setting(0.25, "compute time wanted per work item, in seconds (longer in pools of more "
+                                  f"than item_seconds x {ITEMS_PER_S:.0f} workers)", lo=0.001, hi=600.0)
+    recheck: float = setting(0.03, "fraction of every worker's results computed again on another worker, to catch "
+                             "false ones (besides every worker's first results and each generation's elites)",
+                             lo=0.0, hi=1.0)
+
+    def __post_init__(self):
+        check(self)
+
+    def local_workers(self) -> int:
+        return (os.cpu_count() or 1) if self.workers < 0 else self.workers
