@@ -13,7 +13,7 @@ from common.settings import add_flags, check, setting
 
 from .argcheck import limits, settings_from_args, spec_from_flags
 from .errors import CLIError, UsageError
-from .pool.session import PoolSettings
+from .pool.settings import PoolSettings
 from .spec import RunSpec, add_spec_flags
 
 MODEL = ("model", "maze")  # the spec groups a single-genome tool takes

@@ -148,7 +148,7 @@ def _check_out(args, default: Path) -> Path:
 
 def _validate_common(args, positions: int) -> None:
     """The options `sweep` and `analyze` share: sizes, seed, local workers, Zenoh flags."""
-    from ..pool.session import PoolSettings
+    from ..pool.settings import PoolSettings
 
     st = settings_from_args(SweepSettings, args)
     args.episodes, args.seed, args.grid = st.episodes, st.seed, st.grid

@@ -11,7 +11,7 @@ from common.wire.zconfig import ZenohConfigError, add_zenoh_args
 
 from ..errors import CLIError, UsageError
 from ..pool.server import PoolError
-from ..pool.session import PoolSettings
+from ..pool.settings import PoolSettings
 from ..spec import RunSpec, add_spec_flags, given_flat
 from .rundir import RunDirError
 

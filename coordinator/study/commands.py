@@ -12,7 +12,7 @@ from common.wire.zconfig import ZenohConfigError, add_zenoh_args
 from ..errors import CLIError, UsageError
 from ..ga.rundir import RunDirError
 from ..pool.server import PoolError
-from ..pool.session import PoolSettings
+from ..pool.settings import PoolSettings
 
 
 def validate(args) -> None:
