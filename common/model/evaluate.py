@@ -15,7 +15,7 @@ from . import kernel
 from .constants import JUDGMENTS, SEEN_L, SEEN_R, X_INIT
 from .genome import N_IN, check_genomes
 from .maze import NO_TOKEN, Maze, default_maze
-from .params import MAX_POSITIONS, MAX_TRIALS, ModelParams
+from .params import MAX_POSITIONS, MAX_TRIALS, ModelParams, totals
 
 
 def maze_arrays(maze: Maze | None) -> kernel.MazeArrays:
@@ -195,5 +195,5 @@ def evaluate_population(genomes, arrangements: dict, maze: Maze | kernel.MazeArr
     task_scores = np.zeros((n, 3), dtype=np.int64)
     total, _ = kernel.run_population(genomes, eps, m, _net(params), gate, kernel.outcomes(cap), task_scores)
     scores[:, :3] = task_scores
-    scores[:, 3] = task_scores.sum(axis=1)
+    scores[:, 3] = totals(task_scores)
     return scores, int(total)

@@ -39,3 +39,8 @@ class ModelParams:
         """The best fitness there is: three tasks of `trials` trials, each perceived and correct
         without a crash (4500 for the paper's points and 10 trials)."""
         return 3 * trials * (max(0, self.perceive_points) + max(0, self.goal_points))
+
+
+def totals(task_scores):
+    """The fitness of each row of task scores (tasks 1, 2 and 3 on the last axis): their sum."""
+    return task_scores.sum(axis=-1)

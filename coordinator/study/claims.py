@@ -13,6 +13,8 @@ import numpy as np
 
 from common.model.constants import LEFT, RIGHT
 
+from ..spec import RunSpec
+
 from .dynamics import motor_class, same_share
 from .fingerprint import Fingerprint, regions
 
@@ -78,8 +80,9 @@ CLAIMS = (
 )
 AGENT1_CLAIMS = ("C3", "C4", "C7", "C8", "C9", "C12", "C13")  # judged under both Agent-1 rules
 
+_PAPER = RunSpec()  # the paper's settings, those of the 10-seed study
 RULES_V1 = {  # the rules of the 10-seed paper study (docs/study/), before the revision
-    "C1": "best total is the maximum (4500) in the last generation",
+    "C1": f"best total is the maximum ({_PAPER.model.max_total(_PAPER.ga.trials)}) in the last generation",
     "C3": "Agent 1's single-token accuracy without noise in 0.6..0.9",
     "C8": "a 41 x 41 basin of Agent 1 at one of the paper's task-3 arrangements has at least 3 regions",
     "C11": "Agent 2's task-1 episodes take the same number of steps once the token is in view: steps + Position "
