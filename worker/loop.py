@@ -464,129 +464,185 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: thread
           max_items: int | None = None, watch: NoJobWatch | None = None) -> int:
     """Serve until `stop` is set (or `max_items` items are done); returns the items done.
     `prepare(kind, body, fetch) -> (run, most agent-steps)` is the compute function (see run_item);
-    an item over its time budget is reported to its job and raises OverBudget.
-
-    Pipelined: while computing an item the worker has already asked its session for the next
-    one, and each request carries the result of the session's item before it, so neither the
-    round trip nor the result delivery leaves the core idle.  Every item is tied to the session
-    that leased it: its result goes to that session only, with the next request for that session
-    (or on its own when the worker holds no other item of it), and the sessions' items are
-    computed in turn (`Hand`).  An idle worker (nothing in hand, nothing to deliver) sends a
-    waiting request to every job (a `Poll`), which a job may hold until it has work; so does a busy
-    one while a session that gave it items lately has none in hand (a job at its generation
-    barrier while a rogue keeps the worker busy), so that the job gets its turn back as soon as it
-    has work.  While no job answers, `watch` (by default a NoJobWatch started here) warns."""
+    an item over its time budget is reported to its job and raises OverBudget.  While no job
+    answers, `watch` (by default a NoJobWatch started here) warns.  See Serving for the steps."""
     stop = stop or threading.Event()
     own_watch = watch is None
     if own_watch:
         watch = NoJobWatch(ns=ns).start()
     watch.session = session
     token = session.liveliness().declare_token(keys.worker_token(ns, worker_id))  # keep alive
-    hand = Hand()
-    held: OrderedDict[tuple, Result] = OrderedDict()  # (job, session) -> a result not yet delivered
-    done = 0
-    sleep = 0.005
-    jobs = Jobs()
-    sessions = Sessions()
-    blobs = BlobCache()
-    creds = Credentials()
-    ctx = (session, ns, worker_id, stop, watch, sessions, creds)
-    poll: Poll | None = None  # the waiting request to every job in flight
-    turn_due, turn_wait = 0.0, 0.0  # when a busy worker may poll again, and the back-off
-
-    def home(keep=None) -> None:
-        """Deliver the held results whose session has no item left in hand (but `keep`)."""
-        for k in list(held):
-            if k != keep and not hand.holds(k):
-                hand.add(_deliver(ctx, held.pop(k), *k)[0])
-
-    def new_poll() -> Poll:
-        return Poll(session, ns, Request(worker_id, wait=True, auth=creds.proofs()).encode(), watch, sessions, creds)
-
+    serving = Serving(session, ns, worker_id, prepare, stop, watch)
     try:
-        while not stop.is_set() and (max_items is None or done < max_items):
-            if poll is not None:
-                fresh = hand.add(poll.drain())
-                if fresh:
-                    turn_wait = 0.0
-                if poll.done:
-                    poll = None
-            if not hand:
-                if held:
-                    # deliver (answered at once) and take whatever comes back
-                    home()
-                    if hand:
-                        continue
-                if poll is None:
-                    poll = new_poll()
-                hand.add(poll.drain(block=True))
-                if hand:
-                    sleep = 0.005
-                    continue
-                # the poll is over and brought nothing
-                jobs.idle()
-                retry = min(poll.retry, default=None)
-                quick = time.monotonic() - poll.sent < QUICK_POLL_S  # no job held it: "no work" at once
-                poll = None
-                backoff = min(max(sleep, 0.005) * 2, MAX_IDLE_SLEEP_S)
-                if retry is None:
-                    sleep = backoff
-                elif quick:  # answered at once (no job waited for work): never a busy loop
-                    sleep = min(max(retry / 1000.0, backoff), MAX_IDLE_SLEEP_S)
-                else:
-                    sleep = min(retry / 1000.0, MAX_IDLE_SLEEP_S)
-                stop.wait(sleep)
-                continue
-            now = time.monotonic()
-            if poll is None and now >= turn_due and hand.starved():  # its turn, without waiting for it
-                poll = new_poll()
-                turn_wait = min(max(turn_wait * 2, 0.005), MAX_IDLE_SLEEP_S)  # reset when it brings an item
-                turn_due = now + turn_wait
-            item, sid = hand.pop()
-            jobs.serving(item.job)
-            mine = (item.job, sid)
-            home(keep=mine)  # results of sessions whose items ran out go home first
-            # ask the item's session for the next item (handing in its previous result) before computing
-            key = keys.job_work(ns, item.job)
-            carried = held.pop(mine, None)
-            ask_next = Request(worker_id, carried, auth=creds.proofs(item.job, sid), to=sid).encode()
-            pending = query(session, key, ask_next, DELIVER_TIMEOUT_S, everyone=True)
-            try:
-                res = run_item(prepare, item, lambda d, job=item.job: blobs.get(session, ns, job, d))
-            except OverBudget as over:  # tell the job, then let a fresh process take over
-                _collect(pending, key, sid, watch, sessions, creds)
-                _deliver(ctx, over.args[0], item.job, sid)
-                for k in list(held):
-                    _deliver(ctx, held.pop(k), *k)
-                raise
-            items, idle, n = _collect(pending, key, sid, watch, sessions, creds)
-            hand.add(items)
-            if carried is not None and not n:  # the session did not answer: send the result again
-                hand.add(_deliver(ctx, carried, item.job, sid)[0])
-            done += res.kind != "error"
-            held[mine] = res
-        if held and not stop.is_set():
-            for k in list(held):
-                _deliver(ctx, held.pop(k), *k)
+        return serving.run(max_items)
     finally:
-        jobs.left()
+        serving.jobs.left()
         token.undeclare()
         if own_watch:
             watch.stop()
-    return done
 
 
-def _deliver(ctx, result, job, to):
-    """Send a result to the session `to` of `job` that leased its item, with retries; returns
-    what that session answered with ((item, session) pairs, no-work answers, answers).  `ctx`:
-    (session, ns, worker_id, stop, watch, sessions, creds)."""
-    session, ns, worker_id, stop, watch, sessions, creds = ctx
-    for attempt in range(DELIVER_TRIES):
-        payload = Request(worker_id, result, auth=creds.proofs(job, to), to=to).encode()
-        items, idle, n = ask(session, keys.job_work(ns, job), payload, DELIVER_TIMEOUT_S, to, watch, sessions, creds)
-        if n:
-            return items, idle, n
-        log.warning("job %s did not answer (try %d of %d)", job, attempt + 1, DELIVER_TRIES)
-        if stop.wait(0.2 * 2 ** attempt):
-            break
-    return [], [], 0
+class Serving:
+    """What one serve() holds, and its steps.
+
+    Pipelined: while computing an item the worker has already asked its session for the next
+    one, and each request carries the result of the session's item before it, so neither the
+    round trip nor the result delivery leaves the core idle.  Every item is tied to the session
+    that leased it: its result goes to that session only, with the next request for that session
+    (or on its own when the worker holds no other item of it: `home`), and the sessions' items
+    are computed in turn (`Hand`).  An idle worker (nothing in hand, nothing to deliver) sends a
+    waiting request to every job (a `Poll`), which a job may hold until it has work; so does a
+    busy one while a session that gave it items lately has none in hand (a job at its generation
+    barrier while a rogue keeps the worker busy), so that the job gets its turn back as soon as
+    it has work."""
+
+    def __init__(self, session: zenoh.Session, ns: str, worker_id: str, prepare, stop: threading.Event,
+                 watch: NoJobWatch):
+        self.session, self.ns, self.worker_id, self.prepare, self.stop, self.watch = \
+            session, ns, worker_id, prepare, stop, watch
+        self.hand = Hand()
+        self.held: OrderedDict[tuple, Result] = OrderedDict()  # (job, session) -> a result not yet delivered
+        self.done = 0
+        self.sleep = 0.005  # the idle worker's back-off
+        self.jobs = Jobs()
+        self.sessions = Sessions()
+        self.blobs = BlobCache()
+        self.creds = Credentials()
+        self.poll: Poll | None = None  # the waiting request to every job in flight
+        self.turn_due, self.turn_wait = 0.0, 0.0  # when a busy worker may poll again, and the back-off
+
+    def run(self, max_items: int | None = None) -> int:
+        """Serve until `stop` is set or `max_items` items are done; returns the items done."""
+        while not self.stop.is_set() and (max_items is None or self.done < max_items):
+            self.take_polled()
+            if self.hand:
+                self.compute_next()
+            else:
+                self.idle()
+        if self.held and not self.stop.is_set():
+            self.deliver_held()
+        return self.done
+
+    def take_polled(self) -> None:
+        """Keep the items the poll in flight has brought so far."""
+        if self.poll is None:
+            return
+        if self.hand.add(self.poll.drain()):
+            self.turn_wait = 0.0
+        if self.poll.done:
+            self.poll = None
+
+    def new_poll(self) -> Poll:
+        req = Request(self.worker_id, wait=True, auth=self.creds.proofs())
+        return Poll(self.session, self.ns, req.encode(), self.watch, self.sessions, self.creds)
+
+    def idle(self) -> None:
+        """Nothing in hand: deliver the held results (answered at once, with whatever comes back),
+        else wait on a poll for the first item, else back off."""
+        if self.held:
+            self.home()
+            if self.hand:
+                return
+        if self.poll is None:
+            self.poll = self.new_poll()
+        self.hand.add(self.poll.drain(block=True))
+        if self.hand:
+            self.sleep = 0.005
+            return
+        self.back_off()
+
+    def back_off(self) -> None:
+        """The poll is over and brought nothing: sleep as its answers ask, within bounds."""
+        poll, self.poll = self.poll, None
+        self.jobs.idle()
+        retry = min(poll.retry, default=None)
+        quick = time.monotonic() - poll.sent < QUICK_POLL_S  # no job held it: "no work" at once
+        backoff = min(max(self.sleep, 0.005) * 2, MAX_IDLE_SLEEP_S)
+        if retry is None:
+            self.sleep = backoff
+        elif quick:  # answered at once (no job waited for work): never a busy loop
+            self.sleep = min(max(retry / 1000.0, backoff), MAX_IDLE_SLEEP_S)
+        else:
+            self.sleep = min(retry / 1000.0, MAX_IDLE_SLEEP_S)
+        self.stop.wait(self.sleep)
+
+    def take_turn(self) -> None:
+        """Busy: poll every job again, without waiting for it, when a session is due its turn."""
+        now = time.monotonic()
+        if self.poll is None and now >= self.turn_due and self.hand.starved():
+            self.poll = self.new_poll()
+            self.turn_wait = min(max(self.turn_wait * 2, 0.005), MAX_IDLE_SLEEP_S)  # reset when it brings an item
+            self.turn_due = now + self.turn_wait
+
+    def compute_next(self) -> None:
+        """Take the next item, ask its session for the one after, compute the item meanwhile,
+        then take the session's answer and hold the item's result."""
+        item, sid = self.take()
+        pending, carried = self.ask_next(item, sid)
+        self.finish(item, sid, pending, carried, self.compute(item, sid, pending))
+
+    def take(self) -> tuple[Item, str | None]:
+        """The next item in turn; the results of sessions whose items ran out go home first."""
+        self.take_turn()
+        item, sid = self.hand.pop()
+        self.jobs.serving(item.job)
+        self.home(keep=(item.job, sid))
+        return item, sid
+
+    def ask_next(self, item: Item, sid: str | None) -> tuple:
+        """Ask the item's session for its next item, handing in the session's previous result:
+        (the query, the result it carries)."""
+        carried = self.held.pop((item.job, sid), None)
+        req = Request(self.worker_id, carried, auth=self.creds.proofs(item.job, sid), to=sid)
+        return query(self.session, keys.job_work(self.ns, item.job), req.encode(), DELIVER_TIMEOUT_S,
+                     everyone=True), carried
+
+    def compute(self, item: Item, sid: str | None, pending) -> Result:
+        """The item's result.  Over its time budget: the job is told (and every held result
+        delivered), then OverBudget is raised for a fresh process to take over."""
+        try:
+            return run_item(self.prepare, item, lambda d, job=item.job: self.blobs.get(self.session, self.ns, job, d))
+        except OverBudget as over:
+            self.collect(pending, item.job, sid)
+            self.deliver(over.args[0], item.job, sid)
+            self.deliver_held()
+            raise
+
+    def finish(self, item: Item, sid: str | None, pending, carried: Result | None, res: Result) -> None:
+        """Keep the items the session answered with (if it did not answer, deliver the result
+        it was handed again), and hold the item's result."""
+        items, _, n = self.collect(pending, item.job, sid)
+        self.hand.add(items)
+        if carried is not None and not n:
+            self.hand.add(self.deliver(carried, item.job, sid)[0])
+        self.done += res.kind != "error"
+        self.held[(item.job, sid)] = res
+
+    def collect(self, pending, job: str, to: str | None):
+        """The answers of the query `pending` to the session `to` of `job` (see _collect)."""
+        return _collect(pending, keys.job_work(self.ns, job), to, self.watch, self.sessions, self.creds)
+
+    def home(self, keep=None) -> None:
+        """Deliver the held results whose session has no item left in hand (but `keep`)."""
+        for k in list(self.held):
+            if k != keep and not self.hand.holds(k):
+                self.hand.add(self.deliver(self.held.pop(k), *k)[0])
+
+    def deliver_held(self) -> None:
+        """Deliver every held result (the worker is leaving)."""
+        for k in list(self.held):
+            self.deliver(self.held.pop(k), *k)
+
+    def deliver(self, result: Result, job: str, to: str | None):
+        """Send a result to the session `to` of `job` that leased its item, with retries; returns
+        what that session answered with ((item, session) pairs, no-work answers, answers)."""
+        for attempt in range(DELIVER_TRIES):
+            payload = Request(self.worker_id, result, auth=self.creds.proofs(job, to), to=to).encode()
+            answer = ask(self.session, keys.job_work(self.ns, job), payload, DELIVER_TIMEOUT_S, to, self.watch,
+                         self.sessions, self.creds)
+            if answer[2]:
+                return answer
+            log.warning("job %s did not answer (try %d of %d)", job, attempt + 1, DELIVER_TRIES)
+            if self.stop.wait(0.2 * 2 ** attempt):
+                break
+        return [], [], 0
