@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import logging
 import os
-import threading
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import zenoh
 
+from common.ops import Call, StillWaiting
 from common.settings import check, setting
 from common.wire.keys import DEFAULT_NS, check_ns
 from common.wire.zconfig import free_port, make_config
@@ -73,23 +73,10 @@ class Transport:
 def _open(cfg: zenoh.Config) -> zenoh.Session:
     """zenoh.open on a helper thread: it may wait for ever for an absent router, and a signal
     (Ctrl-C, SIGTERM) must still stop the command meanwhile."""
-    box: dict = {}
-    done = threading.Event()
-
-    def target():
-        try:
-            box["session"] = zenoh.open(cfg)
-        except BaseException as exc:
-            box["error"] = exc
-        finally:
-            done.set()
-
-    threading.Thread(target=target, daemon=True, name="zenoh-open").start()
-    while not done.wait(0.2):  # signal handlers run between these waits
+    call = Call(lambda: zenoh.open(cfg), "zenoh-open")
+    while not call.wait(0.2):  # signal handlers run between these waits
         pass
-    if "error" in box:
-        raise box["error"]
-    return box["session"]
+    return call.result()
 
 
 @contextmanager
@@ -98,14 +85,10 @@ def open_pool(transport: Transport, job: str, events=None, log_path=None):
     `log_path` (the local workers' log) may be a function, called once the session is open:
     a client can then create its files only after start-up has succeeded."""
     zcfg, worker_eps = transport.session_config()
-    opened = threading.Event()
-
-    def warn_unopened():  # zenoh.open waits for ever for a router that refuses or is absent
-        while not opened.wait(10.0):
-            log.warning("still waiting to reach the Zenoh network at %s (check endpoints, TLS, credentials)",
-                        ", ".join(transport.connect) or "the configured endpoints")
-
-    threading.Thread(target=warn_unopened, daemon=True).start()
+    where = ", ".join(transport.connect) or "the configured endpoints"
+    unopened = StillWaiting(  # zenoh.open waits for ever for a router that refuses or is absent
+        lambda _: log.warning("still waiting to reach the Zenoh network at %s (check endpoints, TLS, credentials)",
+                              where), 10.0).start("zenoh-unopened")
     try:
         session = _open(zcfg)
     except PoolError:
@@ -113,7 +96,7 @@ def open_pool(transport: Transport, job: str, events=None, log_path=None):
     except Exception as exc:  # e.g. --listen on a port in use
         raise PoolError(f"cannot open the Zenoh session: {exc}") from None
     finally:
-        opened.set()
+        unopened.stop()
     with session:
         queue = WorkQueue(job, ChunkPolicy(target_s=transport.pool.item_seconds, recheck=transport.pool.recheck))
         server = PoolServer(session, transport.namespace, queue, events=events)

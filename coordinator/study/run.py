@@ -211,8 +211,9 @@ def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: in
     events = out / "events.jsonl"
 
     def event(kind, **kw):
-        with open(events, "a") as fh:
-            fh.write(json.dumps({"time": round(time.time(), 3), "event": kind, **kw}, default=str) + "\n")
+        from common.ops import append_event
+
+        append_event(events, kind, **kw)
 
     t0 = time.monotonic()  # reset once the pool is up: the figure is over evaluation time
     work = 0
