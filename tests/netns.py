@@ -16,7 +16,7 @@ so the compose files' own endpoints (`tcp/zenohd:7447`) are used as they are.
 
 `Deployment` starts the services of docker-compose.yml (and docker-compose.tls.yml) with their
 own commands: the router (compose runs the `eclipse/zenoh` image with deploy/zenohd.json5; here
-`python -m common.wire.router --zenoh-config` the same file, docs/DEPLOY.md), the coordinator
+`python -m coordinator.router --zenoh-config` the same file, docs/DEPLOY.md), the coordinator
 through deploy/with-env.sh with its settings as environment variables, the workers with
 `worker --connect tcp/zenohd:7447 --jobs ${WORKER_JOBS:-1}`.  A compose mount is a directory
 laid out like the container's (`app/deploy/tls/certs` for /app/deploy/tls/certs).
@@ -312,7 +312,7 @@ class Deployment:
         cmd = [_interpolate(a, {}) for a in svc["command"]]
         assert cmd[0] in ("-c", "--config") and len(cmd) == 2, cmd  # zenohd -c FILE
         conf = self._path(cmd[1])
-        p = self.net.start(self.router_host, [sys.executable, "-m", "common.wire.router", "--zenoh-config", conf],
+        p = self.net.start(self.router_host, [sys.executable, "-m", "coordinator.router", "--zenoh-config", conf],
                            self.tmp / f"{log_name}.log", cwd=self._cwd(svc))
         p.wait_for("router listening on", 60)
         return p

@@ -263,6 +263,22 @@ def test_every_deploy_config_is_valid_zenoh_json5():
         assert conf["mode"] in ("router", "client"), f
 
 
+def test_endpoints_in_messages_are_the_ones_the_mode_uses():
+    """The one reader of a configuration's endpoints (the router's banner, the worker's "still
+    waiting" warning): the first key set, and zenoh's per-mode defaults read for the mode."""
+    import zenoh
+
+    from common.wire.zconfig import endpoints, make_config
+
+    cfg = make_config("client", connect=["tcp/10.0.0.1:7447"], listen=["tcp/0.0.0.0:7448"])
+    assert endpoints(cfg, "client") == ["tcp/10.0.0.1:7447"]
+    assert endpoints(cfg, "router", ("listen/endpoints",)) == ["tcp/0.0.0.0:7448"]
+    assert endpoints(make_config("client", listen=["tcp/0.0.0.0:7449"]), "client") == ["tcp/0.0.0.0:7449"]
+    default = zenoh.Config()  # listen: {"router": [...], "peer": [...]}, connect: []
+    assert endpoints(default, "router", ("listen/endpoints",)) == ["tcp/[::]:7447"]
+    assert endpoints(default, "client") == []
+
+
 def test_dockerfile_installs_the_project_like_the_readme():
     text = (ROOT / "Dockerfile").read_text()
     lines = [l.strip() for l in re.sub(r"\\\n", " ", text).splitlines() if l.strip() and not l.startswith("#")]
@@ -300,7 +316,7 @@ def _wait_for(proc, text: str, timeout: float = 60.0) -> None:
 
 def _router(procs: Procs, port: int | None, *args) -> "object":
     extra = ["--listen", f"tcp/127.0.0.1:{port}"] if port else []
-    r = procs.start(["-m", "common.wire.router", *extra, *args], "router")
+    r = procs.start(["-m", "coordinator.router", *extra, *args], "router")
     _wait_for(r, "router listening on")
     return r
 
@@ -345,7 +361,7 @@ def _assert_refused_worker(w, timeout: float = 30.0):
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
-    """The compose topology as processes: `python -m common.wire.router` with the compose router's
+    """The compose topology as processes: `python -m coordinator.router` with the compose router's
     own config (deploy/zenohd.json5, its endpoint replaced by --listen), a client coordinator
     and two client workers, every one a separate process."""
     tmp = tmp_path_factory.mktemp("topology")

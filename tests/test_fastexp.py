@@ -72,9 +72,15 @@ def test_sigmoid_close_to_reference_everywhere():
 
 
 def test_the_exp_coefficients_are_the_fit_they_are_said_to_be():
-    """fastexp.Q is what common/model/fit_exp.py derives (Chebyshev, 50 digits), and the error
+    """fastexp.Q is what benchmarks/fit_exp.py derives (Chebyshev, 50 digits), and the error
     bound the docs quote holds for it."""
-    from common.model import fastexp, fit_exp
+    import importlib.util
 
+    from common.model import fastexp
+    from helpers import ROOT
+
+    spec = importlib.util.spec_from_file_location("fit_exp", ROOT / "benchmarks" / "fit_exp.py")
+    fit_exp = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fit_exp)
     coeffs, err = fit_exp.fit()
     assert tuple(coeffs) == fastexp.Q and err < 1.3e-17

@@ -115,7 +115,7 @@ def test_results_with_wrong_shapes_or_inconsistent_scores_are_refused():
 def test_the_wire_imports_neither_numba_nor_the_kernel():
     """Decoding a message on the coordinator must not compile anything."""
     code = ("import sys; import common.wire.envelope, common.wire.tmaze, common.wire.keys, common.wire.zconfig, "
-            "common.wire.codec; import coordinator.pool.queue; "
+            "common.wire.codec; import coordinator.pool.queue, coordinator.router; "
             "bad = [m for m in ('numba', 'llvmlite', 'common.model.kernel', 'common.model.evaluate') if m in sys.modules]; "
             "print(','.join(bad) or 'clean')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

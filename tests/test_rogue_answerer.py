@@ -171,7 +171,7 @@ def _timed_run(tmp, mode: str | None):
     rogue = c = None
     try:
         port = free_port()
-        ps.start(["-m", "common.wire.router", "--listen", f"tcp/127.0.0.1:{port}"], "router")
+        ps.start(["-m", "coordinator.router", "--listen", f"tcp/127.0.0.1:{port}"], "router")
         if mode is not None:  # the rogue's queryable is declared first (routed to first, too)
             rogue = Rogue(port, mode)
         c = ps.coordinator(tmp / "runs", *RUN, "--workers", "0", "--connect", f"tcp/127.0.0.1:{port}")

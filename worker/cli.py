@@ -117,7 +117,7 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: i
     import zenoh
 
     from common.model.warmup import warm_kernel
-    from common.wire.zconfig import config_from_args
+    from common.wire.zconfig import config_from_args, endpoints
 
     from .compute import prepare
     from .loop import NoJobWatch, OverBudget, serve
@@ -126,7 +126,7 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: i
     worker_id = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
     cfg = config_from_args(args)
     # zenoh.open blocks until a router accepts us (it retries for ever): warn meanwhile
-    watch = NoJobWatch(_endpoints(cfg), args.warn_after, args.namespace).start()
+    watch = NoJobWatch(endpoints(cfg, "client"), args.warn_after, args.namespace).start()
     try:
         with zenoh.open(cfg) as session:
             signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -139,22 +139,6 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: i
                 os._exit(3)
     finally:
         watch.stop()
-
-
-def _endpoints(cfg) -> list[str]:
-    """The endpoints the session will connect to (or listen on), for messages."""
-    import json
-
-    for key in ("connect/endpoints", "listen/endpoints"):
-        try:
-            v = json.loads(cfg.get_json(key))
-        except Exception:
-            continue
-        if isinstance(v, dict):  # per-mode values
-            v = v.get("client") or []
-        if v:
-            return [str(e) for e in v]
-    return []
 
 
 def _alive(pid: int) -> bool:

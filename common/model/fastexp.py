@@ -64,7 +64,7 @@ def fma(typingctx, a, b, c):
 
 
 # exp(r) = 1 + r + r**2 q(r) on |r| <= ln(2)/2, q a near-minimax polynomial of degree 9
-# (Chebyshev fit in 50-digit arithmetic by common/model/fit_exp.py; error of exp below 1.3e-17).
+# (Chebyshev fit in 50-digit arithmetic by benchmarks/fit_exp.py; error of exp below 1.3e-17).
 Q = (2.5100375832561234e-08, 2.7620075879983367e-07, 2.7557268480310024e-06,
      2.4801521322368692e-05, 0.00019841269863040545, 0.0013888888917196719,
      0.008333333333330065, 0.041666666666624164, 0.16666666666666669, 0.5000000000000001)

@@ -88,6 +88,21 @@ def config_from_args(args, mode: str | None = None) -> zenoh.Config:
                        config_file=args.zenoh_config)
 
 
+def endpoints(cfg: zenoh.Config, mode: str, keys=("connect/endpoints", "listen/endpoints")) -> list[str]:
+    """The endpoints of the first of `keys` that `cfg` sets (a per-mode value read for `mode`),
+    for messages: where a session of that mode connects or listens."""
+    for key in keys:
+        try:
+            v = json.loads(cfg.get_json(key))
+        except Exception:
+            continue
+        if isinstance(v, dict):  # per-mode values, e.g. {"router": [...], "peer": [...]}
+            v = v.get(mode)
+        if v:
+            return [str(e) for e in v]
+    return []
+
+
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port free on `host` right now."""
     import socket

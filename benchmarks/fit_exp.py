@@ -1,7 +1,7 @@
 """Derive the coefficients Q of fastexp.exp_poly: exp(r) = 1 + r + r**2 q(r) on |r| <= ln(2)/2,
-q a Chebyshev fit of degree 9 in 50-digit arithmetic.  Needs mpmath (not a dependency of the
-system: run it where mpmath is installed, `python -m common.model.fit_exp`), prints Q and the
-error bound quoted in fastexp.py."""
+q a Chebyshev fit of degree 9 in 50-digit arithmetic.  A developer's tool: it needs mpmath (not
+a dependency of the system: run it where mpmath is installed, `python benchmarks/fit_exp.py`),
+prints Q and the error bound quoted in common/model/fastexp.py."""
 from __future__ import annotations
 
 

@@ -1,8 +1,8 @@
-"""`python -m common.wire.router`: a standalone Zenoh router for coordinators and workers on several
+"""`python -m coordinator.router`: a standalone Zenoh router for coordinators and workers on several
 machines.  It only routes (holds no job, serves no work) and stays up until SIGTERM or SIGINT.
 
-    python -m common.wire.router --listen tcp/0.0.0.0:7447
-    python -m common.wire.router --zenoh-config deploy/tls/router.json5
+    python -m coordinator.router --listen tcp/0.0.0.0:7447
+    python -m coordinator.router --zenoh-config deploy/tls/router.json5
 
 The configuration is built like every other command's (common/wire/zconfig.py): zenoh's defaults,
 then the `--zenoh-config` file, then `--listen`/`--connect`; the mode is always "router".
@@ -10,7 +10,6 @@ then the `--zenoh-config` file, then `--listen`/`--connect`; the mode is always 
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 import threading
@@ -19,21 +18,10 @@ import threading
 def parser() -> argparse.ArgumentParser:
     from common.wire.zconfig import add_zenoh_args
 
-    p = argparse.ArgumentParser(prog="python -m common.wire.router", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m coordinator.router", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_zenoh_args(p, default_mode="router")
     return p
-
-
-def _endpoints(cfg, key: str) -> list[str]:
-    """The endpoints of `key` ("listen/endpoints") as configured, for a router."""
-    try:
-        v = json.loads(cfg.get_json(key))
-    except Exception:
-        return []
-    if isinstance(v, dict):  # per-mode defaults, e.g. {"router": [...], "peer": [...]}
-        v = v.get("router", [])
-    return [str(e) for e in v or []]
 
 
 def main(argv=None) -> int:
@@ -41,7 +29,7 @@ def main(argv=None) -> int:
     if args.mode != "router":
         print(f"router: --mode must be router (got {args.mode})", file=sys.stderr)
         return 2
-    from common.wire.zconfig import ZenohConfigError, config_from_args
+    from common.wire.zconfig import ZenohConfigError, config_from_args, endpoints
 
     try:
         cfg = config_from_args(args, mode="router")
@@ -53,7 +41,7 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     import zenoh
 
-    listen = _endpoints(cfg, "listen/endpoints")
+    listen = endpoints(cfg, "router", ("listen/endpoints",))
     try:
         session = zenoh.open(cfg)
     except Exception as exc:
