@@ -37,9 +37,9 @@ def main(argv=None) -> None:
             computed.append((time.monotonic(), float(res.elapsed_s), int(res.work)))
         return ok
 
-    def submit(self, queue):
+    def submit(self, client):
         marks.append(("submit", time.monotonic()))
-        return real_submit(self, queue)
+        return real_submit(self, client)
 
     def finish(self, workers):
         marks.append(("finish", time.monotonic()))

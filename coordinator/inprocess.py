@@ -2,10 +2,12 @@
 `Evaluator`): the coordinator computes an item itself, with the worker's own compute function
 (worker/compute.py), to settle two results that differ, to confirm a generation's elites, or
 when workers keep reporting that a range cannot be computed.  The pool knows envelopes only; this
-is where it reaches the kernel."""
+is where it reaches the kernel, and `pool_client` the pool client every T-maze client uses."""
 from __future__ import annotations
 
 from common.wire.tmaze import EpisodeBatch, EpisodeOutcomes, GAScores
+
+from .pool.client import PoolClient
 
 
 class TMazeEvaluator:
@@ -24,3 +26,8 @@ class TMazeEvaluator:
 
 
 EVALUATOR = TMazeEvaluator()
+
+
+def pool_client(server=None) -> PoolClient:
+    """The pool client of the T-maze work: on `server` (a PoolServer), or in this process."""
+    return PoolClient(server, EVALUATOR)

@@ -71,7 +71,7 @@ def test_pool_sweep_equals_in_process_whatever_the_workers(genomes, pool_runner_
         assert np.array_equal(sweep_single(pool, 1, levels, episodes=6), want_single)
         assert np.array_equal(sweep_task3(pool, 0, (0.0,), episodes=1), want_t3)
         assert np.array_equal(sweep_basin(pool, 1, 3, 20, 10, (2, 5), grid=9)["judgment"], want_basin)
-        assert pool.server.queue.stats.items >= 3  # it really went through the pool
+        assert pool.client.server.queue.stats.items >= 3  # it really went through the pool
 
 
 def test_interrupted_sweep_reuses_what_was_computed(genomes, tmp_path, monkeypatch):

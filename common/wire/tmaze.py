@@ -5,12 +5,15 @@
     kind "episodes"     EpisodeBatch -> EpisodeOutcomes given episodes, one outcome each
 
 Every payload is bounded (genomes, episodes and the agent-steps an item can ask for), so no
-item a client may send can keep a worker busy or its memory full for long; the clients cut
-their work to fit (`max_units_ga`, `max_units_episodes`).
+item a client may send can keep a worker busy or its memory full for long.  A client's whole
+batch is a `GAWork` (a generation's genomes) or an `EpisodeWork` (episodes): the `Work` of the
+pool client (coordinator/pool/client.py), which cuts it into these payloads within the bounds
+(`max_units_ga`, `max_units_episodes`) and reads the results back as rows.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -279,6 +282,82 @@ class EpisodeOutcomes:
                    array(obj, "steps", np.int32, (e,), lo=0, hi=MAX_T_MAX),
                    array(obj, "crashes", np.int32, (e,), lo=0, hi=MAX_T_MAX),
                    array(obj, "perceived", np.int8, (e,), lo=0, hi=3))
+
+
+@dataclass(eq=False)
+class GAWork:
+    """A generation's genomes as the units of one batch, scored on its arrangements (shared, or
+    each row its own: `arrangements` None).  Items carry their rows ("ga": `genomes`, the
+    initial and a resumed generation) or name them by the generation's `parents`, a blob, and
+    rebuild them where they are scored with mutation `scale` ("ga-offspring"; `rows(indices)`
+    gives rows as the job computes them, to check the worker's).  Results: `scores` (n, 4)."""
+
+    n: int
+    seed: int
+    generation: int
+    trials: int
+    arrangements: dict | None
+    params: ModelParams
+    maze: str | None = None
+    genomes: np.ndarray | None = None
+    parents: np.ndarray | None = None
+    scale: float = 0.0
+    rows: Callable | None = None
+
+    def __post_init__(self):
+        self.blobs = {}
+        if self.parents is not None:
+            blob = genome_bytes(self.parents)
+            self.named = digest(blob)
+            self.blobs = {self.named: blob}
+        self.kind = GAChunk.kind if self.parents is None else GAOffspring.kind
+        self.max_units = max_units_ga(self.trials, self.params.t_max)
+        self.bounds = score_bounds(self.params, self.trials)
+
+    def _arrangements(self, start: int):
+        if self.arrangements is not None:
+            return self.arrangements
+        return DrawnArrangements(self.seed, self.generation, start, self.trials)
+
+    def body(self, start: int, count: int) -> bytes:
+        arr = self._arrangements(start)
+        if self.parents is None:
+            return GAChunk(self.genomes[start:start + count], arr, self.params, self.maze).encode()
+        last = digest(genome_bytes(self.rows([start + count - 1])))
+        return GAOffspring(self.named, len(self.parents), self.seed, self.generation - 1, self.scale, start, count,
+                           last, arr, self.params, self.maze).encode()
+
+    def blank(self) -> dict:
+        return {"scores": np.full((self.n, 4), np.iinfo(np.int64).min, dtype=np.int64)}
+
+    def read(self, data: bytes) -> dict:
+        return {"scores": GAScores.decode(data, self.bounds).scores}
+
+
+@dataclass(eq=False)
+class EpisodeWork:
+    """The episodes of `episodes` as the units of one batch: an item carries every genome and
+    its range of the episode arrays.  Results: `judgment`, `steps`, `crashes`, `perceived`."""
+
+    episodes: EpisodeBatch
+    kind = EpisodeBatch.kind
+
+    def __post_init__(self):
+        self.n = len(self.episodes.genome_index)
+        self.max_units = max_units_episodes(self.episodes.params.t_max)
+        self.blobs = {}
+
+    def body(self, start: int, count: int) -> bytes:
+        e, sl = self.episodes, slice(start, start + count)
+        return EpisodeBatch(e.genomes, e.genome_index[sl], e.left[sl], e.right[sl], e.x0[sl], e.params,
+                            e.maze).encode()
+
+    def blank(self) -> dict:
+        return {"judgment": np.full(self.n, -1, dtype=np.int8), "steps": np.zeros(self.n, dtype=np.int32),
+                "crashes": np.zeros(self.n, dtype=np.int32), "perceived": np.zeros(self.n, dtype=np.int8)}
+
+    def read(self, data: bytes) -> dict:
+        return vars(EpisodeOutcomes.decode(data))
 
 
 PAYLOADS = {GAChunk.kind: GAChunk, GAOffspring.kind: GAOffspring, EpisodeBatch.kind: EpisodeBatch}

@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 
 from common.model.constants import JUDGMENTS, X_INIT
-from common.model.evaluate import run_episodes
 from common.model.genome import N_IN, genome_key
 from common.settings import to_mapping
-from common.wire.tmaze import EpisodeBatch, EpisodeOutcomes, max_units_episodes
+from common.wire.tmaze import EpisodeBatch, EpisodeWork
 
+from ..inprocess import pool_client
 from ..spec import RunSpec
 
 log = logging.getLogger("coordinator.analysis")
@@ -95,8 +95,8 @@ class Cache:
 
 
 class Runner:
-    """Runs conditions in the maze and with the model parameters of `spec`: in-process
-    (`server=None`) or through a PoolServer."""
+    """Runs conditions in the maze and with the model parameters of `spec`, through the pool
+    client: on a PoolServer, or in this process (`server=None`)."""
 
     def __init__(self, genomes: np.ndarray, seed: int = 0, spec: RunSpec = RunSpec(),
                  cache_dir: Path | None = None, server=None, progress=None):
@@ -106,7 +106,7 @@ class Runner:
         self.maze = spec.maze.load()
         self.positions = self.maze.positions
         self.cache = Cache(cache_dir, seed, spec)
-        self.server = server
+        self.client = pool_client(server)
         self.progress = progress
         self.job = server.job if server is not None else f"sweep-{uuid.uuid4().hex[:8]}"
         self.episodes_run = 0
@@ -117,63 +117,22 @@ class Runner:
         out: list[np.ndarray | None] = [self.cache.get(self.keys[c.genome], c) for c in conds]
         todo = [i for i, j in enumerate(out) if j is None]
         if todo:
-            x0 = [initial_inputs(self.seed, self.keys[conds[i].genome], conds[i]) for i in todo]
-            gi = np.concatenate([np.full(conds[i].episodes, conds[i].genome) for i in todo])
-            left = np.concatenate([np.full(conds[i].episodes, conds[i].left) for i in todo])
-            right = np.concatenate([np.full(conds[i].episodes, conds[i].right) for i in todo])
-            x0 = np.concatenate(x0)
-            bounds = np.cumsum([0] + [conds[i].episodes for i in todo])
-            judg = np.full(len(gi), -1, dtype=np.int8)
-            left_over = {k: conds[i].episodes for k, i in enumerate(todo)}
-            owner = np.repeat(np.arange(len(todo)), [conds[i].episodes for i in todo])
+            sizes = [conds[i].episodes for i in todo]
+            x0 = np.concatenate([initial_inputs(self.seed, self.keys[conds[i].genome], conds[i]) for i in todo])
+            gi, left, right = (np.repeat([getattr(conds[i], f) for i in todo], sizes)
+                               for f in ("genome", "left", "right"))
+            work = EpisodeWork(EpisodeBatch(self.genomes, gi, left, right, x0, self.spec.model, self.spec.maze.text))
 
-            def finished(k):
+            def finished(k, rows):  # a condition is in: cached at once, so a stopped sweep keeps it
                 i = todo[k]
-                out[i] = judg[bounds[k]:bounds[k + 1]].copy()
+                out[i] = rows["judgment"].copy()
                 self.cache.put(self.keys[conds[i].genome], conds[i], out[i])
 
-            if self.server is None:
-                res = run_episodes(self.genomes, gi, left, right, x0, self.maze, self.spec.model)
-                judg[:] = res.judgment
-                self.agent_steps += res.agent_steps
-                for k in range(len(todo)):
-                    finished(k)
-            else:
-                self._pool(gi, left, right, x0, judg, owner, left_over, finished, label)
+            progress = None if self.progress is None else lambda done, n: self.progress(label, done, n)
+            sub = self.client.run(work, f"sweep-{label}", parts=sizes, part_done=finished, progress=progress)
+            self.agent_steps += sub.agent_steps
             self.episodes_run += len(gi)
         return out  # type: ignore[return-value]
-
-    def _pool(self, gi, left, right, x0, judg, owner, left_over, finished, label):
-        from ..pool.queue import Batch
-
-        from ..inprocess import EVALUATOR
-
-        genomes, params, maze = self.genomes, self.spec.model, self.spec.maze.text
-        counted = np.zeros(len(gi), dtype=bool)  # a range absorbed again (a false result replaced) counts once
-
-        def body(start, count):
-            sl = slice(start, start + count)
-            return EpisodeBatch(genomes, gi[sl], left[sl], right[sl], x0[sl], params, maze).encode()
-
-        def absorb(start, count, data):
-            res = EpisodeOutcomes.decode(data)
-            if len(res.judgment) != count:
-                raise ValueError("result does not fit its item")
-            judg[start:start + count] = res.judgment
-            fresh = ~counted[start:start + count]
-            counted[start:start + count] = True
-            for k in np.unique(owner[start:start + count]):
-                left_over[int(k)] -= int(np.sum((owner[start:start + count] == k) & fresh))
-                if left_over[int(k)] == 0:
-                    finished(int(k))
-            if self.progress is not None:
-                self.progress(label, int((judg >= 0).sum()), len(judg))
-
-        batch = self.server.queue.start(Batch(len(gi), EpisodeBatch.kind, body, absorb,
-                                              max_units_episodes(params.t_max), stream=f"sweep-{label}",
-                                              evaluator=EVALUATOR))
-        self.server.wait_batch(batch)
-        self.agent_steps += batch.work
 
 
 def probabilities(judgments: list[np.ndarray]) -> np.ndarray:

@@ -11,11 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from common.wire.tmaze import (DrawnArrangements, GAChunk, GAOffspring, GAScores, digest, genome_bytes, max_units_ga,
-                                score_bounds)
+from common.wire.tmaze import GAWork
 
-from ..inprocess import EVALUATOR
-from ..pool.queue import Batch
+from ..inprocess import pool_client
+from ..pool.client import PoolClient, Submission
 from ..pool.session import Transport, open_pool
 from ..progress import eta_s, fmt_duration
 from ..spec import RunSpec
@@ -106,16 +105,15 @@ class Display:
 
 
 class GARun:
-    """One GA run as a client of the pool, one generation at a time: `submit(queue)` opens the
-    batch of the current generation, `finish(batch)` tells the GA its scores and writes the
+    """One GA run as a client of the pool, one generation at a time: `submit(client)` opens the
+    batch of the current generation, `finish(workers)` tells the GA its scores and writes the
     generation's files.  A run alone (`run`) or many at once (a study) drive it the same way."""
 
     def __init__(self, rd: RunDir, writer: "Writer"):
         self.rd, self.spec, self.writer = rd, rd.spec, writer
         self.ga = GA(self.spec.ga, self.spec.maze.load().positions)
         self.state: GAState | None = None
-        self.batch: Batch | None = None
-        self.scores: np.ndarray | None = None
+        self.batch: Submission | None = None
         self.t0 = 0.0
         self.agent_steps = 0
         self.generations = 0  # evaluated by this process
@@ -144,48 +142,25 @@ class GARun:
     def done(self) -> bool:
         return self.state.generation > self.spec.ga.generations
 
-    def submit(self, queue) -> Batch:
+    def submit(self, client: PoolClient) -> Submission:
         """Open the batch that scores the current generation.  A generation bred from parents
         goes out as offspring items (parents once per worker as a blob, rows rebuilt there);
         the initial and a resumed generation carry their genomes."""
         state, spec = self.state, self.spec
-        g, parents, n = state.generation, state.parents, spec.ga.population
+        g = state.generation
         shared = None if self.ga.per_genome else self.ga.arrangements(g)
-
-        def arr(start):  # the shared set, or the rows' own sets drawn where they are scored
-            return shared if shared is not None else DrawnArrangements(spec.ga.seed, g, start, spec.ga.trials)
-        scores = np.full((n, 4), np.iinfo(np.int64).min, dtype=np.int64)
-        blobs, kind = {}, GAChunk.kind
-        if parents is None:
-            pop = state.population
-
-            def body(start, count):
-                return GAChunk(pop[start:start + count], arr(start), spec.model, spec.maze.text).encode()
+        if state.parents is None:
+            rows = {"genomes": state.population}
         else:  # the population itself is never needed here, only each item's last row to check it
-            blob = genome_bytes(parents)
-            named = digest(blob)
-            blobs, kind = {named: blob}, GAOffspring.kind
+            rows = {"parents": state.parents, "scale": spec.ga.mutation, "rows": state.rows}
+        work = GAWork(spec.ga.population, spec.ga.seed, g, spec.ga.trials, shared, spec.model, spec.maze.text,
+                      **rows)
 
-            def body(start, count):
-                return GAOffspring(named, len(parents), spec.ga.seed, g - 1, spec.ga.mutation, start, count,
-                                   digest(genome_bytes(state.rows([start + count - 1]))), arr(start), spec.model,
-                                   spec.maze.text).encode()
+        def elites(results):  # the units the next generation breeds from: confirmed by the coordinator
+            return self.ga.tell(state, results["scores"][:, 3])[1][:spec.ga.elites]
 
-        bounds = score_bounds(spec.model, spec.ga.trials)
-
-        def absorb(start, count, data):
-            got = GAScores.decode(data, bounds).scores
-            if len(got) != count:
-                raise ValueError("result does not fit its item")
-            scores[start:start + count] = got
-
-        self.scores, self.t0 = scores, time.monotonic()
-        def elites():  # the units the next generation breeds from: confirmed by the coordinator
-            return self.ga.tell(state, scores[:, 3])[1][:spec.ga.elites]
-
-        self.batch = queue.start(Batch(n, kind, body, absorb, max_units_ga(spec.ga.trials, spec.model.t_max),
-                                       stream=f"ga-{spec.run_name}", blobs=blobs, evaluator=EVALUATOR,
-                                       critical=elites))
+        self.t0 = time.monotonic()
+        self.batch = client.submit(work, f"ga-{spec.run_name}", critical=elites)
         return self.batch
 
     def checkpoint(self) -> None:
@@ -198,29 +173,30 @@ class GARun:
 
     def finish(self, workers: int) -> dict:
         """The generation's scores are in: select, write its files (in the background), move on."""
-        g, state, scores, b = self.state.generation, self.state, self.scores, self.batch
+        g, state, b = self.state.generation, self.state, self.batch
+        scores = b.results["scores"]
         wall = time.monotonic() - self.t0
         nxt, order = self.ga.tell(self.state, scores[:, 3])
         best = order[0]
         rec = {"generation": g, "best_task1": int(scores[best, 0]), "best_task2": int(scores[best, 1]),
                "best_task3": int(scores[best, 2]), "best_total": int(scores[best, 3]),
                "mean_total": float(np.mean(scores[:, 3])), "median_total": float(np.median(scores[:, 3])),
-               "agent_steps": int(b.work)}
+               "agent_steps": int(b.agent_steps)}
         rd, w = self.rd, self.writer
         # files of generation g, in order, in the background: best, history, timing, checkpoint
         w.submit(rd.save_best, g, state.rows([best])[0], scores[best].copy())
         w.submit(rd.append, "history.csv", [g, rec["best_task1"], rec["best_task2"], rec["best_task3"],
                                             rec["best_total"], f"{rec['mean_total']:.4f}",
                                             f"{rec['median_total']:.1f}", rec["agent_steps"]])
-        w.submit(rd.append, "timing.csv", [g, f"{wall:.4f}", f"{b.work / wall:.0f}" if wall > 0 else "0",
+        w.submit(rd.append, "timing.csv", [g, f"{wall:.4f}", f"{b.agent_steps / wall:.0f}" if wall > 0 else "0",
                                            workers, b.items, b.requeued])
         self.state = nxt
         if self.done or time.monotonic() - self.saved_t >= CHECKPOINT_S:
             self.checkpoint()
-        self.agent_steps += b.work
+        self.agent_steps += b.agent_steps
         self.generations += 1
         self.last_best = rec["best_total"]
-        self.batch = self.scores = None
+        self.batch = None
         return {**rec, "wall_s": round(wall, 4), "workers": workers}
 
 
@@ -260,7 +236,7 @@ def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: P
     try:
         with open_pool(transport, job, events=event, log_path=ready) as server:
             rd = r.rd
-            queue = server.queue
+            queue, client = server.queue, pool_client(server)
             gen0 = r.state.generation - 1
             server.describe = lambda: {"kind": "run", "name": spec.ga.name, "seed": spec.ga.seed,
                                        "done": r.state.generation - 1, "total": spec.ga.generations,
@@ -268,7 +244,7 @@ def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: P
                                        "eta_s": eta_s(t_run, gen0, r.state.generation - 1, spec.ga.generations)}
             try:
                 while not r.done:
-                    server.wait_batch(r.submit(queue))
+                    client.wait(r.submit(client))
                     rec = r.finish(server.computed())
                     eval_wall += rec["wall_s"]
                     display.generation(rec)

@@ -16,11 +16,10 @@ import numpy as np
 
 from common.model.constants import LEFT, NONE, RIGHT, X_INIT
 from common.model.genome import N_IN, genome_key
-from common.wire.tmaze import EpisodeBatch, EpisodeOutcomes, max_units_episodes
+from common.wire.tmaze import EpisodeBatch, EpisodeWork
 
 from ..analysis.sweeps import Condition, initial_inputs
-from ..inprocess import EVALUATOR
-from ..pool.queue import Batch
+from ..pool.client import PoolClient, Submission
 
 NOISE_LEVEL = 0.5  # the paper's highest noise level
 NOISE_EPISODES = 100  # [paper]
@@ -122,39 +121,31 @@ def basin_pairs(positions: int) -> list[tuple[int, int]]:
 
 
 class _Episodes:
-    """Episodes of some genomes as one batch of the pool (payload "episodes"), their outcomes
-    gathered in order."""
+    """Episodes of some genomes as one batch of the pool (`submit`), their outcomes in
+    `outcomes` (arrays in episode order) once it is in."""
 
-    def __init__(self, genomes, gi, left, right, x0, spec, stream: str):
+    STREAM = "fingerprint"  # every measurement batch of a study: their units cost alike
+
+    def __init__(self, genomes, gi, left, right, x0, spec):
         self.genomes = np.ascontiguousarray(genomes, dtype=np.float64)
-        self.gi, self.left, self.right = (np.asarray(v, dtype=np.int64) for v in (gi, left, right))
-        self.x0 = np.asarray(x0, dtype=np.float64)
-        n = len(self.gi)
-        self.judgment = np.full(n, -1, np.int8)
-        self.steps = np.zeros(n, np.int64)
-        self.crashes = np.zeros(n, np.int64)
-        params, maze = spec.model, spec.maze.text
+        gi, left, right = (np.asarray(v, dtype=np.int64) for v in (gi, left, right))
+        x0 = np.asarray(x0, dtype=np.float64)
+        self.work = EpisodeWork(EpisodeBatch(self.genomes, gi, left, right, x0, spec.model, spec.maze.text))
+        self.sub: Submission | None = None
 
-        def body(start, count):
-            sl = slice(start, start + count)
-            return EpisodeBatch(self.genomes, self.gi[sl], self.left[sl], self.right[sl], self.x0[sl],
-                                params, maze).encode()
+    def submit(self, client: PoolClient) -> Submission:
+        self.sub = client.submit(self.work, self.STREAM)
+        return self.sub
 
-        def absorb(start, count, data):
-            res = EpisodeOutcomes.decode(data)
-            if len(res.judgment) != count:
-                raise ValueError("result does not fit its item")
-            sl = slice(start, start + count)
-            self.judgment[sl], self.steps[sl], self.crashes[sl] = res.judgment, res.steps, res.crashes
-
-        self.batch = Batch(n, EpisodeBatch.kind, body, absorb, max_units_episodes(params.t_max), stream=stream,
-                           evaluator=EVALUATOR)
+    @property
+    def outcomes(self) -> dict:
+        return self.sub.results
 
 
 class FingerprintJob(_Episodes):
     """One batch: the fingerprints of `genomes`."""
 
-    def __init__(self, genomes: np.ndarray, spec, stream: str = "fingerprint"):
+    def __init__(self, genomes: np.ndarray, spec):
         genomes = np.ascontiguousarray(genomes, dtype=np.float64)
         self.positions = spec.maze.load().positions
         left, right = _conditions(self.positions)
@@ -167,16 +158,16 @@ class FingerprintJob(_Episodes):
             ls.append(np.concatenate([left, np.zeros(NOISE_EPISODES, np.int64)]))
             rs.append(np.concatenate([right, np.zeros(NOISE_EPISODES, np.int64)]))
             xs.append(np.concatenate([np.full((len(left), N_IN), X_INIT), noisy]))
-        super().__init__(genomes, *(np.concatenate(v) for v in (gi, ls, rs, xs)), spec, stream)
+        super().__init__(genomes, *(np.concatenate(v) for v in (gi, ls, rs, xs)), spec)
 
     def fingerprints(self) -> list[Fingerprint]:
-        p = self.positions
+        p, res = self.positions, self.outcomes
         out = []
         for g in range(len(self.genomes)):
-            j = self.judgment[g * self.per:(g + 1) * self.per]
-            st = self.steps[g * self.per:(g + 1) * self.per]
+            j = res["judgment"][g * self.per:(g + 1) * self.per]
+            st = res["steps"][g * self.per:(g + 1) * self.per]
             noisy = j[-NOISE_EPISODES:]
-            out.append(Fingerprint(int(j[0]), int(self.crashes[g * self.per]),
+            out.append(Fingerprint(int(j[0]), int(res["crashes"][g * self.per]),
                                    j[1:1 + 2 * p].reshape(2, p).astype(np.int64),
                                    st[1:1 + 2 * p].reshape(2, p).astype(np.int64),
                                    j[1 + 2 * p:1 + 2 * p + p * p].reshape(p, p).astype(np.int64),
@@ -187,7 +178,7 @@ class FingerprintJob(_Episodes):
 class BasinJob(_Episodes):
     """One batch: the basins of judgment of `genomes` at every pair of `basin_pairs`."""
 
-    def __init__(self, genomes: np.ndarray, spec, stream: str = "fingerprint"):
+    def __init__(self, genomes: np.ndarray, spec):
         self.pairs = basin_pairs(spec.maze.load().positions)
         bx = basin_inputs()
         size, k = len(bx), len(self.pairs)
@@ -195,11 +186,12 @@ class BasinJob(_Episodes):
         gi = np.repeat(np.arange(n), k * size)
         left = np.tile(np.repeat([a for a, _ in self.pairs], size), n)
         right = np.tile(np.repeat([b for _, b in self.pairs], size), n)
-        super().__init__(genomes, gi, left, right, np.tile(bx, (n * k, 1)), spec, stream)
+        super().__init__(genomes, gi, left, right, np.tile(bx, (n * k, 1)), spec)
 
     def basins(self) -> np.ndarray:
         """(genomes, pairs, grid, grid) judgments (rows e2, columns e1)."""
-        return self.judgment.reshape(len(self.genomes), len(self.pairs), BASIN_GRID, BASIN_GRID).astype(np.int8)
+        shape = (len(self.genomes), len(self.pairs), BASIN_GRID, BASIN_GRID)
+        return self.outcomes["judgment"].reshape(shape).astype(np.int8)
 
 
 def regions(grid: np.ndarray) -> int:

@@ -22,6 +22,8 @@ from common.model.genome import load_genome
 
 from ..ga.rundir import RunDir, RunDirError, atomic_write, read_history
 from ..ga.run import GARun, Writer
+from ..inprocess import pool_client
+from ..pool.client import PoolClient
 from ..pool.session import Transport, open_pool
 from ..progress import eta_s, fmt_duration
 from .dynamics import agent_dynamics
@@ -72,7 +74,7 @@ class StudyRun:
         except RunDirError:
             return 0
 
-    def start(self, queue) -> None:
+    def start(self, client: PoolClient) -> None:
         """Create or resume the GA run, and open its first batch."""
         if (self.path / "settings.json").exists():
             rd = RunDir.open(self.path)
@@ -82,11 +84,11 @@ class StudyRun:
             self.ga = GARun.resume(rd, self.writer)
         else:
             self.ga = GARun.create(self.path.parent, self.spec, self.writer, runtime={"study": self.study.name})
-        self._next(queue)
+        self._next(client)
 
-    def _next(self, queue) -> None:
+    def _next(self, client: PoolClient) -> None:
         if not self.ga.done:
-            self.batch = self.ga.submit(queue)
+            self.batch = self.ga.submit(client)
             return
         self.writer.flush()  # the best genomes on disk before they are read
         h = read_history(self.path / "history.csv")
@@ -96,8 +98,8 @@ class StudyRun:
         for r in self._rules():  # every agent's generation (first-partial's fallback too) is measured
             gens.add(min(FALLBACK_GENERATION, last) if r.needs_fingerprints else r.pick(*self.history))
         self.fp_gens = sorted(gens)
-        self.fp = FingerprintJob(self._genomes(self.fp_gens), self.spec, stream="fingerprint")
-        self.batch = queue.start(self.fp.batch)
+        self.fp = FingerprintJob(self._genomes(self.fp_gens), self.spec)
+        self.batch = self.fp.submit(client)
 
     def _rules(self):
         return (self.study.agent1, second_agent1(self.study.agent1), self.study.agent2)
@@ -105,24 +107,24 @@ class StudyRun:
     def _genomes(self, gens) -> np.ndarray:
         return np.stack([load_genome(self.ga.rd.best_path(g)) for g in gens])
 
-    def _basins_next(self, queue) -> None:
+    def _basins_next(self, client: PoolClient) -> None:
         """The fingerprints are in: pick the agents, then measure the Agent-1 candidates' basins."""
         self.fps = dict(zip(self.fp_gens, self.fp.fingerprints()))
         classes = {g: f.strategy() for g, f in self.fps.items()}
         self.agents = tuple(r.pick(*self.history, classes) for r in self._rules())
         self.basin_gens = sorted(set(self.agents[:2]))
-        self.basin = BasinJob(self._genomes(self.basin_gens), self.spec, stream="fingerprint")
-        self.batch = queue.start(self.basin.batch)
+        self.basin = BasinJob(self._genomes(self.basin_gens), self.spec)
+        self.batch = self.basin.submit(client)
 
-    def advance(self, queue, workers: int) -> bool:
+    def advance(self, client: PoolClient, workers: int) -> bool:
         """The open batch is done: go on.  True when the run is finished."""
-        queue.close(self.batch)
+        client.close(self.batch)
         if self.fp is None:
             self.ga.finish(workers)
-            self._next(queue)
+            self._next(client)
             return False
         if self.basin is None:
-            self._basins_next(queue)
+            self._basins_next(client)
             return False
         self._save()
         self.ga.rd.unlock()  # finished: the directory is free for others (a resume, an analysis)
@@ -222,7 +224,7 @@ def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: in
     event("study_started", runs=len(todo), pending=len(pending), concurrency=k, pool=asdict(transport.pool))
     if pending:
         with open_pool(transport, job, events=event, log_path=out / "workers.log") as server:
-            q = server.queue
+            client = pool_client(server)
             t0 = time.monotonic()
             server.describe = lambda: {"kind": "study", "name": study.name, "seed": None, "done": done_gens,
                                        "total": total_gens, "unit": "generation", "eta_s": progress.eta(done_gens)}
@@ -230,14 +232,14 @@ def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: in
                 while pending or slots:
                     while pending and len(slots) < k:
                         r = pending.pop(0)
-                        r.start(q)
+                        r.start(client)
                         slots.append(r)
                     server.wait(lambda: any(s.batch.finished for s in slots),
                                 progress=lambda: progress.show(slots, done_gens, runs_done, len(todo)))
                     for s in [s for s in slots if s.batch.finished]:
-                        work += s.batch.work
+                        work += s.batch.agent_steps
                         was_fp = s.fp is not None
-                        if s.advance(q, len(server.alive)):
+                        if s.advance(client, len(server.alive)):
                             slots.remove(s)
                             runs_done += 1
                             event("run_finished", run=s.name)
