@@ -1,6 +1,6 @@
 """The T-maze evaluator the pool's clients give their batches (coordinator/pool/queue.py,
-`Evaluator`): the coordinator computes an item itself, with the worker's own compute function
-(worker/compute.py), to settle two results that differ, to confirm a generation's elites, or
+`Evaluator`): the coordinator computes an item itself, with the workers' own compute function
+(common/compute.py), to settle two results that differ, to confirm a generation's elites, or
 when workers keep reporting that a range cannot be computed.  The pool knows envelopes only; this
 is where it reaches the kernel, and `pool_client` the pool client every T-maze client uses."""
 from __future__ import annotations
@@ -13,7 +13,7 @@ from .pool.client import PoolClient
 class TMazeEvaluator:
     def compute(self, kind: str, body: bytes, fetch) -> tuple[bytes, int]:
         """(result body, agent-steps) of one item, as a worker computes it."""
-        from worker.compute import compute  # the kernel is loaded only when needed
+        from common.compute import compute  # the kernel is loaded only when needed
 
         return compute(kind, body, fetch)
 

@@ -13,7 +13,7 @@ from common.wire.tmaze import DrawnArrangements, GAChunk, GAOffspring, GAScores,
 from coordinator.ga.ga import GA
 from coordinator.spec import GASettings, RunSpec
 from helpers import assert_same_run, undisturbed_run
-from worker.compute import prepare
+from common.compute import prepare
 
 
 def test_a_genome_draws_the_same_set_alone_or_among_others():

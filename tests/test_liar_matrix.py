@@ -44,7 +44,7 @@ def liar_main(port: int, mode: str, log: str) -> None:
 
     from common.wire.tmaze import PAYLOADS, GAScores, score_bounds
     from common.wire.zconfig import make_config
-    from worker.compute import prepare
+    from common.compute import prepare
     from worker.loop import serve
 
     rng = np.random.default_rng(0)

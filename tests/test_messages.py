@@ -123,6 +123,24 @@ def test_the_wire_imports_neither_numba_nor_the_kernel():
     assert out.stdout.strip() == "clean"
 
 
+def test_layers_import_downward_only():
+    """common/ imports neither the coordinator nor the worker, and the coordinator not the
+    worker (the compute function both use lives in common/)."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    above = {"common": ("coordinator", "worker"), "coordinator": ("worker",)}
+    found = []
+    for layer, banned in above.items():
+        for f in sorted((root / layer).rglob("*.py")):
+            for node in ast.walk(ast.parse(f.read_text(), str(f))):
+                names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                    [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else []
+                found += [f"{f.relative_to(root)}: {n}" for n in names if n.split(".")[0] in banned]
+    assert found == []
+
+
 def test_offspring_items_round_trip_and_bad_fields_are_refused():
     from common.wire.tmaze import GAOffspring
 

@@ -8,7 +8,7 @@ import pytest
 from common.model.params import ModelParams
 from common.wire.envelope import Item
 from common.wire.tmaze import EpisodeBatch, EpisodeOutcomes, GAChunk
-from worker.compute import prepare
+from common.compute import prepare
 from worker.loop import OverBudget, run_item
 
 

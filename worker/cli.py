@@ -119,7 +119,7 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: i
     from common.model.warmup import warm_kernel
     from common.wire.zconfig import config_from_args, endpoints
 
-    from .compute import prepare
+    from common.compute import prepare
     from .loop import NoJobWatch, OverBudget, serve
 
     warm_kernel()

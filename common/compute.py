@@ -1,5 +1,6 @@
-"""The T-maze compute function the worker loop serves: a pure function of one item's payload
-and the blobs it names (no state between items except a small cache of parsed mazes).
+"""The T-maze compute function: a pure function of one item's payload and the blobs it names (no
+state between items except a small cache of parsed mazes).  The worker loop serves it
+(worker/cli.py) and the coordinator runs it in process (coordinator/inprocess.py).
 `prepare` decodes and checks an item and says how many agent-steps it can take at most (its
 time budget follows from it); the returned function computes it."""
 from __future__ import annotations
