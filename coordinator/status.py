@@ -15,18 +15,17 @@ import sys
 import time
 from dataclasses import dataclass
 
-from common.settings import add_flags, check, setting
+from common.settings import add_flags, check, setting, to_mapping
 from common.wire import keys
 from common.wire.codec import MAX_MESSAGE_BYTES, ProtocolError
 from common.wire.status import JobStatus
-from common.wire.zconfig import ZenohConfigError, add_zenoh_args, config_from_args
+from common.wire.zconfig import ZenohConfigError, add_zenoh_args, config_from_args, connect_by_default
 
 from .argcheck import settings_from_args
 from .errors import CLIError, UsageError
 from .progress import fmt_duration
 
 log = logging.getLogger("coordinator.status")
-DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
 def ask(session, ns: str, timeout: float) -> tuple[list[JobStatus], int]:
@@ -97,8 +96,10 @@ def render(jobs: list[JobStatus], dropped: int = 0) -> str:
 
 @dataclass(frozen=True)
 class StatusSettings:
-    """`coordinator status`."""
+    """Every flag of `coordinator status` but the Zenoh connection's (common/wire/zconfig.py)."""
 
+    json: bool = setting(False, "one JSON object: {jobs: [...], workers: [...]}")
+    watch: bool = setting(False, "redraw every second until Ctrl-C")
     timeout: float = setting(2.0, "seconds to wait for the jobs' answers", lo=0.01, hi=3600.0)
     connect_timeout: float = setting(5.0, "seconds to wait for the router before giving up", lo=0.01, hi=3600.0)
 
@@ -108,10 +109,8 @@ class StatusSettings:
 
 def validate(args) -> None:
     """Every argument of `coordinator status` (coordinator/argcheck.py); the Zenoh config as args._cfg."""
-    st = settings_from_args(StatusSettings, args)
-    args.timeout, args.connect_timeout = st.timeout, st.connect_timeout
-    if not args.connect and not args.listen and not args.zenoh_config:
-        args.connect = [DEFAULT_CONNECT]
+    vars(args).update(to_mapping(settings_from_args(StatusSettings, args)))
+    connect_by_default(args)
     try:
         keys.check_ns(args.namespace)
     except ValueError as exc:
@@ -153,8 +152,6 @@ def cmd_status(args) -> int:
 
 def add_commands(sub) -> None:
     s = sub.add_parser("status", help="the jobs and workers on the Zenoh network")
-    s.add_argument("--json", action="store_true", help="one JSON object: {jobs: [...], workers: [...]}")
-    s.add_argument("--watch", action="store_true", help="redraw every second until Ctrl-C")
     add_flags(s, StatusSettings)
     add_zenoh_args(s, default_mode="client")
     s.set_defaults(func=cmd_status, _validate=validate, _parser=s)

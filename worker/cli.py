@@ -13,40 +13,37 @@ import time
 import uuid
 from dataclasses import dataclass
 
-from common.settings import check, setting
+from common.settings import SettingsError, add_flags, check, from_flags, setting, to_mapping
 
-DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
-
+from .loop import NO_JOB_WARN_S
 
 MAX_JOBS = 4096  # processes of one worker: as many as a coordinator may start (PoolSettings.workers)
 MAX_PID = 2**22  # Linux's pid_max limit
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
 
 @dataclass(frozen=True)
 class WorkerSettings:
-    """The worker's own settings, their bounds written once."""
+    """The worker's settings: every flag of `worker` but the Zenoh connection's (common/wire/zconfig.py)."""
 
-    jobs: int = setting(min(os.cpu_count() or 1, MAX_JOBS), "evaluation processes to run (default: all cores)",
-                        lo=1, hi=MAX_JOBS, flag=False)  # its flag also answers to -j
-    warn_after: float = setting(15.0, "warn every WARN_AFTER seconds while no job answers, e.g. when the router "
-                                "cannot be reached or refuses us (0: never)", lo=0.0, hi=86_400.0)
+    jobs: int = setting(min(os.cpu_count() or 1, MAX_JOBS), "evaluation processes to run", lo=1, hi=MAX_JOBS,
+                        short="-j", shown="all cores")
+    warn_after: float = setting(NO_JOB_WARN_S, "warn every WARN_AFTER seconds while no job answers, e.g. when the "
+                                "router cannot be reached or refuses us (0: never)", lo=0.0, hi=86_400.0)
     parent_pid: int | None = setting(None, "stop when this process is gone (set by a coordinator for its local "
                                      "workers)", lo=1, hi=MAX_PID)
-    max_items: int | None = setting(None, "stop after this many items (tests)", lo=1, hi=2**62, flag=False)
+    max_items: int | None = setting(None, "stop after this many items (tests)", lo=1, hi=2**62, hidden=True)
+    log_level: str = setting("INFO", "what the worker logs", choices=LOG_LEVELS)
 
     def __post_init__(self):
         check(self)
 
 
 def parser() -> argparse.ArgumentParser:
-    from common.settings import add_flags
     from common.wire.zconfig import add_zenoh_args
 
     p = argparse.ArgumentParser(prog="worker", description=__doc__)
-    p.add_argument("--jobs", "-j", type=int, default=None, help="evaluation processes to run (default: all cores)")
-    p.add_argument("--max-items", type=int, default=None, help=argparse.SUPPRESS)
     add_flags(p, WorkerSettings)
-    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     add_zenoh_args(p, default_mode="client")
     return p
 
@@ -54,21 +51,16 @@ def parser() -> argparse.ArgumentParser:
 def parse(argv=None) -> argparse.Namespace:
     """The worker's arguments, every one checked: bad input ends here with argparse's usage line
     and one error line, exit 2."""
-    from common.settings import SettingsError, from_mapping, given, to_mapping
     from common.wire.keys import check_ns
-    from common.wire.zconfig import ZenohConfigError, config_from_args
+    from common.wire.zconfig import ZenohConfigError, config_from_args, connect_by_default
 
     p = parser()
     args = p.parse_args(argv)
-    values = {k: getattr(args, k) for k in ("jobs", "max_items") if getattr(args, k) is not None}
     try:
-        vars(args).update(to_mapping(from_mapping(WorkerSettings, {**values, **given(WorkerSettings, args)},
-                                                  "argument")))
+        vars(args).update(to_mapping(from_flags(WorkerSettings, args)))
     except SettingsError as exc:
-        head, _, rest = str(exc).partition(" ")
-        p.error(f"--{head.replace('_', '-')} {rest.removeprefix('= ')}")
-    if not args.connect and not args.listen and not args.zenoh_config:
-        args.connect = [DEFAULT_CONNECT]
+        p.error(str(exc))
+    connect_by_default(args)
     try:
         check_ns(args.namespace)
         config_from_args(args)  # fail early on a bad configuration

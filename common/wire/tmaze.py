@@ -19,7 +19,7 @@ import numpy as np
 
 from common.evolve import MAX_MUTATION, genome_arrangements
 from common.model.genome import GENOME_LEN, N_IN
-from common.model.params import MAX_POSITIONS, MAX_T_MAX, MAX_TRIALS, ModelParams
+from common.model.params import MAX_POSITIONS, MAX_T_MAX, MAX_TRIALS, ModelParams, totals
 from common.settings import SettingsError, from_mapping, to_mapping
 
 from .codec import DIGEST_BYTES, MAX_TEXT, ProtocolError, array, count, digest, get, pack, to_bytes, unpack
@@ -206,7 +206,7 @@ class GAScores:
         obj = unpack(body, "ga result")
         n = count(obj, "n", MAX_ITEM_GENOMES)
         scores = array(obj, "scores", np.int64, (n, 4))
-        if n and not (scores[:, 3] == scores[:, :3].sum(axis=1)).all():
+        if n and not (scores[:, 3] == totals(scores[:, :3])).all():
             raise ProtocolError("result scores: total is not task1 + task2 + task3")
         if n and bounds is not None:
             lo, hi = bounds

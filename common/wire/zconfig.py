@@ -18,6 +18,7 @@ import zenoh
 from .keys import DEFAULT_NS
 
 MODES = ("peer", "client", "router")
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"  # a client's router when it names no endpoint (`worker`, `status`)
 
 
 class ZenohConfigError(ValueError):
@@ -81,6 +82,12 @@ def add_zenoh_args(parser: argparse.ArgumentParser, default_mode: str | None = N
                         "the flags above override its endpoints and mode")
     g.add_argument("--namespace", default=DEFAULT_NS, metavar="NS",
                    help=f"key prefix shared by a coordinator and its workers (default: {DEFAULT_NS})")
+
+
+def connect_by_default(args) -> None:
+    """A client that names no endpoint and no file connects to DEFAULT_CONNECT."""
+    if not args.connect and not args.listen and not args.zenoh_config:
+        args.connect = [DEFAULT_CONNECT]
 
 
 def config_from_args(args, mode: str | None = None) -> zenoh.Config:

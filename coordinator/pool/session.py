@@ -4,41 +4,21 @@ changes results."""
 from __future__ import annotations
 
 import logging
-import os
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import zenoh
 
 from common.ops import Call, StillWaiting
-from common.settings import check, setting
 from common.wire.keys import DEFAULT_NS, check_ns
 from common.wire.zconfig import free_port, make_config
 
 from .local import start_workers, stop_workers
 from .queue import ChunkPolicy, WorkQueue
 from .server import PoolError, PoolServer
+from .settings import PoolSettings
 
 log = logging.getLogger("coordinator")
-
-
-@dataclass(frozen=True)
-class PoolSettings:
-    """The local side of the pool (flags, or keys of a run's TOML file)."""
-
-    workers: int = setting(-1, "local worker processes (-1: one per core; 0: none, wait for external ones)",
-                           lo=-1, hi=4096)
-    item_seconds: float = setting(0.25, "compute time wanted per work item, in seconds (longer in pools of more "
-                                  "than item_seconds x 2000 workers)", lo=0.001, hi=600.0)
-    recheck: float = setting(0.03, "fraction of every worker's results computed again on another worker, to catch "
-                             "false ones (besides every worker's first results and each generation's elites)",
-                             lo=0.0, hi=1.0)
-
-    def __post_init__(self):
-        check(self)
-
-    def local_workers(self) -> int:
-        return (os.cpu_count() or 1) if self.workers < 0 else self.workers
 
 
 @dataclass
@@ -98,7 +78,7 @@ def open_pool(transport: Transport, job: str, events=None, log_path=None):
     finally:
         unopened.stop()
     with session:
-        queue = WorkQueue(job, ChunkPolicy(target_s=transport.pool.item_seconds, recheck=transport.pool.recheck))
+        queue = WorkQueue(job, ChunkPolicy.of(transport.pool))
         server = PoolServer(session, transport.namespace, queue, events=events)
         procs = None
         n_local = transport.pool.local_workers()
