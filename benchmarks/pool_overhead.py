@@ -26,7 +26,7 @@ def fake_worker(port: int, ns: str, idx: int, done):
 
     from common.wire import keys
     from common.wire.envelope import Request, Result
-    from common.wire.tmaze import PAYLOADS, GAScores, GAOffspring
+    from common.wire.tmaze import PAYLOADS, GAScores, OffspringPayload
     from common.wire.zconfig import make_config
     from worker.loop import BlobCache, ask
 
@@ -44,9 +44,9 @@ def fake_worker(port: int, ns: str, idx: int, done):
                 it = items[0]
                 job = it.job
                 p = PAYLOADS[it.kind].decode(it.body)  # a real worker decodes its item too
-                if isinstance(p, GAOffspring):
+                if isinstance(p, OffspringPayload):
                     p.parents_of(blobs.get(s, ns, it.job, p.parents))
-                n_rows = p.n if isinstance(p, GAOffspring) else len(p.genomes)
+                n_rows = p.n if isinstance(p, OffspringPayload) else len(p.genomes)
                 pending = Result(it.job, it.item, it.batch, it.lease, "ok", elapsed_s=1e-6,
                                  body=GAScores(np.zeros((n_rows, 4), dtype=np.int64)).encode())
             elif not n:
@@ -65,7 +65,7 @@ def main(argv=None):
     import zenoh
 
     from common.model.params import ModelParams
-    from common.wire.tmaze import GAChunk, GAOffspring, GAScores, digest, genome_bytes
+    from common.wire.tmaze import GAPayload, OffspringPayload, GAScores, digest, genome_bytes
     from common.wire.zconfig import free_port, make_config
     from coordinator.pool.queue import Batch, ChunkPolicy, WorkQueue
     from coordinator.pool.server import PoolServer
@@ -91,12 +91,12 @@ def main(argv=None):
         named = digest(blob)
         if args.kind == "ga":
             def body(start, count):
-                return GAChunk(genomes[start:start + count], arr, ModelParams()).encode()
+                return GAPayload(genomes[start:start + count], arr, ModelParams()).encode()
         else:
             def body(start, count):
-                return GAOffspring(named, 10, 1, 1, 0.01, start, count, digest(genome_bytes(genomes[start + count - 1])),
+                return OffspringPayload(named, 10, 1, 1, 0.01, start, count, digest(genome_bytes(genomes[start + count - 1])),
                                    arr, ModelParams()).encode()
-        kind = GAChunk.kind if args.kind == "ga" else GAOffspring.kind
+        kind = GAPayload.kind if args.kind == "ga" else OffspringPayload.kind
         batch = q.start(Batch(n, kind, body, lambda s, c, data: GAScores.decode(data), max_units=args.genomes,
                               blobs={named: blob}))
         t0 = time.monotonic()

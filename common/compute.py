@@ -10,16 +10,16 @@ from functools import lru_cache
 from common.evolve import offspring
 from common.model.evaluate import evaluate_population, maze_arrays, run_episodes
 from common.model.maze import parse_maze
-from common.wire.tmaze import (PAYLOADS, DrawnArrangements, EpisodeOutcomes, GAChunk, GAOffspring, GAScores, digest,
+from common.wire.tmaze import (PAYLOADS, DrawnArrangements, EpisodeOutcomes, GAPayload, OffspringPayload, GAScores, digest,
                                genome_bytes)
 
 
 @lru_cache(maxsize=8)
-def _maze(text: str | None):
+def _maze_arrays(text: str | None):
     return maze_arrays(None if text is None else parse_maze(text, "item maze"))
 
 
-def rebuild(p: GAOffspring, fetch) -> GAChunk:
+def rebuild(p: OffspringPayload, fetch) -> GAPayload:
     """The genomes an offspring item names, bred from its parents (fetched by digest); the last
     is checked against the job's digest of it."""
     if fetch is None:
@@ -28,7 +28,7 @@ def rebuild(p: GAOffspring, fetch) -> GAChunk:
     genomes = offspring(parents, p.seed, p.generation, p.scale, p.start, p.n)
     if digest(genome_bytes(genomes[-1])) != p.last:
         raise ValueError("the genomes rebuilt from the parents differ from the job's (another numpy?)")
-    return GAChunk(genomes, p.arrangements, p.params, p.maze)
+    return GAPayload(genomes, p.arrangements, p.params, p.maze)
 
 
 def prepare(kind: str, body: bytes, fetch=None):
@@ -38,10 +38,10 @@ def prepare(kind: str, body: bytes, fetch=None):
     if kind not in PAYLOADS:
         raise ValueError(f"unknown payload kind {kind!r}")
     p = PAYLOADS[kind].decode(body)
-    m = _maze(p.maze)
-    if isinstance(p, GAOffspring):
+    m = _maze_arrays(p.maze)
+    if isinstance(p, OffspringPayload):
         p = rebuild(p, fetch)
-    if isinstance(p, GAChunk):
+    if isinstance(p, GAPayload):
         arr = p.arrangements
         if isinstance(arr, DrawnArrangements):
             arr = arr.draw(len(p.genomes), m.positions)

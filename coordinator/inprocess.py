@@ -5,7 +5,7 @@ when workers keep reporting that a range cannot be computed.  The pool knows env
 is where it reaches the kernel, and `pool_client` the pool client every T-maze client uses."""
 from __future__ import annotations
 
-from common.wire.tmaze import EpisodeBatch, EpisodeOutcomes, GAScores
+from common.wire.tmaze import EpisodesPayload, EpisodeOutcomes, GAScores
 
 from .pool.client import PoolClient
 
@@ -19,7 +19,7 @@ class TMazeEvaluator:
 
     def units(self, kind: str, body: bytes) -> list[bytes]:
         """A result body as one comparable value per unit (a genome's scores, an episode's outcome)."""
-        if kind == EpisodeBatch.kind:
+        if kind == EpisodesPayload.kind:
             r = EpisodeOutcomes.decode(body)
             return [f"{j},{s},{c},{p}".encode() for j, s, c, p in zip(r.judgment, r.steps, r.crashes, r.perceived)]
         return [row.tobytes() for row in GAScores.decode(body).scores]

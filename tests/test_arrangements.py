@@ -9,7 +9,7 @@ from common.model.evaluate import evaluate_population
 from common.model.genome import random_genomes, split
 from common.settings import SettingsError
 from common.wire.codec import ProtocolError
-from common.wire.tmaze import DrawnArrangements, GAChunk, GAOffspring, GAScores, digest, genome_bytes
+from common.wire.tmaze import DrawnArrangements, GAPayload, OffspringPayload, GAScores, digest, genome_bytes
 from coordinator.ga.ga import GA
 from coordinator.spec import GASettings, RunSpec
 from helpers import assert_same_run, undisturbed_run
@@ -79,33 +79,33 @@ def test_offspring_item_draws_its_rows_sets_on_the_worker_and_stays_small():
     blob = genome_bytes(parents)
     seed, gen, start, n = 9, 4, 30, 20
     rows = offspring(parents, seed, gen - 1, 0.01, start, n)
-    item = GAOffspring(digest(blob), 10, seed, gen - 1, 0.01, start, n, digest(genome_bytes(rows[-1])),
+    item = OffspringPayload(digest(blob), 10, seed, gen - 1, 0.01, start, n, digest(genome_bytes(rows[-1])),
                        DrawnArrangements(seed, gen, start, 10), RunSpec().model, None)
     body = item.encode()
     assert len(body) < 400  # four integers instead of 20 sets of 40 Positions
-    back = GAOffspring.decode(body)
+    back = OffspringPayload.decode(body)
     assert back.arrangements == DrawnArrangements(seed, gen, start, 10)
-    run, _ = prepare(GAOffspring.kind, body, fetch={digest(blob): blob}.get)
+    run, _ = prepare(OffspringPayload.kind, body, fetch={digest(blob): blob}.get)
     got = GAScores.decode(run()[0]).scores
     want, _ = evaluate_population(rows, genome_arrangements(seed, gen, 10, 30, start, n))
     assert np.array_equal(got, want)
-    chunk = GAChunk(rows, DrawnArrangements(seed, gen, start, 10), RunSpec().model, None)
-    run, _ = prepare(GAChunk.kind, chunk.encode())
+    chunk = GAPayload(rows, DrawnArrangements(seed, gen, start, 10), RunSpec().model, None)
+    run, _ = prepare(GAPayload.kind, chunk.encode())
     assert np.array_equal(GAScores.decode(run()[0]).scores, want)
 
 
 def test_a_bad_arrangement_mode_on_the_wire_is_a_protocol_error():
     from common.wire.codec import pack, unpack
 
-    body = GAChunk(np.zeros((1, 360)), DrawnArrangements(1, 1, 0, 10), RunSpec().model, None).encode()
+    body = GAPayload(np.zeros((1, 360)), DrawnArrangements(1, 1, 0, 10), RunSpec().model, None).encode()
     obj = unpack(body, "x")
     obj["arr"] = "everyone"
     with pytest.raises(ProtocolError, match="shared.*per-genome"):
-        GAChunk.decode(pack(obj))
+        GAPayload.decode(pack(obj))
     obj["arr"] = "per-genome"
     obj["trials"] = 10**6
     with pytest.raises(ProtocolError):
-        GAChunk.decode(pack(obj))
+        GAPayload.decode(pack(obj))
 
 
 def test_the_setting_in_the_spec_keeps_old_hashes():

@@ -165,14 +165,14 @@ def test_a_busy_worker_stops_at_once_on_sigterm(procs, tmp_path):
 
     from common.model.params import ModelParams
     from common.wire.envelope import Item, Request
-    from common.wire.tmaze import EpisodeBatch
+    from common.wire.tmaze import EpisodesPayload
     from common.wire.zconfig import make_config
 
     port = free_port()
     g = np.random.default_rng(5).uniform(-0.3, 0.3, (1, 360))
     g[0, 156:168] = -9.0  # output "forward" never wins: the agent circles, every episode runs to t_max
     n = 100_000
-    batch = EpisodeBatch(g, np.zeros(n, int), np.zeros(n, int), np.zeros(n, int), np.full((n, 12), 0.5),
+    batch = EpisodesPayload(g, np.zeros(n, int), np.zeros(n, int), np.zeros(n, int), np.full((n, 12), 0.5),
                          ModelParams(t_max=10_000))
     item = Item("busy", 1, 1, bytes(16), "episodes", batch.encode()).encode()
     with zenoh.open(make_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"])) as s:

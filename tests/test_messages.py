@@ -10,7 +10,7 @@ import pytest
 from common.model.params import ModelParams
 from common.wire.codec import ProtocolError
 from common.wire.envelope import Item, NoWork, Request, Result, decode_reply
-from common.wire.tmaze import (MAX_ITEM_AGENT_STEPS, EpisodeBatch, EpisodeOutcomes, GAChunk, GAScores,
+from common.wire.tmaze import (MAX_ITEM_AGENT_STEPS, EpisodesPayload, EpisodeOutcomes, GAPayload, GAScores,
                                max_units_episodes, max_units_ga)
 
 LEASE = bytes(range(16))
@@ -18,7 +18,7 @@ LEASE = bytes(range(16))
 
 def ga_chunk(n=3):
     g = np.random.default_rng(0).uniform(-1, 1, (n, 360))
-    return GAChunk(g, {"task1": np.arange(1, 11), "task2": np.arange(11, 21),
+    return GAPayload(g, {"task1": np.arange(1, 11), "task2": np.arange(11, 21),
                        "task3": np.arange(1, 21).reshape(10, 2)}, ModelParams(t_max=300))
 
 
@@ -35,12 +35,12 @@ def _tamper(msg: bytes, **changes) -> bytes:
 def test_envelopes_and_payloads_round_trip():
     it = decode_reply(ga_item().encode())
     assert isinstance(it, Item) and (it.job, it.item, it.batch, it.lease, it.kind) == ("j1", 5, 4, LEASE, "ga")
-    chunk = GAChunk.decode(it.body)
+    chunk = GAPayload.decode(it.body)
     assert np.array_equal(chunk.genomes, ga_chunk().genomes) and chunk.params == ModelParams(t_max=300)
     assert np.array_equal(chunk.arrangements["task3"], np.arange(1, 21).reshape(10, 2)) and chunk.maze is None
-    ep = EpisodeBatch(chunk.genomes, np.array([0, 2]), np.array([3, 0]), np.array([0, 4]), np.full((2, 12), 0.5),
+    ep = EpisodesPayload(chunk.genomes, np.array([0, 2]), np.array([3, 0]), np.array([0, 4]), np.full((2, 12), 0.5),
                       ModelParams(), "maze text")
-    back = EpisodeBatch.decode(ep.encode())
+    back = EpisodesPayload.decode(ep.encode())
     assert np.array_equal(back.genome_index, [0, 2]) and np.array_equal(back.right, [0, 4]) and back.maze == "maze text"
     res = Result("j1", 5, 4, LEASE, "ok", work=10, elapsed_s=0.5, body=GAScores(np.array([[1, 2, 3, 6]])).encode())
     req = Request.decode(Request("w1", res).encode())
@@ -65,17 +65,17 @@ def test_garbage_truncated_huge_and_wrong_version_are_refused(data):
 def test_wrong_genome_length_nan_genes_and_bad_leases_are_refused():
     body = ga_chunk(2).encode()
     with pytest.raises(ProtocolError, match="bytes"):
-        GAChunk.decode(_tamper(body, genomes=b"\x00" * (359 * 8 * 2)))
+        GAPayload.decode(_tamper(body, genomes=b"\x00" * (359 * 8 * 2)))
     bad = np.zeros((2, 360))
     bad[1, 7] = np.nan
     with pytest.raises(ProtocolError, match="NaN"):
-        GAChunk.decode(_tamper(body, genomes=bad.tobytes()))
+        GAPayload.decode(_tamper(body, genomes=bad.tobytes()))
     with pytest.raises(ProtocolError):
-        GAChunk.decode(_tamper(body, n=-1))
+        GAPayload.decode(_tamper(body, n=-1))
     with pytest.raises(ProtocolError, match="model parameters"):
-        GAChunk.decode(_tamper(body, params={"t_max": 10**9}))  # past the bound every part obeys
+        GAPayload.decode(_tamper(body, params={"t_max": 10**9}))  # past the bound every part obeys
     with pytest.raises(ProtocolError, match="model parameters"):
-        GAChunk.decode(_tamper(body, params={"gamma": 1.0}))
+        GAPayload.decode(_tamper(body, params={"gamma": 1.0}))
     item = ga_item().encode()
     with pytest.raises(ProtocolError, match="lease"):
         Item.decode(_tamper(item, lease=b"short"))
@@ -86,13 +86,13 @@ def test_wrong_genome_length_nan_genes_and_bad_leases_are_refused():
 def test_items_past_their_work_budget_are_refused():
     """No client can ask a worker for more than MAX_ITEM_AGENT_STEPS, and the clients' own
     item sizes stay inside it for every setting the CLI accepts."""
-    big = EpisodeBatch(np.zeros((1, 360)), np.zeros(100, int), np.zeros(100, int), np.zeros(100, int),
+    big = EpisodesPayload(np.zeros((1, 360)), np.zeros(100, int), np.zeros(100, int), np.zeros(100, int),
                        np.full((100, 12), 0.5), ModelParams(t_max=10_000))
     obj = msgpack.unpackb(big.encode(), raw=False)
     n = MAX_ITEM_AGENT_STEPS // 10_000 + 1
     obj.update(e=n, gi=b"\x00" * 4 * n, left=b"\x00" * 2 * n, right=b"\x00" * 2 * n, x0=b"\x00" * 96 * n)
     with pytest.raises(ProtocolError):
-        EpisodeBatch.decode(msgpack.packb(obj, use_bin_type=True))
+        EpisodesPayload.decode(msgpack.packb(obj, use_bin_type=True))
     assert max_units_ga(1000, 10_000) >= 1 and max_units_ga(1000, 10_000) * 3000 * 10_000 <= MAX_ITEM_AGENT_STEPS
     assert max_units_episodes(10_000) * 10_000 <= MAX_ITEM_AGENT_STEPS
 
@@ -142,11 +142,11 @@ def test_layers_import_downward_only():
 
 
 def test_offspring_items_round_trip_and_bad_fields_are_refused():
-    from common.wire.tmaze import GAOffspring
+    from common.wire.tmaze import OffspringPayload
 
     arr = {"task1": np.arange(1, 4), "task2": np.arange(4, 6), "task3": np.array([[1, 2]])}
-    it = GAOffspring(bytes(range(32)), 10, -5, 7, 0.01, 990, 10, bytes(32), arr, ModelParams(t_max=300), "maze text")
-    back = GAOffspring.decode(it.encode())
+    it = OffspringPayload(bytes(range(32)), 10, -5, 7, 0.01, 990, 10, bytes(32), arr, ModelParams(t_max=300), "maze text")
+    back = OffspringPayload.decode(it.encode())
     assert (back.parents, back.n_parents, back.seed, back.generation, back.scale, back.start, back.n, back.last,
             back.params, back.maze) == (it.parents, 10, -5, 7, 0.01, 990, 10, bytes(32), it.params, "maze text")
     assert all(np.array_equal(back.arrangements[k], arr[k]) for k in arr)
@@ -155,7 +155,7 @@ def test_offspring_items_round_trip_and_bad_fields_are_refused():
                               ("scale", float("nan"), "scale"), ("scale", -1.0, "scale"), ("seed", 2**63, "int64"),
                               ("n", 10**9, "outside"), ("params", {"t_max": 10**9}, "model parameters")):
         with pytest.raises(ProtocolError, match=why):
-            GAOffspring.decode(_tamper(body, **{field: value}))
+            OffspringPayload.decode(_tamper(body, **{field: value}))
     with pytest.raises(ProtocolError, match="does not match"):
         it.parents_of(np.zeros((10, 360)).tobytes())
 

@@ -13,7 +13,7 @@ from common.model.genome import random_genomes
 from common.model.maze import default_maze
 from common.model.params import ModelParams
 from common.wire.envelope import Item, Result
-from common.wire.tmaze import DrawnArrangements, EpisodeBatch, EpisodeWork, GAWork
+from common.wire.tmaze import DrawnArrangements, EpisodesPayload, EpisodeWork, GAWork
 from coordinator.inprocess import pool_client
 from coordinator.pool.client import PoolClient
 from coordinator.pool.queue import ChunkPolicy, WorkQueue
@@ -134,7 +134,7 @@ def test_episode_work_gives_the_kernels_outcomes_in_order():
     x0 = 0.5 + np.random.default_rng(3).uniform(-0.2, 0.2, (5, 12))
     params = ModelParams(t_max=80)
     want = run_episodes(g, gi, left, right, x0, None, params)
-    sub = pool_client().run(EpisodeWork(EpisodeBatch(g, gi, left, right, x0, params)), "episodes")
+    sub = pool_client().run(EpisodeWork(EpisodesPayload(g, gi, left, right, x0, params)), "episodes")
     for k in ("judgment", "steps", "crashes", "perceived"):
         assert np.array_equal(sub.results[k], getattr(want, k)), k
     assert sub.agent_steps == want.agent_steps

@@ -17,12 +17,12 @@ from common.settings import SettingsError
 from common.wire.codec import ProtocolError
 from common.wire.envelope import Item, Request, Result, decode_reply
 from common.wire.status import JobStatus
-from common.wire.tmaze import EpisodeBatch, EpisodeOutcomes, GAChunk, GAOffspring, GAScores
+from common.wire.tmaze import EpisodesPayload, EpisodeOutcomes, GAPayload, OffspringPayload, GAScores
 from coordinator.spec import RunSpec, flat_keys
 from coordinator.study.spec import parse_study
 
-DECODERS = (decode_reply, Request.decode, JobStatus.decode, GAChunk.decode, GAOffspring.decode, GAScores.decode,
-            EpisodeBatch.decode, EpisodeOutcomes.decode, Item.decode)
+DECODERS = (decode_reply, Request.decode, JobStatus.decode, GAPayload.decode, OffspringPayload.decode, GAScores.decode,
+            EpisodesPayload.decode, EpisodeOutcomes.decode, Item.decode)
 FAST = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 scalars = (st.none() | st.booleans() | st.integers(min_value=-2**70, max_value=2**70)

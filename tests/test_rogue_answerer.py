@@ -63,7 +63,7 @@ class Rogue:
     def __init__(self, port: int, mode: str):
         from common.model.params import ModelParams
         from common.wire.envelope import Credential, Item, NoWork
-        from common.wire.tmaze import GAChunk
+        from common.wire.tmaze import GAPayload
 
         self.port, self.job, self.mode = port, None, mode  # the real job's id: set once known
         self.counts = {"queries": 0, "answers": 0, "results": 0, "fake_job_results": 0}
@@ -73,7 +73,7 @@ class Rogue:
         self.garbage: dict[str, list[bytes]] = {}
         self.stopped = False
         arr = {"task1": np.arange(1, 4), "task2": np.arange(1, 3), "task3": np.ones((1, 2), int)}
-        self.body = GAChunk(self.rng.uniform(-1, 1, (4, 360)), arr, ModelParams()).encode()
+        self.body = GAPayload(self.rng.uniform(-1, 1, (4, 360)), arr, ModelParams()).encode()
         self._Item, self._NoWork, self._Credential = Item, NoWork, Credential
         self.session = _session(port)
         self.queryable = self.session.declare_queryable("tmaze/job/**")

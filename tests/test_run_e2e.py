@@ -152,9 +152,9 @@ def _garbage_items():
 
     from common.model.params import ModelParams
     from common.wire.envelope import Item
-    from common.wire.tmaze import GAChunk
+    from common.wire.tmaze import GAPayload
 
-    chunk = GAChunk(np.zeros((2, 360)), {"task1": np.arange(1, 11), "task2": np.arange(1, 11),
+    chunk = GAPayload(np.zeros((2, 360)), {"task1": np.arange(1, 11), "task2": np.arange(1, 11),
                                          "task3": np.ones((10, 2), int)}, ModelParams())
     body = msgpack.unpackb(chunk.encode(), raw=False)
     nan = np.zeros((2, 360))

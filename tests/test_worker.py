@@ -7,7 +7,7 @@ import pytest
 
 from common.model.params import ModelParams
 from common.wire.envelope import Item
-from common.wire.tmaze import EpisodeBatch, EpisodeOutcomes, GAChunk
+from common.wire.tmaze import EpisodesPayload, EpisodeOutcomes, GAPayload
 from common.compute import prepare
 from worker.loop import OverBudget, run_item
 
@@ -18,13 +18,13 @@ def item(kind="episodes", body=b""):
 
 def test_an_item_is_computed_and_its_budget_follows_from_its_size():
     g = np.random.default_rng(2).uniform(-0.3, 0.3, (2, 360))
-    ep = EpisodeBatch(g, np.array([0, 1]), np.array([3, 0]), np.array([0, 4]), np.full((2, 12), 0.5), ModelParams(t_max=300))
+    ep = EpisodesPayload(g, np.array([0, 1]), np.array([3, 0]), np.array([0, 4]), np.full((2, 12), 0.5), ModelParams(t_max=300))
     run, steps = prepare("episodes", ep.encode())
     assert steps == 2 * 300
     res = run_item(prepare, item(body=ep.encode()))
     assert res.kind == "ok" and res.lease == bytes(range(16)) and res.work > 0
     assert len(EpisodeOutcomes.decode(res.body).judgment) == 2
-    chunk = GAChunk(g, {"task1": np.arange(1, 4), "task2": np.arange(1, 3), "task3": np.ones((1, 2), int)}, ModelParams())
+    chunk = GAPayload(g, {"task1": np.arange(1, 4), "task2": np.arange(1, 3), "task3": np.ones((1, 2), int)}, ModelParams())
     assert prepare("ga", chunk.encode())[1] == 2 * 6 * 500
 
 
@@ -52,9 +52,9 @@ def test_an_item_over_its_budget_is_reported_as_an_error():
 
 
 def _offspring_item(parents, pop, start, count, arr, generation=4):
-    from common.wire.tmaze import GAOffspring, digest, genome_bytes
+    from common.wire.tmaze import OffspringPayload, digest, genome_bytes
 
-    return GAOffspring(digest(genome_bytes(parents)), len(parents), 9, generation, 0.05, start, count,
+    return OffspringPayload(digest(genome_bytes(parents)), len(parents), 9, generation, 0.05, start, count,
                        digest(genome_bytes(pop[start + count - 1])), arr, ModelParams())
 
 
@@ -63,7 +63,7 @@ def test_offspring_items_score_the_genomes_the_ga_bred():
     with the same genomes does, for rows among the elites, across them and among children; a
     wrong blob, a blob that cannot be fetched, or rows that rebuild differently are errors."""
     from common.evolve import offspring
-    from common.wire.tmaze import GAOffspring, GAScores, genome_bytes
+    from common.wire.tmaze import OffspringPayload, GAScores, genome_bytes
 
     rng = np.random.default_rng(5)
     parents = rng.uniform(-0.3, 0.3, (3, 360))
@@ -79,14 +79,14 @@ def test_offspring_items_score_the_genomes_the_ga_bred():
     for start, count in ((0, 2), (1, 5), (3, 9), (11, 1)):
         it = _offspring_item(parents, pop, start, count, arr)
         got = run_item(prepare, item("ga-offspring", it.encode()), fetch)
-        want = run_item(prepare, item("ga", GAChunk(pop[start:start + count], arr, ModelParams()).encode()))
+        want = run_item(prepare, item("ga", GAPayload(pop[start:start + count], arr, ModelParams()).encode()))
         assert got.kind == "ok", got.error
         assert np.array_equal(GAScores.decode(got.body).scores, GAScores.decode(want.body).scores)
     assert len(fetched) == 4 and fetched[0] == it.parents
     it = _offspring_item(parents, pop, 3, 4, arr)
     assert "does not match its digest" in run_item(prepare, item(it.kind, it.encode()), lambda d: blob[:-8] + bytes(8)).error
     assert "needs its job's blobs" in run_item(prepare, item(it.kind, it.encode())).error
-    other = GAOffspring(**{**it.__dict__, "scale": 0.06})  # the job bred with another scale
+    other = OffspringPayload(**{**it.__dict__, "scale": 0.06})  # the job bred with another scale
     assert "differ from the job's" in run_item(prepare, item(it.kind, other.encode()), fetch).error
 
 

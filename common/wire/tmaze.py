@@ -1,8 +1,8 @@
 """The T-maze payloads the pool carries in its envelopes (common/wire/envelope.py).
 
-    kind "ga"           GAChunk -> GAScores             genomes scored on a generation's arrangements
-    kind "ga-offspring" GAOffspring -> GAScores         the same, genomes rebuilt from their parents
-    kind "episodes"     EpisodeBatch -> EpisodeOutcomes given episodes, one outcome each
+    kind "ga"           GAPayload -> GAScores              genomes scored on a generation's arrangements
+    kind "ga-offspring" OffspringPayload -> GAScores       the same, genomes rebuilt from their parents
+    kind "episodes"     EpisodesPayload -> EpisodeOutcomes given episodes, one outcome each
 
 Every payload is bounded (genomes, episodes and the agent-steps an item can ask for), so no
 item a client may send can keep a worker busy or its memory full for long.  A client's whole
@@ -47,7 +47,7 @@ def _params(obj: dict) -> ModelParams:
         raise ProtocolError(f"bad model parameters: {exc}") from None
 
 
-def _maze(obj: dict) -> str | None:
+def _maze_text(obj: dict) -> str | None:
     maze = obj.get("maze")
     if maze is not None and (not isinstance(maze, str) or len(maze) > MAX_TEXT):
         raise ProtocolError("field 'maze' must be text (a maze file) or nil")
@@ -57,6 +57,21 @@ def _maze(obj: dict) -> str | None:
 def _genomes(obj: dict, limit: int = MAX_ITEM_GENOMES) -> np.ndarray:
     n = count(obj, "n", limit)
     return array(obj, "genomes", np.float64, (n, GENOME_LEN), finite=True)
+
+
+def genome_bytes(genomes: np.ndarray) -> bytes:
+    """Genomes as they travel and are digested: little-endian float64, row after row."""
+    return to_bytes(genomes, np.float64)
+
+
+def _genome_fields(genomes: np.ndarray) -> dict:
+    """The fields `_genomes` reads."""
+    return {"n": int(len(genomes)), "genomes": genome_bytes(genomes)}
+
+
+def _model_fields(params: ModelParams, maze: str | None) -> dict:
+    """The fields `_params` and `_maze_text` read."""
+    return {"params": to_mapping(params), "maze": maze}
 
 
 @dataclass(frozen=True)
@@ -76,7 +91,7 @@ class DrawnArrangements:
 
 def _ga_fields(arrangements, params: ModelParams, maze: str | None) -> dict:
     a = arrangements
-    head = {"params": to_mapping(params), "maze": maze}
+    head = _model_fields(params, maze)
     if isinstance(a, DrawnArrangements):
         return {**head, "arr": "per-genome", "arr_seed": int(a.seed), "arr_generation": int(a.generation),
                 "arr_start": int(a.start), "trials": int(a.trials)}
@@ -106,11 +121,11 @@ def _ga_read(obj: dict, n: int) -> tuple[dict | DrawnArrangements, ModelParams, 
     if n * (k1 + k2 + k3) > MAX_ITEM_EPISODES or n * (k1 + k2 + k3) * params.t_max > MAX_ITEM_AGENT_STEPS:
         raise ProtocolError(f"ga item asks for more than {MAX_ITEM_EPISODES} episodes or "
                             f"{MAX_ITEM_AGENT_STEPS} agent-steps")
-    return arr, params, _maze(obj)
+    return arr, params, _maze_text(obj)
 
 
 @dataclass
-class GAChunk:
+class GAPayload:
     """Genomes of one generation, scored on its arrangements."""
 
     genomes: np.ndarray  # (n, 360) float64
@@ -121,23 +136,17 @@ class GAChunk:
     kind = "ga"
 
     def encode(self) -> bytes:
-        return pack({"n": int(len(self.genomes)), "genomes": to_bytes(self.genomes, np.float64),
-                     **_ga_fields(self.arrangements, self.params, self.maze)})
+        return pack({**_genome_fields(self.genomes), **_ga_fields(self.arrangements, self.params, self.maze)})
 
     @classmethod
-    def decode(cls, body: bytes) -> "GAChunk":
+    def decode(cls, body: bytes) -> "GAPayload":
         obj = unpack(body, "ga payload")
         genomes = _genomes(obj)
         return cls(genomes, *_ga_read(obj, len(genomes)))
 
 
-def genome_bytes(genomes: np.ndarray) -> bytes:
-    """Genomes as they travel and are digested: little-endian float64, row after row."""
-    return to_bytes(genomes, np.float64)
-
-
 @dataclass
-class GAOffspring:
+class OffspringPayload:
     """Rows start..start+n-1 of a generation bred from its parents (common/evolve.py
     `offspring`), scored on its arrangements.  The parents travel once per worker and
     generation as a blob of the job (named by its digest, fetched on a cache miss); `last` is
@@ -165,7 +174,7 @@ class GAOffspring:
                      **_ga_fields(self.arrangements, self.params, self.maze)})
 
     @classmethod
-    def decode(cls, body: bytes) -> "GAOffspring":
+    def decode(cls, body: bytes) -> "OffspringPayload":
         obj = unpack(body, "ga-offspring payload")
         dig = {k: get(obj, k, bytes) for k in ("parents", "last")}
         if any(len(v) != DIGEST_BYTES for v in dig.values()):
@@ -226,7 +235,7 @@ def score_bounds(params: ModelParams, trials: int) -> tuple[np.ndarray, np.ndarr
 
 
 @dataclass
-class EpisodeBatch:
+class EpisodesPayload:
     """Episodes e = 0..E-1: genome genomes[genome_index[e]], token L at left[e], R at right[e]
     (0 absent), initial inputs x0[e]."""
 
@@ -241,13 +250,13 @@ class EpisodeBatch:
     kind = "episodes"
 
     def encode(self) -> bytes:
-        return pack({"n": int(len(self.genomes)), "genomes": to_bytes(self.genomes, np.float64),
-                     "params": to_mapping(self.params), "maze": self.maze, "e": int(len(self.genome_index)),
+        return pack({**_genome_fields(self.genomes), **_model_fields(self.params, self.maze),
+                     "e": int(len(self.genome_index)),
                      "gi": to_bytes(self.genome_index, np.int32), "left": to_bytes(self.left, np.int16),
                      "right": to_bytes(self.right, np.int16), "x0": to_bytes(self.x0, np.float64)})
 
     @classmethod
-    def decode(cls, body: bytes) -> "EpisodeBatch":
+    def decode(cls, body: bytes) -> "EpisodesPayload":
         obj = unpack(body, "episodes payload")
         params = _params(obj)
         genomes = _genomes(obj)
@@ -259,7 +268,7 @@ class EpisodeBatch:
                    array(obj, "gi", np.int32, (e,), lo=0, hi=n - 1).astype(np.int64),
                    array(obj, "left", np.int16, (e,), lo=0, hi=MAX_POSITIONS).astype(np.int64),
                    array(obj, "right", np.int16, (e,), lo=0, hi=MAX_POSITIONS).astype(np.int64),
-                   array(obj, "x0", np.float64, (e, N_IN), finite=True), params, _maze(obj))
+                   array(obj, "x0", np.float64, (e, N_IN), finite=True), params, _maze_text(obj))
 
 
 @dataclass
@@ -310,7 +319,7 @@ class GAWork:
             blob = genome_bytes(self.parents)
             self.named = digest(blob)
             self.blobs = {self.named: blob}
-        self.kind = GAChunk.kind if self.parents is None else GAOffspring.kind
+        self.kind = GAPayload.kind if self.parents is None else OffspringPayload.kind
         self.max_units = max_units_ga(self.trials, self.params.t_max)
         self.bounds = score_bounds(self.params, self.trials)
 
@@ -322,9 +331,9 @@ class GAWork:
     def body(self, start: int, count: int) -> bytes:
         arr = self._arrangements(start)
         if self.parents is None:
-            return GAChunk(self.genomes[start:start + count], arr, self.params, self.maze).encode()
+            return GAPayload(self.genomes[start:start + count], arr, self.params, self.maze).encode()
         last = digest(genome_bytes(self.rows([start + count - 1])))
-        return GAOffspring(self.named, len(self.parents), self.seed, self.generation - 1, self.scale, start, count,
+        return OffspringPayload(self.named, len(self.parents), self.seed, self.generation - 1, self.scale, start, count,
                            last, arr, self.params, self.maze).encode()
 
     def blank(self) -> dict:
@@ -339,8 +348,8 @@ class EpisodeWork:
     """The episodes of `episodes` as the units of one batch: an item carries every genome and
     its range of the episode arrays.  Results: `judgment`, `steps`, `crashes`, `perceived`."""
 
-    episodes: EpisodeBatch
-    kind = EpisodeBatch.kind
+    episodes: EpisodesPayload
+    kind = EpisodesPayload.kind
 
     def __post_init__(self):
         self.n = len(self.episodes.genome_index)
@@ -349,7 +358,7 @@ class EpisodeWork:
 
     def body(self, start: int, count: int) -> bytes:
         e, sl = self.episodes, slice(start, start + count)
-        return EpisodeBatch(e.genomes, e.genome_index[sl], e.left[sl], e.right[sl], e.x0[sl], e.params,
+        return EpisodesPayload(e.genomes, e.genome_index[sl], e.left[sl], e.right[sl], e.x0[sl], e.params,
                             e.maze).encode()
 
     def blank(self) -> dict:
@@ -360,4 +369,4 @@ class EpisodeWork:
         return vars(EpisodeOutcomes.decode(data))
 
 
-PAYLOADS = {GAChunk.kind: GAChunk, GAOffspring.kind: GAOffspring, EpisodeBatch.kind: EpisodeBatch}
+PAYLOADS = {GAPayload.kind: GAPayload, OffspringPayload.kind: OffspringPayload, EpisodesPayload.kind: EpisodesPayload}

@@ -23,7 +23,7 @@ import numpy as np
 from common.model.constants import JUDGMENTS, X_INIT
 from common.model.genome import N_IN, genome_key
 from common.settings import to_mapping
-from common.wire.tmaze import EpisodeBatch, EpisodeWork
+from common.wire.tmaze import EpisodesPayload, EpisodeWork
 
 from ..inprocess import pool_client
 from ..spec import RunSpec
@@ -121,7 +121,7 @@ class Runner:
             x0 = np.concatenate([initial_inputs(self.seed, self.keys[conds[i].genome], conds[i]) for i in todo])
             gi, left, right = (np.repeat([getattr(conds[i], f) for i in todo], sizes)
                                for f in ("genome", "left", "right"))
-            work = EpisodeWork(EpisodeBatch(self.genomes, gi, left, right, x0, self.spec.model, self.spec.maze.text))
+            work = EpisodeWork(EpisodesPayload(self.genomes, gi, left, right, x0, self.spec.model, self.spec.maze.text))
 
             def finished(k, rows):  # a condition is in: cached at once, so a stopped sweep keeps it
                 i = todo[k]

@@ -16,7 +16,7 @@ import numpy as np
 
 from common.model.constants import LEFT, NONE, RIGHT, X_INIT
 from common.model.genome import N_IN, genome_key
-from common.wire.tmaze import EpisodeBatch, EpisodeWork
+from common.wire.tmaze import EpisodesPayload, EpisodeWork
 
 from ..analysis.sweeps import Condition, initial_inputs
 from ..pool.client import PoolClient, Submission
@@ -130,7 +130,7 @@ class _Episodes:
         self.genomes = np.ascontiguousarray(genomes, dtype=np.float64)
         gi, left, right = (np.asarray(v, dtype=np.int64) for v in (gi, left, right))
         x0 = np.asarray(x0, dtype=np.float64)
-        self.work = EpisodeWork(EpisodeBatch(self.genomes, gi, left, right, x0, spec.model, spec.maze.text))
+        self.work = EpisodeWork(EpisodesPayload(self.genomes, gi, left, right, x0, spec.model, spec.maze.text))
         self.sub: Submission | None = None
 
     def submit(self, client: PoolClient) -> Submission:
