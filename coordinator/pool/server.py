@@ -19,6 +19,7 @@ import secrets
 import threading
 import time
 from collections import OrderedDict, deque
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import zenoh
@@ -72,6 +73,18 @@ def _prune(recent: deque, now: float) -> None:
     """Keep the last minute of (time, agent-steps): memory stays flat however long the job."""
     while recent and recent[0][0] < now - RATE_WINDOW_S:
         recent.popleft()
+
+
+@contextmanager
+def _answering(query, what: str):
+    """Answer `query` in the block; an error there (the asker may have given up) is logged at
+    debug level as "`what` failed", and the query is dropped in any case."""
+    try:
+        yield
+    except Exception as exc:
+        log.debug("%s failed: %s", what, exc)
+    finally:
+        query.drop()
 
 
 def _rate(recent: deque, now: float, since: float) -> float:
@@ -222,12 +235,8 @@ class PoolServer:
         self.parked = []
 
     def _reply(self, query, payload: bytes) -> None:
-        try:
+        with _answering(query, "reply"):
             query.reply(self.key, payload)
-        except Exception as exc:  # the asker may have given up
-            log.debug("reply failed: %s", exc)
-        finally:
-            query.drop()
 
     def _liveliness(self, sample) -> None:
         worker = keys.worker_of(self.ns, sample.key_expr)
@@ -402,7 +411,7 @@ class PoolServer:
 
     def _blob(self, query) -> None:
         """Answer a blob query: the bytes of an open batch's blob named in the key, else an error."""
-        try:
+        with _answering(query, "blob reply"):
             d = keys.blob_of(query.key_expr)
             data = None if d is None else self.queue.blob(d)
             if data is None:
@@ -410,19 +419,11 @@ class PoolServer:
             else:
                 query.reply(query.key_expr, data)
                 self.blobs_served += 1
-        except Exception as exc:
-            log.debug("blob reply failed: %s", exc)
-        finally:
-            query.drop()
 
     def _status(self, query) -> None:
         """Answer a status query (read-only: no genomes, nothing changes)."""
-        try:
+        with _answering(query, "status reply"):
             query.reply(self.status_key, self.status().encode())
-        except Exception as exc:
-            log.debug("status reply failed: %s", exc)
-        finally:
-            query.drop()
 
     # ------------------------------------------------------------------ helpers
     def wait_batch(self, batch, no_worker_warn_s: float = 5.0, progress=None) -> None:
