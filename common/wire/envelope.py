@@ -43,6 +43,14 @@ MAX_COUNTER = 2**62
 MAX_SESSION = 32  # hex digits of a Zenoh session id (16 bytes)
 
 
+def _sized(obj: dict, key: str, size: int, name: str, what: str = "message") -> bytes:
+    """Field `key` as bytes of exactly `size` bytes; `name` says what it is in the error."""
+    val = get(obj, key, bytes, what)
+    if len(val) != size:
+        raise ProtocolError(f"{name} must be {size} bytes")
+    return val
+
+
 def session_id(obj: dict, key: str, what: str = "message") -> "str | None":
     """An optional field naming a Zenoh session: its id as zenoh prints it (lowercase hex), or nil."""
     val = obj.get(key)
@@ -69,9 +77,7 @@ class Credential:
     def from_obj(cls, obj) -> "Credential":
         if not isinstance(obj, dict):
             raise ProtocolError("credential is not a map")
-        key = get(obj, "key", bytes, "credential")
-        if len(key) != KEY_BYTES:
-            raise ProtocolError(f"credential key must be {KEY_BYTES} bytes")
+        key = _sized(obj, "key", KEY_BYTES, "credential key", "credential")
         return cls(count(obj, "id", MAX_ITEM_ID, "credential"), key)
 
 
@@ -109,9 +115,7 @@ class Proof:
     def from_obj(cls, obj) -> "Proof":
         if not isinstance(obj, dict):
             raise ProtocolError("proof is not a map")
-        mac = get(obj, "mac", bytes, "proof")
-        if len(mac) != MAC_BYTES:
-            raise ProtocolError(f"proof mac must be {MAC_BYTES} bytes")
+        mac = _sized(obj, "mac", MAC_BYTES, "proof mac", "proof")
         return cls(chunk(obj, "job", "job id"), count(obj, "id", MAX_ITEM_ID, "proof"),
                    count(obj, "n", MAX_COUNTER, "proof"), mac, session_id(obj, "to", "proof"))
 
@@ -142,9 +146,7 @@ class Item:
 
     @classmethod
     def _from(cls, obj: dict) -> "Item":
-        lease = get(obj, "lease", bytes)
-        if len(lease) != LEASE_BYTES:
-            raise ProtocolError(f"lease token must be {LEASE_BYTES} bytes")
+        lease = _sized(obj, "lease", LEASE_BYTES, "lease token")
         return cls(job=chunk(obj, "job", "job id"), item=count(obj, "item", MAX_ITEM_ID),
                    batch=count(obj, "batch", MAX_ITEM_ID), lease=lease, kind=_kind(obj),
                    body=get(obj, "body", bytes), auth=_credential(obj))
@@ -180,9 +182,7 @@ class Result:
         elapsed = get(obj, "elapsed_s", float, "result")
         if not 0.0 <= elapsed <= MAX_ELAPSED_S:  # also refuses NaN
             raise ProtocolError(f"result elapsed_s {elapsed!r} outside 0..{MAX_ELAPSED_S:g}")
-        lease = get(obj, "lease", bytes, "result")
-        if len(lease) != LEASE_BYTES:
-            raise ProtocolError(f"lease token must be {LEASE_BYTES} bytes")
+        lease = _sized(obj, "lease", LEASE_BYTES, "lease token", "result")
         return cls(job=get(obj, "job", str, "result"), item=count(obj, "item", MAX_ITEM_ID, "result"),
                    batch=count(obj, "batch", MAX_ITEM_ID, "result"), lease=lease, kind=kind,
                    work=count(obj, "work", MAX_WORK, "result"), elapsed_s=elapsed,
