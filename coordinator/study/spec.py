@@ -171,6 +171,14 @@ def load_study(path: Path) -> StudySpec:
     return parse_study(load_toml(path), str(path))
 
 
+def _key_chunk(value: str, what: str, where: str) -> None:
+    """`value` as one Zenoh key chunk (common.wire.keys.check_chunk), else SettingsError at `where`."""
+    try:
+        check_chunk(value, what)
+    except ValueError as exc:
+        raise SettingsError(f"{where}: {exc}") from None
+
+
 def parse_study(data: dict, where: str = "study") -> StudySpec:
     unknown = sorted(set(data) - TOP_KEYS)
     if unknown:
@@ -178,10 +186,7 @@ def parse_study(data: dict, where: str = "study") -> StudySpec:
     name = data.get("name")
     if not isinstance(name, str):
         raise SettingsError(f"{where}: the study needs a name")
-    try:
-        check_chunk(name, "study name")
-    except ValueError as exc:
-        raise SettingsError(f"{where}: {exc}") from None
+    _key_chunk(name, "study name", where)
     settings = data.get("settings", {})
     if not isinstance(settings, dict):
         raise SettingsError(f"{where}: [settings] must be a table")
@@ -205,10 +210,7 @@ def parse_study(data: dict, where: str = "study") -> StudySpec:
         if not isinstance(c, dict) or not isinstance(c.get("name"), str):
             raise SettingsError(f"{cw} needs a name")
         cname = c["name"]
-        try:
-            check_chunk(cname, "cell name")
-        except ValueError as exc:
-            raise SettingsError(f"{cw}: {exc}") from None
+        _key_chunk(cname, "cell name", cw)
         if cname in names:
             raise SettingsError(f"{where}: duplicate cell name {cname!r}")
         names.add(cname)
