@@ -64,6 +64,9 @@ def _fields(cls) -> dict[str, dataclasses.Field]:
     return {f.name: f for f in fields(cls)}
 
 
+_PLAIN = {int: "an integer", bool: "true or false", str: "text"}  # a setting of this type must be ...
+
+
 def coerce(cls, name: str, value):
     """`value` as the type of field `name`, or SettingsError."""
     typ, optional = _types(cls)[name]
@@ -81,19 +84,12 @@ def coerce(cls, name: str, value):
         if not math.isfinite(value):
             raise SettingsError(f"{name} must be a finite number, got {value!r}")
         return value
-    if typ is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise SettingsError(f"{name} must be an integer, got {value!r}")
-        return value
-    if typ is bool:
-        if not isinstance(value, bool):
-            raise SettingsError(f"{name} must be true or false, got {value!r}")
-        return value
-    if typ is str:
-        if not isinstance(value, str):
-            raise SettingsError(f"{name} must be text, got {value!r}")
-        return value
-    raise TypeError(f"setting {cls.__name__}.{name} has an unsupported type {typ}")
+    kind = _PLAIN.get(typ)
+    if kind is None:
+        raise TypeError(f"setting {cls.__name__}.{name} has an unsupported type {typ}")
+    if not isinstance(value, typ) or (typ is int and isinstance(value, bool)):  # True is an int to Python
+        raise SettingsError(f"{name} must be {kind}, got {value!r}")
+    return value
 
 
 def check_value(cls, name: str, value):
