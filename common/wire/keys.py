@@ -76,21 +76,20 @@ def workers(ns: str) -> str:
     return f"{ns}/worker/*"
 
 
+def _chunk_between(key, prefix: str, suffix: str = "") -> str | None:
+    """The one non-empty chunk of `key` between `prefix` and `suffix`, or None."""
+    key = str(key)
+    if not (key.startswith(prefix) and key.endswith(suffix)):
+        return None
+    rest = key[len(prefix):len(key) - len(suffix)]
+    return rest if rest and "/" not in rest else None
+
+
 def worker_of(ns: str, key: str) -> str | None:
     """The worker id of a liveliness key, or None if the key is not a worker token."""
-    prefix = f"{ns}/worker/"
-    key = str(key)
-    if not key.startswith(prefix):
-        return None
-    rest = key[len(prefix):]
-    return rest if rest and "/" not in rest else None
+    return _chunk_between(key, f"{ns}/worker/")
 
 
 def job_of(ns: str, key: str) -> str | None:
     """The job id of a work key, or None."""
-    prefix, suffix = f"{ns}/job/", "/work"
-    key = str(key)
-    if key.startswith(prefix) and key.endswith(suffix):
-        job = key[len(prefix):-len(suffix)]
-        return job if job and "/" not in job else None
-    return None
+    return _chunk_between(key, f"{ns}/job/", "/work")
