@@ -123,6 +123,14 @@ def level_norm(levels: np.ndarray):
     return mcolors.Normalize(vmin=lo, vmax=hi), plt.get_cmap(LEVEL_CMAP)
 
 
+def level_scale(levels):
+    """The levels as an array, the index of the smallest (the row without noise), the indices of
+    the noisy levels, and the colour norm and map of the noisy levels."""
+    lv = levels_of(levels)
+    noisy = [k for k in range(len(lv)) if lv[k] > 0]
+    return lv, int(np.argmin(lv)), noisy, *level_norm(lv)
+
+
 def fmt_level(e: float) -> str:
     return f"{e:g}"
 

@@ -12,7 +12,7 @@ from matplotlib.patches import Patch
 from common.model.constants import LEFT, NONE, RIGHT
 
 from .base import (AGENT_STYLES, JUDGMENT_COLORS, JUDGMENT_NAMES, STYLE, agent_heading, agents_of, fmt_level,
-                   level_norm, levels_of, probs_of, save_figure, suptitle)
+                   level_scale, levels_of, probs_of, save_figure, suptitle)
 
 
 def fig5_default(p: Mapping[str, np.ndarray], levels, out_dir: Path,
@@ -74,11 +74,8 @@ def fig6_single(p: Mapping[str, np.ndarray], levels, out_dir: Path,
     1 = task 2 (token R, correct = right). Top row: noise 0 (or the smallest level) as stacked
     bars; bottom row: P(correct) for every noisy level overlaid, coloured by level.
     """
-    lv = levels_of(levels)
+    lv, i0, noisy, norm, cmap = level_scale(levels)
     agents = agents_of(p)
-    i0 = int(np.argmin(lv))
-    noisy = [k for k in range(len(lv)) if lv[k] > 0]
-    norm, cmap = level_norm(lv)
     task_info = ((0, "task 1 (token L)", LEFT), (1, "task 2 (token R)", RIGHT))
     n_ag = len(agents)
     with plt.rc_context(STYLE):

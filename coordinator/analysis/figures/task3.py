@@ -11,7 +11,7 @@ from matplotlib.lines import Line2D
 
 from common.model.constants import LEFT, NONE, RIGHT
 
-from .base import (COLORS, JUDGMENT_NAMES, STYLE, agent_heading, agents_of, fmt_level, level_norm, levels_of,
+from .base import (COLORS, JUDGMENT_NAMES, STYLE, agent_heading, agents_of, fmt_level, level_scale, levels_of,
                    probs_of, save_figure, suptitle)
 
 
@@ -138,11 +138,8 @@ def fig9_choice(p: Mapping[str, np.ndarray], levels, out_dir: Path,
                 stem: str = "fig9_choice") -> list[Path]:
     """Choice response curves in task 3: P(right) vs d = Position(R) - Position(L), top row
     without noise, bottom row every noisy level overlaid. d > 0: token R is met first."""
-    lv = levels_of(levels)
+    lv, i0, noisy, norm, cmap = level_scale(levels)
     agents = agents_of(p)
-    i0 = int(np.argmin(lv))
-    noisy = [k for k in range(len(lv)) if lv[k] > 0]
-    norm, cmap = level_norm(lv)
     n_ag = len(agents)
     with plt.rc_context(STYLE):
         fig, axes = plt.subplots(2, n_ag, figsize=(4.6 * n_ag + 0.8, 5.6), sharey=True,
