@@ -16,6 +16,15 @@ from ..spec import RunSpec, add_spec_flags, given_flat
 from .rundir import RunDirError
 
 
+RUN_ERRORS = (RunDirError, ZenohConfigError, PoolError, ValueError)  # what a run or a study says as CLIError
+
+
+def speed_text(summary: dict) -> str:
+    """The agent-steps, wall time and rate of a run's or a study's summary, for its last line."""
+    return (f"{summary['agent_steps']:,} agent-steps in {summary['wall_s']:.1f} s "
+            f"({summary['agent_steps_per_s'] / 1e6:.2f} M/s)")
+
+
 def settings_of(args) -> tuple[RunSpec, PoolSettings]:
     """The run spec and the pool settings: defaults < the TOML file < flags."""
     try:
@@ -59,15 +68,14 @@ def cmd_run(args) -> int:
     try:
         summary = run(spec, tr, out=Path(args.out), resume=Path(args.resume) if args.resume else None,
                       quiet=args.quiet, jsonl=args.jsonl, stop_after=args.stop_after)
-    except (RunDirError, ZenohConfigError, PoolError, ValueError) as exc:
+    except RUN_ERRORS as exc:
         raise CLIError(str(exc)) from None
     if args.jsonl:
         print(json.dumps({"summary": summary}), flush=True)
     else:
-        print(f"run {summary['run_dir']}: {summary['generations']} generations, "
-              f"{summary['agent_steps']:,} agent-steps in {summary['wall_s']:.1f} s "
-              f"({summary['agent_steps_per_s'] / 1e6:.2f} M/s), {summary['workers']} workers, "
-              f"{summary['items']} items, {summary['items_requeued']} requeued", file=sys.stderr)
+        print(f"run {summary['run_dir']}: {summary['generations']} generations, {speed_text(summary)}, "
+              f"{summary['workers']} workers, {summary['items']} items, {summary['items_requeued']} requeued",
+              file=sys.stderr)
     return 0
 
 

@@ -7,11 +7,10 @@ import sys
 from pathlib import Path
 
 from common.settings import SettingsError, add_flags
-from common.wire.zconfig import ZenohConfigError, add_zenoh_args
+from common.wire.zconfig import add_zenoh_args
 
 from ..errors import CLIError, UsageError
-from ..ga.rundir import RunDirError
-from ..pool.server import PoolError
+from ..ga.commands import RUN_ERRORS, speed_text
 from ..pool.settings import PoolSettings
 
 
@@ -42,14 +41,13 @@ def cmd_study(args) -> int:
     study, out, tr = args._study, args._out, args._transport
     try:
         summary = run_study(study, out, tr, concurrency=args.concurrency, quiet=args.quiet)
-    except (StudyError, RunDirError, ZenohConfigError, PoolError, ValueError) as exc:
+    except (StudyError, *RUN_ERRORS) as exc:
         raise CLIError(str(exc)) from None
     if args.json:
         print(json.dumps(summary))
     else:
         print(f"study {summary['study']}: {summary['runs']} runs ({summary['computed']} computed now), "
-              f"{summary['agent_steps']:,} agent-steps in {summary['wall_s']:.1f} s "
-              f"({summary['agent_steps_per_s'] / 1e6:.2f} M/s); {summary['page']}", file=sys.stderr)
+              f"{speed_text(summary)}; {summary['page']}", file=sys.stderr)
     return 0
 
 
