@@ -22,3 +22,12 @@ def exit_now(code: int | None) -> None:
         except Exception:
             pass
     os._exit(0 if code is None else int(code))
+
+
+def entry_point(main, command: str):
+    """The console-script entry of `command`: `main()`, then exit_now with what it returns."""
+    def entry() -> None:
+        exit_now(main())
+
+    entry.__doc__ = f"The `{command}` command: main(), then out without the interpreter's shutdown (common/exit.py)."
+    return entry

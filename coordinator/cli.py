@@ -6,6 +6,8 @@ import logging
 import signal
 import sys
 
+from common.exit import entry_point
+
 from .errors import CLIError, UsageError
 
 
@@ -71,11 +73,7 @@ def main(argv=None) -> int:
         return 130
 
 
-def entry() -> None:
-    """The `coordinator` command: main(), then out without the interpreter's shutdown (common/exit.py)."""
-    from common.exit import exit_now
-
-    exit_now(main())
+entry = entry_point(main, "coordinator")
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ import time
 import uuid
 from dataclasses import dataclass
 
+from common.exit import entry_point
 from common.settings import SettingsError, add_flags, check, from_flags, setting, to_mapping
 
 from .loop import NO_JOB_WARN_S
@@ -189,11 +190,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def entry() -> None:
-    """The `worker` command: main(), then out without the interpreter's shutdown (common/exit.py)."""
-    from common.exit import exit_now
-
-    exit_now(main())
+entry = entry_point(main, "worker")
 
 
 if __name__ == "__main__":
