@@ -8,7 +8,7 @@ from __future__ import annotations
 from functools import lru_cache
 
 from common.evolve import offspring
-from common.model.evaluate import evaluate_population, maze_arrays, run_episodes
+from common.model.evaluate import evaluate_episodes, evaluate_population, maze_arrays
 from common.model.maze import parse_maze
 from common.wire.tmaze import (PAYLOADS, DrawnArrangements, EpisodeOutcomes, GAPayload, OffspringPayload, GAScores, digest,
                                genome_bytes)
@@ -53,11 +53,11 @@ def prepare(kind: str, body: bytes, fetch=None):
 
         return run_ga, len(p.genomes) * trials * p.params.t_max
 
-    def run_episodes_():
-        res = run_episodes(p.genomes, p.genome_index, p.left, p.right, p.x0, m, p.params)
+    def run_given():
+        res = evaluate_episodes(p.genomes, p.genome_index, p.left, p.right, p.x0, m, p.params)
         return EpisodeOutcomes(res.judgment, res.steps, res.crashes, res.perceived).encode(), res.agent_steps
 
-    return run_episodes_, len(p.genome_index) * p.params.t_max
+    return run_given, len(p.genome_index) * p.params.t_max
 
 
 def compute(kind: str, body: bytes, fetch=None) -> tuple[bytes, int]:

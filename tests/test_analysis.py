@@ -6,7 +6,7 @@ import re
 import numpy as np
 import pytest
 
-from common.model.evaluate import run_episodes
+from common.model.evaluate import evaluate_episodes
 from common.model.genome import genome_key, random_genomes
 from coordinator.analysis.sweeps import (Condition, Runner, initial_inputs, probabilities, sweep_basin,
                                          sweep_default, sweep_single, sweep_task3)
@@ -37,7 +37,7 @@ def test_sweep_probabilities_equal_the_kernel_episodes(genomes):
     levels = (0.0, 0.2)
     p = sweep_default(r, 1, levels, episodes=40)
     x0 = initial_inputs(1, genome_key(genomes[1]), Condition(1, 0, 0, 0.2, 40))
-    res = run_episodes(genomes, np.full(40, 1), 0, 0, x0)
+    res = evaluate_episodes(genomes, np.full(40, 1), 0, 0, x0)
     assert np.allclose(p[1], np.bincount(res.judgment, minlength=3) / 40)
     assert np.allclose(p.sum(axis=1), 1.0)
 

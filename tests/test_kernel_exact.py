@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import reference as ref
-from common.model.evaluate import run_episodes, trace_episode
+from common.model.evaluate import evaluate_episodes, trace_episode
 from common.model.genome import random_genomes
 
 N_GENOMES = 1000
@@ -71,7 +71,7 @@ def test_batch_kernel_matches_reference_on_every_episode(workload):
     left = np.array([e[1] for e in eps])
     right = np.array([e[2] for e in eps])
     x0 = np.array([e[3] for e in eps])
-    res = run_episodes(g, gi, left, right, x0)
+    res = evaluate_episodes(g, gi, left, right, x0)
     names = ("none", "left", "right")
     mismatches = []
     for k, exp in enumerate(expected):
@@ -103,12 +103,12 @@ def test_batch_results_do_not_depend_on_batch_composition(workload):
     left = np.array([eps[k][1] for k in sel])
     right = np.array([eps[k][2] for k in sel])
     x0 = np.array([eps[k][3] for k in sel])
-    together = run_episodes(g, gi, left, right, x0)
-    rev = run_episodes(g, gi[::-1], left[::-1], right[::-1], x0[::-1])
+    together = evaluate_episodes(g, gi, left, right, x0)
+    rev = evaluate_episodes(g, gi[::-1], left[::-1], right[::-1], x0[::-1])
     assert (together.steps == rev.steps[::-1]).all()
     assert (together.judgment == rev.judgment[::-1]).all()
     for k in range(0, len(sel), 15):
-        alone = run_episodes(g, gi[k:k + 1], left[k:k + 1], right[k:k + 1], x0[k:k + 1])
+        alone = evaluate_episodes(g, gi[k:k + 1], left[k:k + 1], right[k:k + 1], x0[k:k + 1])
         assert alone.steps[0] == together.steps[k] and alone.crashes[0] == together.crashes[k]
 
 
@@ -122,7 +122,7 @@ def test_the_vector_width_chosen_is_the_one_that_runs():
 
     from common.model.jit import njit
 
-    run_episodes(random_genomes(np.random.default_rng(0), 2), [0, 1], [3, 0], [0, 4])  # compiled, run
+    evaluate_episodes(random_genomes(np.random.default_rng(0), 2), [0, 1], [3, 0], [0, 4])  # compiled, run
     sig = kernel._run.signatures[0]
     fresh = njit(error_model="numpy")(kernel._run.py_func)  # the same code, compiled here (cached code hides its asm)
     fresh.compile(sig)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from common.evolve import offspring
-from common.model.evaluate import evaluate_population, run_episodes
+from common.model.evaluate import evaluate_population, evaluate_episodes
 from common.model.genome import random_genomes
 from common.model.maze import default_maze
 from common.model.params import ModelParams
@@ -133,7 +133,7 @@ def test_episode_work_gives_the_kernels_outcomes_in_order():
     gi, left, right = np.array([0, 1, 1, 0, 1]), np.array([3, 0, 9, 0, 2]), np.array([0, 4, 0, 0, 7])
     x0 = 0.5 + np.random.default_rng(3).uniform(-0.2, 0.2, (5, 12))
     params = ModelParams(t_max=80)
-    want = run_episodes(g, gi, left, right, x0, None, params)
+    want = evaluate_episodes(g, gi, left, right, x0, None, params)
     sub = pool_client().run(EpisodeWork(EpisodesPayload(g, gi, left, right, x0, params)), "episodes")
     for k in ("judgment", "steps", "crashes", "perceived"):
         assert np.array_equal(sub.results[k], getattr(want, k)), k

@@ -55,9 +55,9 @@ class EpisodeResults:
     agent_steps: int
 
 
-def run_episodes(genomes, genome_index, left, right, x0=None, maze: Maze | kernel.MazeArrays | None = None,
-                 params: ModelParams = ModelParams()) -> EpisodeResults:
-    """Run a batch of episodes: episode e uses genome genomes[genome_index[e]], token L at
+def evaluate_episodes(genomes, genome_index, left, right, x0=None, maze: Maze | kernel.MazeArrays | None = None,
+                     params: ModelParams = ModelParams()) -> EpisodeResults:
+    """Run the given episodes: episode e uses genome genomes[genome_index[e]], token L at
     Position left[e] and token R at right[e] (0 = absent), initial inputs x0[e] (default 0.5)."""
     genomes = check_genomes(genomes, "genomes")
     gi = np.array(genome_index, dtype=np.int64).reshape(-1)
