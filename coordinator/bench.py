@@ -42,7 +42,7 @@ def _measure(seconds: float) -> tuple[int, float]:
             return steps, best
 
 
-def _child(seconds, q):
+def _measure_core(seconds, q):
     q.put(_measure(seconds)[1])
 
 
@@ -65,7 +65,7 @@ def bench_kernel(seconds: float = 3.0, cores: int | None = None) -> dict:
     one = _measure(seconds)[1]
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
-    procs = [ctx.Process(target=_child, args=(seconds, q)) for _ in range(cores)]
+    procs = [ctx.Process(target=_measure_core, args=(seconds, q)) for _ in range(cores)]
     for p in procs:
         p.start()
     rates = [q.get() for _ in procs]

@@ -28,7 +28,7 @@ from .progress import fmt_duration
 log = logging.getLogger("coordinator.status")
 
 
-def ask(session, ns: str, timeout: float) -> tuple[list[JobStatus], int]:
+def query_statuses(session, ns: str, timeout: float) -> tuple[list[JobStatus], int]:
     """The status of every job that answers within `timeout`, by job id, and how many answers
     were dropped.  Every answer is received (no consolidation: a rogue answering on a real
     job's key cannot replace that job's answer) and judged on its own: garbage, a message over
@@ -137,7 +137,7 @@ def cmd_status(args) -> int:
     with session:
         try:
             while True:
-                jobs, dropped = ask(session, args.namespace, args.timeout)
+                jobs, dropped = query_statuses(session, args.namespace, args.timeout)
                 text = json.dumps(as_json(jobs, dropped)) if args.json else render(jobs, dropped)
                 if not args.watch:
                     print(text, flush=True)

@@ -8,7 +8,7 @@ import pytest
 
 from common.model.evaluate import evaluate_episodes
 from common.model.genome import genome_key, random_genomes
-from coordinator.analysis.sweeps import (Condition, Runner, initial_inputs, probabilities, sweep_basin,
+from coordinator.analysis.sweeps import (Condition, Sweeper, initial_inputs, probabilities, sweep_basin,
                                          sweep_default, sweep_single, sweep_task3)
 from helpers import Procs, images_loaded_in_chromium
 
@@ -33,7 +33,7 @@ def test_noise_depends_only_on_seed_genome_and_condition(genomes):
 
 
 def test_sweep_probabilities_equal_the_kernel_episodes(genomes):
-    r = Runner(genomes, seed=1)
+    r = Sweeper(genomes, seed=1)
     levels = (0.0, 0.2)
     p = sweep_default(r, 1, levels, episodes=40)
     x0 = initial_inputs(1, genome_key(genomes[1]), Condition(1, 0, 0, 0.2, 40))
@@ -53,7 +53,7 @@ def pool_runner_factory(tmp_path_factory):
         cm = open_pool(Transport(PoolSettings(workers=workers)), f"sweep-test-{workers}-{len(opened)}")
         server = cm.__enter__()
         opened.append(cm)
-        return Runner(genomes, seed=seed, server=server)
+        return Sweeper(genomes, seed=seed, server=server)
 
     yield make
     for cm in opened:
@@ -62,7 +62,7 @@ def pool_runner_factory(tmp_path_factory):
 
 def test_pool_sweep_equals_in_process_whatever_the_workers(genomes, pool_runner_factory):
     levels = (0.0, 0.3)
-    local = Runner(genomes, seed=1)
+    local = Sweeper(genomes, seed=1)
     want_single = sweep_single(local, 1, levels, episodes=6)
     want_t3 = sweep_task3(local, 0, (0.0,), episodes=1)
     want_basin = sweep_basin(local, 1, 3, 20, 10, (2, 5), grid=9)["judgment"]
@@ -76,7 +76,7 @@ def test_pool_sweep_equals_in_process_whatever_the_workers(genomes, pool_runner_
 
 def test_interrupted_sweep_reuses_what_was_computed(genomes, tmp_path, monkeypatch):
     conds = [Condition(1, p, 0, 0.2, 20) for p in range(1, 11)]
-    first = Runner(genomes, seed=2, cache_dir=tmp_path)
+    first = Sweeper(genomes, seed=2, cache_dir=tmp_path)
     want = first.judgments(conds)
     assert first.episodes_run == 200
     # lose two conditions (as if the sweep had stopped before them)
@@ -84,12 +84,12 @@ def test_interrupted_sweep_reuses_what_was_computed(genomes, tmp_path, monkeypat
     assert len(files) == 10
     for f in files[:2]:
         f.unlink()
-    again = Runner(genomes, seed=2, cache_dir=tmp_path)
+    again = Sweeper(genomes, seed=2, cache_dir=tmp_path)
     got = again.judgments(conds)
     assert again.episodes_run == 40
     assert all(np.array_equal(a, b) for a, b in zip(want, got))
     # a cache of another seed is not used
-    other = Runner(genomes, seed=3, cache_dir=tmp_path)
+    other = Sweeper(genomes, seed=3, cache_dir=tmp_path)
     other.judgments(conds[:1])
     assert other.episodes_run == 20
 

@@ -241,7 +241,7 @@ def test_sweep_sharing_the_pool_with_a_run_mixes_nothing(reference, procs, tmp_p
     undisturbed reference (draws depend on seed and generation only), and the sweep's numbers
     equal the same episodes computed in-process."""
     from common.model.genome import load_genome
-    from coordinator.analysis.sweeps import Runner, sweep_single
+    from coordinator.analysis.sweeps import Sweeper, sweep_single
 
     port = free_port()
     run = ["--name", "t", "--seed", "11", "--population", "120", "--generations", "400"]
@@ -261,7 +261,7 @@ def test_sweep_sharing_the_pool_with_a_run_mixes_nothing(reference, procs, tmp_p
     assert hist.splitlines()[:11] == ref_hist.splitlines()
     for name in ref_best:
         assert all(np.array_equal(ref_best[name][k], best[name][k]) for k in ref_best[name])
-    local = sweep_single(Runner(load_genome(genome)[None, :], seed=0), 0, (0.0, 0.3), episodes=5)
+    local = sweep_single(Sweeper(load_genome(genome)[None, :], seed=0), 0, (0.0, 0.3), episodes=5)
     rows = (tmp_path / "an" / "single.csv").read_text().splitlines()[1:]
     got = np.array([[float(v) for v in r.split(",")[4:]] for r in rows]).reshape(2, 2, 30, 3)
     assert np.array_equal(got, local)

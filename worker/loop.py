@@ -46,7 +46,7 @@ QUIET_S = 60.0  # refused or malformed replies are logged at most once a minute
 _refused = ThrottledLog(log, QUIET_S)
 
 
-class Jobs:
+class JobLog:
     """One line when the worker joins a job (its first item) and one when it leaves it (no item
     of it for `leave_s`: a generation barrier is not leaving), with the items done.  Several jobs
     may be served at once (items of every answering job are computed in turn)."""
@@ -504,7 +504,7 @@ class Serving:
         self.held: OrderedDict[tuple, Result] = OrderedDict()  # (job, session) -> a result not yet delivered
         self.done = 0
         self.sleep = 0.005  # the idle worker's back-off
-        self.jobs = Jobs()
+        self.jobs = JobLog()
         self.sessions = Sessions()
         self.blobs = BlobCache()
         self.creds = Credentials()

@@ -22,7 +22,7 @@ from common.wire.tmaze import MAX_ITEM_EPISODES
 from ..argcheck import limits, settings_from_args, validate_transport
 from ..errors import CLIError, UsageError
 from ..spec import MAX_GENERATIONS, GASettings, RunSpec, add_spec_flags, given_flat
-from .sweeps import LEVELS, Runner, sweep_basin, sweep_default, sweep_single, sweep_task3
+from .sweeps import LEVELS, Sweeper, sweep_basin, sweep_default, sweep_single, sweep_task3
 
 # A sweep holds the initial inputs and outcomes of all its episodes at once (about 150 bytes an
 # episode, as on the wire): at most this many, some 1.5 GB.
@@ -41,7 +41,7 @@ class SweepSettings:
         check(self)
 
 
-class Progress:
+class SweepProgress:
     """A progress line with ETA on stderr (one line per sweep when not a terminal)."""
 
     def __init__(self, quiet: bool = False):
@@ -225,25 +225,25 @@ def _inputs(v: str) -> tuple[int, int]:
 
 @contextmanager
 def _runner(args, genomes: dict[str, np.ndarray], spec: RunSpec, out: Path):
-    """A Runner in `spec`'s maze and parameters, on the pool (or in-process with --in-process)."""
+    """A Sweeper in `spec`'s maze and parameters, on the pool (or in-process with --in-process)."""
     from ..pool.session import open_pool
 
     g = np.stack(list(genomes.values()))
-    progress = Progress(args.quiet)
+    progress = SweepProgress(args.quiet)
     cache = out / ".cache"
     if args.in_process:
-        yield Runner(g, args.seed, spec, cache_dir=cache, progress=progress)
+        yield Sweeper(g, args.seed, spec, cache_dir=cache, progress=progress)
         return
     with open_pool(args._transport, f"sweep-{uuid.uuid4().hex[:8]}", log_path=out / "workers.log") as server:
         server.describe = lambda: {"kind": "sweep", "name": f"{progress.label or 'sweep'}: {', '.join(genomes)}",
                                    "seed": args.seed, "done": progress.done, "total": progress.total,
                                    "unit": "episode", "eta_s": progress.eta()}
-        yield Runner(g, args.seed, spec, cache_dir=cache, server=server, progress=progress)
+        yield Sweeper(g, args.seed, spec, cache_dir=cache, server=server, progress=progress)
 
 
 # ------------------------------------------------------------------------------ sweeps
 
-def run_default(r: Runner, names: list[str], levels, episodes: int, out: Path) -> dict:
+def run_default(r: Sweeper, names: list[str], levels, episodes: int, out: Path) -> dict:
     from .figures import fig5_default
 
     p = {n: sweep_default(r, k, levels, episodes) for k, n in enumerate(names)}
@@ -253,7 +253,7 @@ def run_default(r: Runner, names: list[str], levels, episodes: int, out: Path) -
     return p
 
 
-def run_single(r: Runner, names, levels, episodes, out: Path) -> dict:
+def run_single(r: Sweeper, names, levels, episodes, out: Path) -> dict:
     from .figures import fig6_single
 
     positions = r.positions
@@ -265,7 +265,7 @@ def run_single(r: Runner, names, levels, episodes, out: Path) -> dict:
     return p
 
 
-def run_task3(r: Runner, names, levels, episodes, out: Path) -> dict:
+def run_task3(r: Sweeper, names, levels, episodes, out: Path) -> dict:
     from .figures import choice_curve, fig7_task3, fig9_choice
 
     p = {n: sweep_task3(r, k, levels, episodes) for k, n in enumerate(names)}
@@ -281,7 +281,7 @@ def run_task3(r: Runner, names, levels, episodes, out: Path) -> dict:
     return p
 
 
-def run_basins(r: Runner, specs: list[tuple[int, str, int, int, int]], inputs, grid, out: Path) -> list[dict]:
+def run_basins(r: Sweeper, specs: list[tuple[int, str, int, int, int]], inputs, grid, out: Path) -> list[dict]:
     """specs: (genome index, title, task, left, right)."""
     from .figures import fig8_basins
 

@@ -3,7 +3,7 @@
 A sweep is a list of *conditions* (genome, token L, token R, noise level, episodes); each
 condition's initial inputs are drawn from (seed, genome, condition) alone, so a sweep's numbers
 do not depend on which worker ran which episode.  Every episode runs in the maze and with the
-model parameters of the spec the Runner is given (a run's own, for `analyze RUN_DIR`).  Results
+model parameters of the spec the Sweeper is given (a run's own, for `analyze RUN_DIR`).  Results
 are cached per condition under `<out>/.cache/`, keyed by seed, parameters and maze, so an
 interrupted sweep started again computes only what is missing.
 """
@@ -94,7 +94,7 @@ class Cache:
         os.replace(tmp, p)
 
 
-class Runner:
+class Sweeper:
     """Runs conditions in the maze and with the model parameters of `spec`, through the pool
     client: on a PoolServer, or in this process (`server=None`)."""
 
@@ -147,13 +147,13 @@ def _episodes(level: float, n: int) -> int:
     return 1 if level == 0 else n
 
 
-def sweep_default(r: Runner, g: int, levels=LEVELS, episodes: int = 100) -> np.ndarray:
+def sweep_default(r: Sweeper, g: int, levels=LEVELS, episodes: int = 100) -> np.ndarray:
     """(levels, 3): judgment probabilities with no token (Fig. 5)."""
     conds = [Condition(g, 0, 0, float(e), _episodes(e, episodes)) for e in levels]
     return probabilities(r.judgments(conds, "default"))
 
 
-def sweep_single(r: Runner, g: int, levels=LEVELS, episodes: int = 100) -> np.ndarray:
+def sweep_single(r: Sweeper, g: int, levels=LEVELS, episodes: int = 100) -> np.ndarray:
     """(2 tasks, levels, positions, 3): task 1 (token L) and task 2 (token R) at every
     Position of the maze (Fig. 6)."""
     positions = r.positions
@@ -162,7 +162,7 @@ def sweep_single(r: Runner, g: int, levels=LEVELS, episodes: int = 100) -> np.nd
     return probabilities(r.judgments(conds, "single")).reshape(2, len(levels), positions, 3)
 
 
-def sweep_task3(r: Runner, g: int, levels=LEVELS, episodes: int = 100) -> np.ndarray:
+def sweep_task3(r: Sweeper, g: int, levels=LEVELS, episodes: int = 100) -> np.ndarray:
     """(levels, positions L, positions R, 3): both tokens, every pair (Figs. 7 and 9)."""
     positions = r.positions
     conds = [Condition(g, pl, pr, float(e), _episodes(e, episodes))
@@ -170,7 +170,7 @@ def sweep_task3(r: Runner, g: int, levels=LEVELS, episodes: int = 100) -> np.nda
     return probabilities(r.judgments(conds, "task3")).reshape(len(levels), positions, positions, 3)
 
 
-def sweep_basin(r: Runner, g: int, task: int, left: int, right: int, inputs=(0, 1), grid: int = 41) -> dict:
+def sweep_basin(r: Sweeper, g: int, task: int, left: int, right: int, inputs=(0, 1), grid: int = 41) -> dict:
     """Judgment over a grid of initial values 0.5 + e1, 0.5 + e2 of two inputs (Fig. 8)."""
     i, j = inputs
     if not (0 <= i < N_IN and 0 <= j < N_IN and i != j):

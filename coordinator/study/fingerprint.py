@@ -120,7 +120,7 @@ def basin_pairs(positions: int) -> list[tuple[int, int]]:
     return paper + [rest[int(k)] for k in pick]
 
 
-class _Episodes:
+class _EpisodesBatch:
     """Episodes of some genomes as one batch of the pool (`submit`), their outcomes in
     `outcomes` (arrays in episode order) once it is in."""
 
@@ -142,7 +142,7 @@ class _Episodes:
         return self.sub.results
 
 
-class FingerprintJob(_Episodes):
+class FingerprintBatch(_EpisodesBatch):
     """One batch: the fingerprints of `genomes`."""
 
     def __init__(self, genomes: np.ndarray, spec):
@@ -175,7 +175,7 @@ class FingerprintJob(_Episodes):
         return out
 
 
-class BasinJob(_Episodes):
+class BasinBatch(_EpisodesBatch):
     """One batch: the basins of judgment of `genomes` at every pair of `basin_pairs`."""
 
     def __init__(self, genomes: np.ndarray, spec):

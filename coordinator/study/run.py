@@ -27,7 +27,7 @@ from ..pool.client import PoolClient
 from ..pool.session import Transport, open_pool
 from ..progress import eta_s, fmt_duration
 from .dynamics import agent_dynamics
-from .fingerprint import FINGERPRINTS, FORMAT, BasinJob, FingerprintJob, load_fingerprints
+from .fingerprint import FINGERPRINTS, FORMAT, BasinBatch, FingerprintBatch, load_fingerprints
 from .spec import FALLBACK_GENERATION, Cell, StudySpec, second_agent1
 
 log = logging.getLogger("coordinator.study")
@@ -51,8 +51,8 @@ class StudyRun:
         self.path = runs_dir / self.spec.run_name
         self.writer = writer
         self.ga: GARun | None = None
-        self.fp: FingerprintJob | None = None
-        self.basin: BasinJob | None = None
+        self.fp: FingerprintBatch | None = None
+        self.basin: BasinBatch | None = None
         self.fp_gens: list[int] = []
         self.agents: tuple[int, int, int] = (0, 0, 0)  # agent 1, agent 1 by the second rule, agent 2
         self.batch = None
@@ -98,7 +98,7 @@ class StudyRun:
         for r in self._rules():  # every agent's generation (first-partial's fallback too) is measured
             gens.add(min(FALLBACK_GENERATION, last) if r.needs_fingerprints else r.pick(*self.history))
         self.fp_gens = sorted(gens)
-        self.fp = FingerprintJob(self._genomes(self.fp_gens), self.spec)
+        self.fp = FingerprintBatch(self._genomes(self.fp_gens), self.spec)
         self.batch = self.fp.submit(client)
 
     def _rules(self):
@@ -113,7 +113,7 @@ class StudyRun:
         classes = {g: f.strategy() for g, f in self.fps.items()}
         self.agents = tuple(r.pick(*self.history, classes) for r in self._rules())
         self.basin_gens = sorted(set(self.agents[:2]))
-        self.basin = BasinJob(self._genomes(self.basin_gens), self.spec)
+        self.basin = BasinBatch(self._genomes(self.basin_gens), self.spec)
         self.batch = self.basin.submit(client)
 
     def advance(self, client: PoolClient, workers: int) -> bool:
@@ -160,7 +160,7 @@ class StudyRun:
         return f"{self.name:<24} gen {g:>5}/{total}  best {last}"
 
 
-class Progress:
+class StudyProgress:
     """One line per run in flight plus the study's total and ETA (redrawn on a terminal, every
     30 s otherwise); nothing with --quiet."""
 
@@ -208,7 +208,7 @@ def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: in
     total_gens = sum(r.spec.ga.generations for r in todo)
     done_gens = sum(r.spec.ga.generations for r in todo if r not in pending) + \
         sum(r.generations_done() for r in pending)
-    progress = Progress(quiet, total_gens, done_gens)
+    progress = StudyProgress(quiet, total_gens, done_gens)
     job = f"study-{study.name}-{uuid.uuid4().hex[:8]}"
     events = out / "events.jsonl"
 
