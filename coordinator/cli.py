@@ -12,7 +12,7 @@ from .errors import CLIError, UsageError
 
 
 def parser() -> argparse.ArgumentParser:
-    from . import status, tools
+    from . import model_commands, status
     from .analysis import commands as analysis
     from .ga import commands as ga
     from .study import commands as study
@@ -21,7 +21,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     ga.add_commands(sub)
-    tools.add_commands(sub)
+    model_commands.add_commands(sub)
     analysis.add_commands(sub)
     study.add_commands(sub)
     status.add_commands(sub)

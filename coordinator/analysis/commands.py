@@ -90,7 +90,7 @@ def _open_run(run_dir: Path):
 def _agents_of_run(rd, gens: list[int] | None) -> dict[str, tuple[int, np.ndarray]]:
     """{"Agent k (gen g)": (g, genome)}: by default Agent 1 of generation 100 (or the run's
     first tenth) and Agent 2 of the last generation."""
-    from ..tools import load_genome_arg
+    from ..model_commands import load_genome_arg
 
     done = rd.best_generations()
     if not done:
@@ -110,7 +110,7 @@ def _genomes(args) -> tuple[dict[str, np.ndarray], RunSpec, Path | None]:
     """The genomes to analyse, the spec they are analysed in, and the run directory if any:
     --run takes the run's agents in the run's own maze and parameters; --genome takes the
     model flags and --maze."""
-    from ..tools import load_genome_arg, model_spec
+    from ..model_commands import load_genome_arg, model_spec
 
     if getattr(args, "run", None):
         flags = given_flat(args, ("model", "maze"))
@@ -432,7 +432,7 @@ def _report_numbers(numbers, names, levels, hi, pd, ps, p3):
 def add_commands(sub) -> None:
     from common.wire.zconfig import add_zenoh_args
 
-    from ..tools import positions_arg
+    from ..model_commands import positions_arg
 
     def common(p):
         add_flags(p, SweepSettings)

@@ -1,4 +1,4 @@
-"""The model tools: `coordinator maze`, `trace`, `evaluate`, `bench` (in-process, no Zenoh)."""
+"""The model commands: `coordinator maze`, `trace`, `evaluate`, `bench` (in-process, no Zenoh)."""
 from __future__ import annotations
 
 import argparse
@@ -118,12 +118,16 @@ def maze_check(maze, args) -> int:
     return 0 if all(c.holds for c in checks) else 1
 
 
+def _genome_in_maze(args):
+    """(run spec, its maze, the genome) a model command is given."""
+    spec = args._spec
+    return spec, spec.maze.load(), load_genome_arg(args.genome)
+
+
 def cmd_trace(args) -> int:
     from common.model.evaluate import trace_episode
 
-    spec = args._spec
-    maze = spec.maze.load()
-    g = load_genome_arg(args.genome)
+    spec, maze, g = _genome_in_maze(args)
     t = trace_episode(g, args.left, args.right, args.init, maze, spec.model)
     if args.json:
         print(json.dumps(t))
@@ -138,9 +142,7 @@ def cmd_trace(args) -> int:
 def cmd_evaluate(args) -> int:
     from common.model.evaluate import check_arrangements, evaluate_population
 
-    spec = args._spec
-    maze = spec.maze.load()
-    g = load_genome_arg(args.genome)
+    spec, maze, g = _genome_in_maze(args)
     try:
         arr = json.loads(Path(args.arrangements).read_text(encoding="utf-8"))
     except OSError as exc:
