@@ -416,7 +416,7 @@ def test_a_liar_is_caught_by_second_opinions_and_its_results_computed_again(mode
     _drive(q, ["h1", "liar", "h2"], liar="liar", lie=lie)
     assert list(q.liars) == ["liar"]
     assert (values == [u * u + 1 for u in range(n)]).all()  # every unit true at the end
-    assert q.batch.work == sum(c * 10 for c in (a.count for a in q.batch.accepted.values()))
+    assert q.batch.agent_steps == sum(c * 10 for c in (a.count for a in q.batch.accepted.values()))
 
 
 def test_a_liar_on_a_critical_unit_is_caught_by_the_coordinator():

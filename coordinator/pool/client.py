@@ -89,7 +89,7 @@ class Submission:
 
     @property
     def agent_steps(self) -> int:
-        return self.batch.work + self.local_steps
+        return self.batch.agent_steps + self.local_steps
 
     @property
     def items(self) -> int:

@@ -169,7 +169,7 @@ class Batch:
         self.critical = critical
         self.max_units = max(1, int(max_units))
         self.stream = stream or kind
-        self.work = 0  # agent-steps of the accepted results
+        self.agent_steps = 0  # of the accepted results
         self.items = 0
         self.requeued = 0
         self.next_start = 0
@@ -472,7 +472,7 @@ class WorkQueue:
         self._remove(res.item)
         b.done[rng] = True
         b.n_done += lease.count
-        b.work += int(res.work)
+        b.agent_steps += int(res.work)
         b.accepted[lease.start] = Accepted(lease.count, bytes(res.body), int(res.work), lease.worker)
         peer = self.peer(lease.worker)
         self._credit(lease.worker, res, lease, now)
@@ -609,7 +609,7 @@ class WorkQueue:
         except ValueError as exc:
             b.error = f"units {start}..{start + acc.count - 1}: the coordinator's own result is refused: {exc}"
             return
-        b.work += work - acc.work
+        b.agent_steps += work - acc.work
         acc.body, acc.work, acc.confirmed = body, work, COORDINATOR
         self._checked(b, start)
 
@@ -641,7 +641,7 @@ class WorkQueue:
         acc = b.accepted.pop(start)
         b.done[start:start + acc.count] = False
         b.n_done -= acc.count
-        b.work -= acc.work
+        b.agent_steps -= acc.work
         b.critical_ok = b.critical is None
         self._checked(b, start)
         b.retry.append((start, acc.count))
@@ -740,7 +740,7 @@ class WorkQueue:
             self._remove(v.item)
         b.done[start:start + count] = True
         b.n_done += count
-        b.work += work
+        b.agent_steps += work
         b.accepted[start] = Accepted(count, body, work, COORDINATOR, COORDINATOR)
         del b.failures[start]
         for w in dict.fromkeys(reporters):

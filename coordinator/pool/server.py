@@ -63,7 +63,7 @@ class _Worker:
     """What one worker has done for this job."""
 
     items: int = 0
-    work: int = 0
+    agent_steps: int = 0
     errors: int = 0
     last_seen: float = 0.0
     recent: deque = field(default_factory=deque)  # (time, agent-steps) of recent results
@@ -311,7 +311,7 @@ class PoolServer:
                 accepted = self.queue.result(res, now)
                 if accepted:
                     w.items += 1
-                    w.work += res.work
+                    w.agent_steps += res.work
                     for recent in (w.recent, self.recent):
                         recent.append((now, res.work))
                         _prune(recent, now)
@@ -399,7 +399,7 @@ class PoolServer:
         for lease in q.leases.values():
             leases[lease.worker] = leases.get(lease.worker, 0) + 1
         queued = sum(b.n - b.next_start + sum(c for _, c in b.retry) for b in q.batches.values())
-        rows = [WorkerStatus(wid, wid.rsplit("-", 2)[0] if wid.count("-") >= 2 else "", w.items, w.work,
+        rows = [WorkerStatus(wid, wid.rsplit("-", 2)[0] if wid.count("-") >= 2 else "", w.items, w.agent_steps,
                              round(_rate(w.recent, now, self.started), 1), round(now - w.last_seen, 2), w.errors,
                              leases.get(wid, 0))
                 for wid, w in sorted(self.workers.items()) if w.items]  # only workers that delivered
