@@ -67,7 +67,7 @@ def main(argv=None):
     from common.model.params import ModelParams
     from common.wire.tmaze import GAPayload, OffspringPayload, GAScores, digest, genome_bytes
     from common.wire.zconfig import free_port, make_config
-    from coordinator.pool.queue import Batch, ChunkPolicy, WorkQueue
+    from coordinator.pool.queue import Batch, ItemPolicy, WorkQueue
     from coordinator.pool.server import PoolServer
 
     port = free_port()
@@ -77,7 +77,7 @@ def main(argv=None):
     genomes = np.random.default_rng(0).uniform(-1, 1, (args.items * args.genomes, 360))
     arr = {"task1": np.arange(1, 11), "task2": np.arange(1, 11), "task3": np.ones((10, 2), int)}
     with zenoh.open(make_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"])) as session:
-        q = WorkQueue("bench", ChunkPolicy(min_units=args.genomes))
+        q = WorkQueue("bench", ItemPolicy(min_units=args.genomes))
         server = PoolServer(session, ns, q)
         procs = [ctx.Process(target=fake_worker, args=(port, ns, i, done)) for i in range(args.workers)]
         for p in procs:
@@ -116,9 +116,9 @@ def main(argv=None):
           f"{args.workers / rate * 1e3:.2f} ms round trip per item per worker")
     for item_s in (0.05, 0.25, 1.0):
         print(f"  items of {item_s:.2f} s: one coordinator keeps ~{rate * item_s:,.0f} workers busy")
-    from coordinator.pool.queue import ChunkPolicy
+    from coordinator.pool.queue import ItemPolicy
 
-    p = ChunkPolicy()
+    p = ItemPolicy()
     for workers in (100, 1000, 4000):
         t = max(p.target_s, workers / p.items_per_s)
         print(f"  {workers} workers at the default item size: items of {t:.2f} s, {workers / t:,.0f} items/s "

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from common.wire.envelope import Item, Result
-from coordinator.pool.queue import COORDINATOR, Batch, ChunkPolicy, WorkQueue
+from coordinator.pool.queue import COORDINATOR, Batch, ItemPolicy, WorkQueue
 
 
 class Q(WorkQueue):
@@ -79,7 +79,7 @@ def deliver_one(q, worker, t=0.0):
 
 
 def test_units_are_handed_out_exactly_once_and_batch_finishes():
-    q = Q(ChunkPolicy())
+    q = Q(ItemPolicy())
     got = []
     q.start(make_batch(1000, got))
     q.workers |= {"a", "b"}
@@ -114,7 +114,7 @@ def test_items_of_a_dead_worker_are_requeued():
 
 
 def test_expired_leases_are_requeued_and_late_results_ignored_once_done():
-    q = Q(ChunkPolicy(lease_min_s=1.0, lease_factor=0.0))
+    q = Q(ItemPolicy(lease_min_s=1.0, lease_factor=0.0))
     got = []
     q.start(make_batch(10, got))
     it = q.request("a", 0.0)
@@ -137,7 +137,7 @@ def test_results_from_another_batch_or_unknown_items_are_ignored():
 
 
 def test_straggler_is_duplicated_and_first_result_wins():
-    q = Q(ChunkPolicy(straggler_min_s=1.0))
+    q = Q(ItemPolicy(straggler_min_s=1.0))
     got = []
     q.start(make_batch(40, got))
     q.workers |= {"a", "b"}
@@ -168,7 +168,7 @@ def test_a_new_identity_holds_one_item_and_more_once_it_delivered():
 
 
 def test_expired_leases_cut_what_a_worker_may_hold_then_suspend_it():
-    q = Q(ChunkPolicy(lease_min_s=1.0, lease_factor=0.0, suspend_s=60.0))
+    q = Q(ItemPolicy(lease_min_s=1.0, lease_factor=0.0, suspend_s=60.0))
     q.start(make_batch(1000, []))
     deliver_one(q, "w")
     for k in range(q.policy.max_held):
@@ -214,7 +214,7 @@ def test_a_new_identity_outrun_by_its_backup_copy_is_proven_by_its_equal_late_re
     and the far worker stayed at one item, outrun every time); a different late result proves
     nothing, and with an evaluator it is settled as a second opinion (the liar quarantined)."""
     for honest in (True, False):
-        q = Q(ChunkPolicy(recheck=0.0, probation=0))
+        q = Q(ItemPolicy(recheck=0.0, probation=0))
         ev = Evaluator() if evaluator else None
         q.start(make_batch(8, [], ev))
         deliver_one(q, "near")
@@ -337,7 +337,7 @@ def test_items_grow_with_the_pool_past_what_one_coordinator_serves():
     """With few workers an item is about target_s of work; with so many that such items would
     come faster than items_per_s, items last workers / items_per_s instead (the guided cut of
     the end of a batch still applies)."""
-    policy = ChunkPolicy(target_s=0.25, items_per_s=2000.0)
+    policy = ItemPolicy(target_s=0.25, items_per_s=2000.0)
     for workers, want in ((2, 0.25), (500, 0.25), (1000, 0.5), (4000, 2.0)):
         q = Q(policy)
         q.start(make_batch(20_000_000, []))  # large enough for the guided cut not to bind
@@ -400,7 +400,7 @@ def test_a_liar_is_caught_by_second_opinions_and_its_results_computed_again(mode
     n = 300
     values = np.zeros(n, np.int64)
     ev = Evaluator()
-    q = Q(ChunkPolicy(recheck=0.0, probation=2))
+    q = Q(ItemPolicy(recheck=0.0, probation=2))
     q.start(make_batch(n, [], ev, values=values))
     lied = []
 
@@ -425,7 +425,7 @@ def test_a_liar_on_a_critical_unit_is_caught_by_the_coordinator():
     n = 100
     values = np.zeros(n, np.int64)
     ev = Evaluator()
-    q = Q(ChunkPolicy(recheck=0.0, probation=0))
+    q = Q(ItemPolicy(recheck=0.0, probation=0))
     q.start(make_batch(n, [], ev, critical=lambda: np.argsort(-values, kind="stable")[:5], values=values))
     _drive(q, ["h", "liar"], liar="liar", lie=lambda body: b",".join([b"10000000"] * len(body.split(b","))))
     assert list(q.liars) == ["liar"] and (values == [u * u + 1 for u in range(n)]).all()
@@ -433,7 +433,7 @@ def test_a_liar_on_a_critical_unit_is_caught_by_the_coordinator():
 
 
 def test_a_fraction_of_ranges_is_checked_by_a_keyed_hash_of_the_range():
-    q = Q(ChunkPolicy(recheck=0.1, probation=0, min_units=1))
+    q = Q(ItemPolicy(recheck=0.1, probation=0, min_units=1))
     b = q.start(make_batch(4000, [], Evaluator()))
     chosen = sum(q._chosen(b, s, 1) for s in range(4000))
     assert 300 < chosen < 500
@@ -443,7 +443,7 @@ def test_a_fraction_of_ranges_is_checked_by_a_keyed_hash_of_the_range():
 def test_an_honest_pool_keeps_every_result_and_confirms_the_checked_ones():
     n = 500
     values = np.zeros(n, np.int64)
-    q = Q(ChunkPolicy(recheck=0.2))
+    q = Q(ItemPolicy(recheck=0.2))
     q.start(make_batch(n, [], Evaluator(), values=values))
     _drive(q, ["a", "b", "c"])
     assert not q.liars and q.stats.mismatches == 0 and q.stats.confirmed > 0
@@ -454,7 +454,7 @@ def test_an_honest_pool_keeps_every_result_and_confirms_the_checked_ones():
 def test_a_liar_giving_false_second_opinions_is_caught_and_the_batch_finishes():
     n = 300
     values = np.zeros(n, np.int64)
-    q = Q(ChunkPolicy(recheck=0.5, probation=2))
+    q = Q(ItemPolicy(recheck=0.5, probation=2))
     q.start(make_batch(n, [], Evaluator(), values=values))
     _drive(q, ["h1", "liar", "h2"], liar="liar", lie=lambda body: b",".join([b"0"] * len(body.split(b","))),
            checks_only=True)
@@ -471,14 +471,14 @@ def test_a_first_start_says_its_local_workers_are_starting_not_that_none_is_conn
     import zenoh
 
     from common.wire.zconfig import make_config
-    from coordinator.pool.queue import ChunkPolicy, WorkQueue
+    from coordinator.pool.queue import ItemPolicy, WorkQueue
     from coordinator.pool.server import PoolServer
     from helpers import free_port
 
     cfg = make_config(mode="router", listen=[f"tcp/127.0.0.1:{free_port()}"])
     with zenoh.open(cfg) as session:
         for local, words in ((2, "2 local worker processes starting"), (0, "no worker connected")):
-            server = PoolServer(session, "tmaze-test", WorkQueue(f"job-{local}", ChunkPolicy()))
+            server = PoolServer(session, "tmaze-test", WorkQueue(f"job-{local}", ItemPolicy()))
             server.local_workers = local
             caplog.clear()
             t_end = time.monotonic() + 0.4

@@ -16,7 +16,7 @@ from common.wire.envelope import Item, Result
 from common.wire.tmaze import DrawnArrangements, EpisodesPayload, EpisodeWork, GAWork
 from coordinator.inprocess import pool_client
 from coordinator.pool.client import PoolClient
-from coordinator.pool.queue import ChunkPolicy, WorkQueue
+from coordinator.pool.queue import ItemPolicy, WorkQueue
 
 
 class Squares:
@@ -55,7 +55,7 @@ class Evaluator:
 
 
 def test_results_come_back_in_unit_order_and_each_part_once():
-    q = WorkQueue("job", ChunkPolicy(recheck=0.0, min_units=2))
+    q = WorkQueue("job", ItemPolicy(recheck=0.0, min_units=2))
     client = PoolClient(SimpleNamespace(queue=q), None)
     told, progress = [], []
     sub = client.submit(Squares(20), "toy", parts=[3, 7, 10],

@@ -245,14 +245,14 @@ def test_a_job_leaves_requests_for_another_session_alone():
 
     from common.wire.envelope import Item, Proof, Request, Result, decode_reply
     from common.wire.zconfig import make_config
-    from coordinator.pool.queue import Batch, ChunkPolicy, WorkQueue
+    from coordinator.pool.queue import Batch, ItemPolicy, WorkQueue
     from coordinator.pool.server import PoolServer
 
     absorbed = []
     batch = Batch(8, "test", lambda start, count: f"{start}:{count}".encode(),
                   lambda start, count, body: absorbed.append((start, count)))
     with zenoh.open(make_config(mode="router", listen=[f"tcp/127.0.0.1:{free_port()}"])) as session:
-        server = PoolServer(session, "tmaze-test", WorkQueue("job-s", ChunkPolicy(min_units=2)))
+        server = PoolServer(session, "tmaze-test", WorkQueue("job-s", ItemPolicy(min_units=2)))
         server.queue.start(batch)
         key = "tmaze-test/job/job-s/work"
 

@@ -9,7 +9,7 @@ import pytest
 
 from common.settings import SettingsError, check_value, fields, from_mapping
 from coordinator import cli
-from coordinator.pool.queue import ChunkPolicy
+from coordinator.pool.queue import ItemPolicy
 from coordinator.pool.settings import PoolSettings
 from coordinator.status import StatusSettings
 from coordinator.study.spec import AgentSettings, StudyOptions, parse_study
@@ -125,9 +125,9 @@ def test_a_study_file_without_its_settings_takes_the_fields_defaults():
 
 
 def test_the_chunk_policy_is_built_from_the_pool_settings():
-    default, pool = ChunkPolicy(), PoolSettings()
+    default, pool = ItemPolicy(), PoolSettings()
     assert (default.target_s, default.recheck) == (pool.item_seconds, pool.recheck)
-    given = ChunkPolicy.of(PoolSettings(item_seconds=0.7, recheck=0.2))
+    given = ItemPolicy.of(PoolSettings(item_seconds=0.7, recheck=0.2))
     assert (given.target_s, given.recheck) == (0.7, 0.2)
     assert {k: v for k, v in vars(given).items() if k not in ("target_s", "recheck")} == \
            {k: v for k, v in vars(default).items() if k not in ("target_s", "recheck")}

@@ -54,12 +54,12 @@ def test_identities_that_have_not_delivered_are_a_count_in_the_status_table_and_
     from common.wire.codec import ProtocolError, pack
     from common.wire.envelope import Request
     from common.wire.zconfig import make_config
-    from coordinator.pool.queue import ChunkPolicy, WorkQueue
+    from coordinator.pool.queue import ItemPolicy, WorkQueue
     from coordinator.pool.server import PoolServer
     from coordinator.status import as_json, render
 
     with zenoh.open(make_config(mode="router", listen=[f"tcp/127.0.0.1:{free_port()}"])) as session:
-        server = PoolServer(session, "tmaze-test", WorkQueue("job-o", ChunkPolicy()))
+        server = PoolServer(session, "tmaze-test", WorkQueue("job-o", ItemPolicy()))
         handlers = [session.get("tmaze-test/job/job-o/work", payload=Request(f"made-up-{k}").encode(), timeout=2)
                     for k in range(25)]
         end = time.monotonic() + 5

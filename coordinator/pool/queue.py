@@ -76,7 +76,7 @@ class Lease:
 
 
 @dataclass
-class ChunkPolicy:
+class ItemPolicy:
     """How a queue cuts, leases and checks items: the pool settings' item time and re-check
     share (`of`), and the queue's own constants."""
 
@@ -99,13 +99,13 @@ class ChunkPolicy:
     active_s: float = 5.0  # a worker seen this recently may still take a second opinion
 
     @classmethod
-    def of(cls, pool: PoolSettings) -> "ChunkPolicy":
+    def of(cls, pool: PoolSettings) -> "ItemPolicy":
         """The policy of a job whose pool settings are `pool`."""
         return cls(target_s=pool.item_seconds, recheck=pool.recheck)
 
 
 @dataclass
-class BatchStats:
+class QueueStats:
     items: int = 0
     requeued: int = 0
     duplicates: int = 0  # backup and straggler copies
@@ -137,7 +137,7 @@ class Accepted:
 
     count: int
     body: bytes
-    work: int
+    agent_steps: int
     worker: str
     confirmed: str | None = None  # the worker that computed the same, or COORDINATOR
 
@@ -208,9 +208,9 @@ MAX_WORKER_ERRORS = 3  # errors from one worker without a success in between: th
 
 
 class WorkQueue:
-    def __init__(self, job: str, policy: ChunkPolicy | None = None, events=None):
+    def __init__(self, job: str, policy: ItemPolicy | None = None, events=None):
         self.job = job
-        self.policy = policy or ChunkPolicy()
+        self.policy = policy or ItemPolicy()
         self.events = events or (lambda kind, **kw: None)
         self.batches: dict[int, Batch] = {}  # open batches by id
         self.leases: dict[int, Lease] = {}
@@ -218,7 +218,7 @@ class WorkQueue:
         self.next_item = 1
         self.next_batch = 1
         self.unit_s: dict[str, float] = {}  # measured seconds per unit of each stream (moving average)
-        self.stats = BatchStats()
+        self.stats = QueueStats()
         self.workers: set[str] = set()  # alive (liveliness tokens): sizes the items
         self.delivering: set[str] = set()  # identities that delivered: sizes the items too
         self.peers: dict[str, Peer] = {}
@@ -266,7 +266,7 @@ class WorkQueue:
         k = self._turn % len(bs)
         return bs[k:] + bs[:k]
 
-    def _chunk(self, b: Batch, fresh: int) -> int:
+    def _item_units(self, b: Batch, fresh: int) -> int:
         """Units for the next item of `b`: about `target_s` of work, but never more than
         fresh / (2 x workers) (fresh: units of every open batch not handed out yet), so the
         end of the work is cut finely."""
@@ -372,7 +372,7 @@ class WorkQueue:
         if got is None:
             b = next((b for b in open_ if b.next_start < b.n), None)
             if b is not None:
-                count = self._chunk(b, sum(x.n - x.next_start for x in open_))
+                count = self._item_units(b, sum(x.n - x.next_start for x in open_))
                 got = (b, b.next_start, count)
                 b.next_start += count
                 self._turn += 1
@@ -509,7 +509,7 @@ class WorkQueue:
         if b.evaluator is not None and b.id in self.batches and b.accepted.get(lease.start) is acc:
             b.checking.add(lease.start)  # a second opinion (it confirms, or is settled)
             self._opinion(lease, res, now)
-        elif bytes(res.body) == acc.body and int(res.work) == acc.work:
+        elif bytes(res.body) == acc.body and int(res.work) == acc.agent_steps:
             self._credit(lease.worker, res, lease, now)
         else:
             self.stats.ignored += 1
@@ -538,7 +538,7 @@ class WorkQueue:
             self.stats.ignored += 1
             return False
         self._credit(lease.worker, res, lease, now)
-        if bytes(res.body) == acc.body and int(res.work) == acc.work:
+        if bytes(res.body) == acc.body and int(res.work) == acc.agent_steps:
             acc.confirmed = lease.worker
             self.stats.confirmed += 1
             self._checked(b, lease.start)
@@ -548,7 +548,7 @@ class WorkQueue:
         if truth is None:
             return True
         body, work = truth
-        if (body, work) != (acc.body, acc.work):
+        if (body, work) != (acc.body, acc.agent_steps):
             first = acc.worker
             self._correct(b, lease.start, body, work)
             self.quarantine(first, f"its result for units {lease.start}..{lease.start + lease.count - 1} "
@@ -573,7 +573,7 @@ class WorkQueue:
         if truth is None:
             return
         acc = b.accepted[start]
-        if truth != (acc.body, acc.work):
+        if truth != (acc.body, acc.agent_steps):
             self.stats.mismatches += 1
             worker = acc.worker
             self._correct(b, start, *truth)
@@ -609,8 +609,8 @@ class WorkQueue:
         except ValueError as exc:
             b.error = f"units {start}..{start + acc.count - 1}: the coordinator's own result is refused: {exc}"
             return
-        b.agent_steps += work - acc.work
-        acc.body, acc.work, acc.confirmed = body, work, COORDINATOR
+        b.agent_steps += work - acc.agent_steps
+        acc.body, acc.agent_steps, acc.confirmed = body, work, COORDINATOR
         self._checked(b, start)
 
     def quarantine(self, worker: str, why: str) -> None:
@@ -641,7 +641,7 @@ class WorkQueue:
         acc = b.accepted.pop(start)
         b.done[start:start + acc.count] = False
         b.n_done -= acc.count
-        b.agent_steps -= acc.work
+        b.agent_steps -= acc.agent_steps
         b.critical_ok = b.critical is None
         self._checked(b, start)
         b.retry.append((start, acc.count))

@@ -14,7 +14,7 @@ from common.wire.keys import DEFAULT_NS, check_ns
 from common.wire.zconfig import free_port, make_config
 
 from .local import start_workers, stop_workers
-from .queue import ChunkPolicy, WorkQueue
+from .queue import ItemPolicy, WorkQueue
 from .server import PoolError, PoolServer
 from .settings import PoolSettings
 
@@ -78,7 +78,7 @@ def open_pool(transport: Transport, job: str, events=None, log_path=None):
     finally:
         unopened.stop()
     with session:
-        queue = WorkQueue(job, ChunkPolicy.of(transport.pool))
+        queue = WorkQueue(job, ItemPolicy.of(transport.pool))
         server = PoolServer(session, transport.namespace, queue, events=events)
         procs = None
         n_local = transport.pool.local_workers()

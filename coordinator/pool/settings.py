@@ -1,6 +1,6 @@
 """The pool's settings (flags, or keys of a run's TOML file): the local workers, the time of an
 item and the share of results computed twice.  A job's chunk policy is built from them
-(`queue.ChunkPolicy.of`).  Nothing here changes results."""
+(`queue.ItemPolicy.of`).  Nothing here changes results."""
 from __future__ import annotations
 
 import os
