@@ -113,7 +113,7 @@ class GARun:
         self.rd, self.spec, self.writer = rd, rd.spec, writer
         self.ga = GA(self.spec.ga, self.spec.maze.load().positions)
         self.state: GAState | None = None
-        self.batch: Submission | None = None
+        self.submission: Submission | None = None
         self.t0 = 0.0
         self.agent_steps = 0
         self.generations = 0  # evaluated by this process
@@ -160,8 +160,8 @@ class GARun:
             return self.ga.tell(state, results["scores"][:, 3])[1][:spec.ga.elites]
 
         self.t0 = time.monotonic()
-        self.batch = client.submit(work, f"ga-{spec.run_name}", critical=elites)
-        return self.batch
+        self.submission = client.submit(work, f"ga-{spec.run_name}", critical=elites)
+        return self.submission
 
     def checkpoint(self) -> None:
         """Checkpoint the generation to evaluate next (in the background), unless it is on disk."""
@@ -173,7 +173,7 @@ class GARun:
 
     def finish(self, workers: int) -> dict:
         """The generation's scores are in: select, write its files (in the background), move on."""
-        g, state, b = self.state.generation, self.state, self.batch
+        g, state, b = self.state.generation, self.state, self.submission
         scores = b.results["scores"]
         wall = time.monotonic() - self.t0
         nxt, order = self.ga.tell(self.state, scores[:, 3])
@@ -196,7 +196,7 @@ class GARun:
         self.agent_steps += b.agent_steps
         self.generations += 1
         self.last_best = rec["best_total"]
-        self.batch = None
+        self.submission = None
         return {**rec, "wall_s": round(wall, 4), "workers": workers}
 
 

@@ -53,7 +53,7 @@ COORDINATOR = "the coordinator"  # who confirmed a result that the job computed 
 
 class Evaluator(Protocol):
     """What the coordinator needs to compute items itself (given by the client: the pool knows
-    envelopes, not T-mazes).  `compute(kind, body, fetch) -> (result body, work)` is the worker's
+    envelopes, not T-mazes).  `compute(kind, body, fetch) -> (result body, agent-steps)` is the worker's
     own compute function; `units(kind, result body) -> [bytes]` splits a result into one
     comparable value per unit."""
 

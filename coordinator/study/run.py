@@ -55,7 +55,7 @@ class StudyRun:
         self.basin: BasinBatch | None = None
         self.fp_gens: list[int] = []
         self.agents: tuple[int, int, int] = (0, 0, 0)  # agent 1, agent 1 by the second rule, agent 2
-        self.batch = None
+        self.submission = None
 
     @property
     def name(self) -> str:
@@ -88,7 +88,7 @@ class StudyRun:
 
     def _next(self, client: PoolClient) -> None:
         if not self.ga.done:
-            self.batch = self.ga.submit(client)
+            self.submission = self.ga.submit(client)
             return
         self.writer.flush()  # the best genomes on disk before they are read
         h = read_history(self.path / "history.csv")
@@ -99,7 +99,7 @@ class StudyRun:
             gens.add(min(FALLBACK_GENERATION, last) if r.needs_fingerprints else r.pick(*self.history))
         self.fp_gens = sorted(gens)
         self.fp = FingerprintBatch(self._genomes(self.fp_gens), self.spec)
-        self.batch = self.fp.submit(client)
+        self.submission = self.fp.submit(client)
 
     def _rules(self):
         return (self.study.agent1, second_agent1(self.study.agent1), self.study.agent2)
@@ -114,11 +114,11 @@ class StudyRun:
         self.agents = tuple(r.pick(*self.history, classes) for r in self._rules())
         self.basin_gens = sorted(set(self.agents[:2]))
         self.basin = BasinBatch(self._genomes(self.basin_gens), self.spec)
-        self.batch = self.basin.submit(client)
+        self.submission = self.basin.submit(client)
 
     def advance(self, client: PoolClient, workers: int) -> bool:
         """The open batch is done: go on.  True when the run is finished."""
-        client.close(self.batch)
+        client.close(self.submission)
         if self.fp is None:
             self.ga.finish(workers)
             self._next(client)
@@ -128,7 +128,7 @@ class StudyRun:
             return False
         self._save()
         self.ga.rd.unlock()  # finished: the directory is free for others (a resume, an analysis)
-        self.batch = None
+        self.submission = None
         return True
 
     def _save(self) -> None:
@@ -218,7 +218,7 @@ def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: in
         append_event(events, kind, **kw)
 
     t0 = time.monotonic()  # reset once the pool is up: the figure is over evaluation time
-    work = 0
+    agent_steps = 0
     runs_done = already = len(todo) - len(pending)
     slots: list[StudyRun] = []
     event("study_started", runs=len(todo), pending=len(pending), concurrency=k, pool=asdict(transport.pool))
@@ -234,10 +234,10 @@ def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: in
                         r = pending.pop(0)
                         r.start(client)
                         slots.append(r)
-                    server.wait(lambda: any(s.batch.finished for s in slots),
+                    server.wait(lambda: any(s.submission.finished for s in slots),
                                 progress=lambda: progress.show(slots, done_gens, runs_done, len(todo)))
-                    for s in [s for s in slots if s.batch.finished]:
-                        work += s.batch.agent_steps
+                    for s in [s for s in slots if s.submission.finished]:
+                        agent_steps += s.submission.agent_steps
                         was_fp = s.fp is not None
                         if s.advance(client, len(server.alive)):
                             slots.remove(s)
@@ -258,7 +258,7 @@ def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: in
     wall = time.monotonic() - t0
     page = write_study(study, out)
     summary = {"study": str(out), "runs": len(todo), "computed": runs_done - already,
-               "agent_steps": int(work), "wall_s": round(wall, 3),
-               "agent_steps_per_s": round(work / wall) if wall > 0 and work else 0, "page": str(page)}
+               "agent_steps": int(agent_steps), "wall_s": round(wall, 3),
+               "agent_steps_per_s": round(agent_steps / wall) if wall > 0 and agent_steps else 0, "page": str(page)}
     event("study_finished", **summary)
     return summary
