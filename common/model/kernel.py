@@ -6,14 +6,15 @@ One compiled core (`_run`) runs every episode the system simulates; three entry 
     run_population(genomes, eps, maze, net, gate, out, scores)  tasks 1-3 of every genome, gated
     run_traced(genome, left, right, x0, maze, net, trace)       one episode, recording its path
 
-`LANES` episodes run side by side (`Lanes`: one flat state array, whose row layout `codegen.py`
-documents, lane innermost, and the per-lane counts), so that the generated network step
-(`_step.py`) runs as SIMD arithmetic over lanes.  Each lane holds its own copy of its genome
-(plastic rows included), so one batch mixes genomes, tasks and initial inputs.  A lane whose
-episode ends takes the next waiting episode; when none is left, the last live lane moves into
-the hole so live lanes stay packed (idle lanes keep computing, harmlessly, until the batch is
-done).  `_run` is the loop over steps; each part of a step is a helper inlined into it
-(`inline="always"`), so the compiled code is one function as before.
+`LANES` episodes run side by side in one flat state array (`codegen.py` documents the row
+layout), lane innermost, so that the generated network step (`_step.py`) runs as SIMD arithmetic
+over lanes.  Each lane holds its own copy of its genome (plastic rows included), so one batch
+mixes genomes, tasks and initial inputs.  A lane whose episode ends takes the next waiting
+episode; when none is left, the last live lane moves into the hole so live lanes stay packed
+(idle lanes keep computing, harmlessly, until the batch is done).  `_run` is the loop over
+steps; each part of a step is a helper inlined into it (`inline="always"`).  A helper called for
+every lane at every step takes and returns scalars only (`_motor`, `_move`; the traced run's
+`_record` aside): one that wrote the lane arrays itself made the kernel about a fifth slower.
 
 Arithmetic follows the reference order (bias first, then products in order j = 0, 1, ...; no
 fused multiply-add).  The one difference from the reference is exp (`fastexp.py`), within about
@@ -209,99 +210,64 @@ def _zeros_aligned(n):
     return buf[skip:skip + n]
 
 
-class Lanes(NamedTuple):
-    """The state of the LANES episodes side by side: the flat network state (`codegen.py`) and,
-    per lane, the agent's cell, its counts so far, its sensor code and its episode's tokens."""
-
-    st: np.ndarray  # float64 (ROWS * LANES,), 64-byte aligned
-    pos_r: np.ndarray  # int64 (LANES,)
-    pos_c: np.ndarray
-    steps: np.ndarray
-    crashes: np.ndarray
-    seen: np.ndarray  # SEEN_L | SEEN_R so far
-    code: np.ndarray  # the sensor code of this step
-    episode: np.ndarray  # the episode the lane runs
-    ntok: np.ndarray  # token cells of the lane's episode
-    tok_r: np.ndarray  # int64 (2 * K, LANES): row, column and token (0 L, 1 R) of each
-    tok_c: np.ndarray
-    tok_t: np.ndarray
-
-
 @njit(inline="always")
-def _lanes(ntok_max):
-    """Fresh lane state for episodes with at most `ntok_max` token cells."""
-    L = LANES
-    return Lanes(_zeros_aligned(ROWS * L), np.zeros(L, dtype=np.int64), np.zeros(L, dtype=np.int64),
-                 np.zeros(L, dtype=np.int64), np.zeros(L, dtype=np.int64), np.zeros(L, dtype=np.int64),
-                 np.zeros(L, dtype=np.int64), np.zeros(L, dtype=np.int64), np.zeros(L, dtype=np.int64),
-                 np.zeros((ntok_max, L), dtype=np.int64), np.zeros((ntok_max, L), dtype=np.int64),
-                 np.zeros((ntok_max, L), dtype=np.int64))
-
-
-@njit(inline="always")
-def _load(ln, lane, e, genomes, eps, maze):
+def _load(lane, e, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, seen, episode, ntok, tok_r, tok_c, tok_t):
     """Start episode e in `lane`: fresh genome weights, initial input, start cell, tokens."""
     L = LANES
     g = genomes[eps.genome[e]]
     for q in range(GENOME_LEN):
-        ln.st[(GENOME0 + q) * L + lane] = g[q]
+        st[(GENOME0 + q) * L + lane] = g[q]
     for j in range(N_IN):
-        ln.st[(X0 + j) * L + lane] = eps.x0[e, j]
-    ln.pos_r[lane] = maze.start_r
-    ln.pos_c[lane] = maze.start_c
-    ln.steps[lane] = 0
-    ln.crashes[lane] = 0
-    ln.seen[lane] = 0
-    ln.episode[lane] = e
-    ln.ntok[lane] = _place_tokens(eps.left[e], eps.right[e], maze, ln.tok_r, ln.tok_c, ln.tok_t, lane)
+        st[(X0 + j) * L + lane] = eps.x0[e, j]
+    pos_r[lane] = maze.start_r
+    pos_c[lane] = maze.start_c
+    steps[lane] = 0
+    crashes[lane] = 0
+    seen[lane] = 0
+    episode[lane] = e
+    ntok[lane] = _place_tokens(eps.left[e], eps.right[e], maze, tok_r, tok_c, tok_t, lane)
 
 
 @njit(inline="always")
-def _sense(ln, n, wallcode):
+def _sense(n, st, wallcode, pos_r, pos_c, code, seen, ntok, tok_r, tok_c, tok_t):
     """Step 1 for lanes 0..n-1: the sensor code at the current cell; tokens in the window are
     perceived."""
     for lane in range(n):
-        cd, sn = _sensor_code(ln.pos_r[lane], ln.pos_c[lane], wallcode, ln.tok_r, ln.tok_c, ln.tok_t,
-                              ln.ntok[lane], lane)
-        ln.code[lane] = cd
-        ln.seen[lane] |= sn
-        ln.st[CODE0 * LANES + lane] = float(cd)
+        cd, sn = _sensor_code(pos_r[lane], pos_c[lane], wallcode, tok_r, tok_c, tok_t, ntok[lane], lane)
+        code[lane] = cd
+        seen[lane] |= sn
+        st[CODE0 * LANES + lane] = float(cd)
 
 
 @njit(inline="always")
-def _move(ln, lane):
-    """Step 6 for one lane: the motor output chosen; a move into an occupied cell is a crash."""
-    L = LANES
-    m = _motor(ln.st[O0 * L + lane], ln.st[(O0 + 1) * L + lane], ln.st[(O0 + 2) * L + lane])
-    if (ln.code[lane] >> (1 + 2 * m)) & 1:  # sensors 1, 3, 5: cells ahead, left, right
-        ln.crashes[lane] += 1
-    elif m == 0:
-        ln.pos_r[lane] -= 1
-    elif m == 1:
-        ln.pos_c[lane] -= 1
-    else:
-        ln.pos_c[lane] += 1
+def _move(m, code, r, c):
+    """Step 6: (row, column, crashes) after motor output m from cell (r, c) whose sensor code is
+    `code`; a move into an occupied cell is a crash (and no move)."""
+    if (code >> (1 + 2 * m)) & 1:  # sensors 1, 3, 5: cells ahead, left, right
+        return r, c, 1
+    if m == 0:
+        return r - 1, c, 0
+    if m == 1:
+        return r, c - 1, 0
+    return r, c + 1, 0
 
 
 @njit(inline="always")
-def _record(ln, trace):
-    """The motor outputs of lane 0's step and the cell after it (a traced run has one lane)."""
-    t = ln.steps[0]
+def _record(trace, t, st, r, c):
+    """The motor outputs of step t of lane 0 and the cell (r, c) after it (a traced run has one lane)."""
     for q in range(3):
-        trace.motor[t, q] = ln.st[(O0 + q) * LANES]
-    trace.pos[t + 1, 0] = ln.pos_r[0]
-    trace.pos[t + 1, 1] = ln.pos_c[0]
+        trace.motor[t, q] = st[(O0 + q) * LANES]
+    trace.pos[t + 1, 0] = r
+    trace.pos[t + 1, 1] = c
 
 
 @njit(inline="always")
-def _finish(ln, lane, judg, out):
-    """The outcome of the episode that ended in `lane`; returns the episode."""
-    e = ln.episode[lane]
+def _finish(out, e, judg, steps, crashes, seen):
+    """The outcome of episode e."""
     out.judgment[e] = judg
-    out.steps[e] = ln.steps[lane]
-    out.crashes[e] = ln.crashes[lane]
-    out.perceived[e] = ln.seen[lane]
-    return e
+    out.steps[e] = steps
+    out.crashes[e] = crashes
+    out.perceived[e] = seen
 
 
 @njit(inline="always")
@@ -330,23 +296,23 @@ def _score(e, judg, seen, crashes, eps, gate, scores, left_todo, first3, n_ep):
 
 
 @njit(inline="always")
-def _fill_hole(ln, lane, last):
+def _fill_hole(lane, last, st, pos_r, pos_c, steps, crashes, seen, code, episode, ntok, tok_r, tok_c, tok_t):
     """Lane `last` (not moved yet this step) moves into the idle `lane`."""
     L = LANES
     for q in range(ROWS):
-        ln.st[q * L + lane] = ln.st[q * L + last]
-    for q in range(ln.tok_r.shape[0]):
-        ln.tok_r[q, lane] = ln.tok_r[q, last]
-        ln.tok_c[q, lane] = ln.tok_c[q, last]
-        ln.tok_t[q, lane] = ln.tok_t[q, last]
-    ln.pos_r[lane] = ln.pos_r[last]
-    ln.pos_c[lane] = ln.pos_c[last]
-    ln.steps[lane] = ln.steps[last]
-    ln.crashes[lane] = ln.crashes[last]
-    ln.seen[lane] = ln.seen[last]
-    ln.code[lane] = ln.code[last]
-    ln.episode[lane] = ln.episode[last]
-    ln.ntok[lane] = ln.ntok[last]
+        st[q * L + lane] = st[q * L + last]
+    for q in range(tok_r.shape[0]):
+        tok_r[q, lane] = tok_r[q, last]
+        tok_c[q, lane] = tok_c[q, last]
+        tok_t[q, lane] = tok_t[q, last]
+    pos_r[lane] = pos_r[last]
+    pos_c[lane] = pos_c[last]
+    steps[lane] = steps[last]
+    crashes[lane] = crashes[last]
+    seen[lane] = seen[last]
+    code[lane] = code[last]
+    episode[lane] = episode[last]
+    ntok[lane] = ntok[last]
 
 
 @njit(cache=True, error_model="numpy", nogil=True)  # nogil: a worker's other thread keeps watch meanwhile
@@ -355,51 +321,71 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
     Returns (agent-steps simulated, episodes run)."""
     if n_ep == 0:
         return 0, 0
+    L = LANES
     k12 = gate.k1 + gate.k2
     n_gen = 0 if k12 == 0 else n_ep // k12  # genomes whose task-3 trials may be appended
     first3 = n_gen * k12  # episodes from here on are task 3
     left_todo = np.full(n_gen, k12, dtype=np.int64)
     record = trace.pos.shape[0] > 0  # one episode, recorded step by step
-    ln = _lanes(2 * maze.tok_off.shape[1])
+    # the lanes' state: the flat network state (codegen.py) and, per lane, the agent's cell, its
+    # counts so far, its sensor code, its episode and its episode's token cells
+    st = _zeros_aligned(ROWS * L)
+    ntok_max = 2 * maze.tok_off.shape[1]
+    pos_r = np.zeros(L, dtype=np.int64)
+    pos_c = np.zeros(L, dtype=np.int64)
+    steps = np.zeros(L, dtype=np.int64)
+    crashes = np.zeros(L, dtype=np.int64)
+    seen = np.zeros(L, dtype=np.int64)
+    code = np.zeros(L, dtype=np.int64)
+    episode = np.zeros(L, dtype=np.int64)
+    ntok = np.zeros(L, dtype=np.int64)
+    tok_r = np.zeros((ntok_max, L), dtype=np.int64)
+    tok_c = np.zeros((ntok_max, L), dtype=np.int64)
+    tok_t = np.zeros((ntok_max, L), dtype=np.int64)
     total_steps = 0
     next_ep = 0
     n = 0  # live lanes are 0..n-1
     while True:
         # fill idle lanes (at the start, and when task-3 trials were added after lanes idled)
-        while n < LANES and next_ep < n_ep:
-            _load(ln, n, next_ep, genomes, eps, maze)
+        while n < L and next_ep < n_ep:
+            _load(n, next_ep, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, seen, episode, ntok,
+                  tok_r, tok_c, tok_t)
             n += 1
             next_ep += 1
         if n == 0:
             break
-        if record and ln.steps[0] == 0:
-            trace.pos[0, 0] = ln.pos_r[0]
-            trace.pos[0, 1] = ln.pos_c[0]
-        _sense(ln, n, maze.wallcode)
+        if record and steps[0] == 0:
+            trace.pos[0, 0] = pos_r[0]
+            trace.pos[0, 1] = pos_c[0]
+        _sense(n, st, maze.wallcode, pos_r, pos_c, code, seen, ntok, tok_r, tok_c, tok_t)
         # 2-5, 7: the network, all lanes at once
         # live lanes are packed: the idle tail is skipped in whole vectors (a partial vector would
         # run scalar); idle lanes compute on stale state that _load overwrites before any use
-        lanes_step(ln.st, (n + VEC - 1) // VEC * VEC, net.beta, net.mu)
+        lanes_step(st, (n + VEC - 1) // VEC * VEC, net.beta, net.mu)
         total_steps += n
         # 6, 8: move, end of episode
         lane = 0
         while lane < n:
-            _move(ln, lane)
+            m = _motor(st[O0 * L + lane], st[(O0 + 1) * L + lane], st[(O0 + 2) * L + lane])
+            pos_r[lane], pos_c[lane], crash = _move(m, code[lane], pos_r[lane], pos_c[lane])
+            crashes[lane] += crash
             if record:
-                _record(ln, trace)
-            ln.steps[lane] += 1
-            judg = maze.endmap[ln.pos_r[lane], ln.pos_c[lane]]
-            if judg == NONE and ln.steps[lane] < net.t_max:
+                _record(trace, steps[0], st, pos_r[0], pos_c[0])
+            steps[lane] += 1
+            judg = maze.endmap[pos_r[lane], pos_c[lane]]
+            if judg == NONE and steps[lane] < net.t_max:
                 lane += 1
                 continue
-            e = _finish(ln, lane, judg, out)
-            n_ep = _score(e, judg, ln.seen[lane], ln.crashes[lane], eps, gate, scores, left_todo, first3, n_ep)
+            e = episode[lane]
+            _finish(out, e, judg, steps[lane], crashes[lane], seen[lane])
+            n_ep = _score(e, judg, seen[lane], crashes[lane], eps, gate, scores, left_todo, first3, n_ep)
             if next_ep < n_ep:
-                _load(ln, lane, next_ep, genomes, eps, maze)
+                _load(lane, next_ep, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, seen, episode, ntok,
+                      tok_r, tok_c, tok_t)
                 next_ep += 1
                 lane += 1
                 continue
             n -= 1
             if lane < n:
-                _fill_hole(ln, lane, n)
+                _fill_hole(lane, n, st, pos_r, pos_c, steps, crashes, seen, code, episode, ntok, tok_r, tok_c, tok_t)
     return total_steps, n_ep
