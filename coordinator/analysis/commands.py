@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 import uuid
@@ -21,6 +22,7 @@ from common.wire.tmaze import MAX_ITEM_EPISODES
 
 from ..argcheck import limits, settings_from_args, validate_transport
 from ..errors import CLIError, UsageError
+from ..progress import Progress, eta_s, fmt_duration
 from ..spec import MAX_GENERATIONS, GASettings, RunSpec, add_spec_flags, given_flat
 from .sweeps import LEVELS, Sweeper, sweep_basin, sweep_default, sweep_single, sweep_task3
 
@@ -42,38 +44,29 @@ class SweepSettings:
 
 
 class SweepProgress:
-    """A progress line with ETA on stderr (one line per sweep when not a terminal)."""
+    """The current sweep's episodes and ETA on the one progress display (redrawn at most every
+    0.2 s on a terminal, one line at each sweep's end otherwise); nothing with --quiet."""
 
-    def __init__(self, quiet: bool = False):
-        self.quiet = quiet
-        self.tty = sys.stderr.isatty()
+    def __init__(self, quiet: bool = False, progress: Progress | None = None):
+        self.progress = progress or Progress(quiet, tty_s=0.2, plain_s=math.inf)
         self.label = None
-        self.t0 = time.monotonic()
-        self.last = 0.0
+        self.t0 = self.progress.clock()
         self.done = self.total = 0
 
     def eta(self) -> float | None:
-        from ..progress import eta_s
-
-        return eta_s(self.t0, 0, self.done, self.total)
+        return eta_s(self.t0, 0, self.done, self.total, self.progress.clock())
 
     def __call__(self, label: str, done: int, total: int) -> None:
-        now = time.monotonic()
         if label != self.label:
-            self.label, self.t0 = label, now
+            self.label, self.t0 = label, self.progress.clock()
         self.done, self.total = done, total
-        if self.quiet:
-            return
-        if now - self.last < 0.2 and done < total:
-            return
-        self.last = now
-        el = now - self.t0
-        eta = el / done * (total - done) if done else float("nan")
-        line = f"{label}: {done:,}/{total:,} episodes  {100 * done / max(1, total):5.1f}%  ETA {eta:5.0f} s"
-        if self.tty:
-            print("\r" + line.ljust(80), end="" if done < total else "\n", file=sys.stderr, flush=True)
-        elif done >= total:
-            print(line, file=sys.stderr, flush=True)
+        final = done >= total
+        if self.progress.due(final):
+            self.progress.show([f"{label}: {done:,}/{total:,} episodes  {100 * done / max(1, total):5.1f}%  "
+                                f"ETA {fmt_duration(self.eta())}"], final=final)
+
+    def close(self) -> None:
+        self.progress.close()
 
 
 # ------------------------------------------------------------------------------ inputs
@@ -231,14 +224,17 @@ def _runner(args, genomes: dict[str, np.ndarray], spec: RunSpec, out: Path):
     g = np.stack(list(genomes.values()))
     progress = SweepProgress(args.quiet)
     cache = out / ".cache"
-    if args.in_process:
-        yield Sweeper(g, args.seed, spec, cache_dir=cache, progress=progress)
-        return
-    with open_pool(args._transport, f"sweep-{uuid.uuid4().hex[:8]}", log_path=out / "workers.log") as server:
-        server.describe = lambda: {"kind": "sweep", "name": f"{progress.label or 'sweep'}: {', '.join(genomes)}",
-                                   "seed": args.seed, "done": progress.done, "total": progress.total,
-                                   "unit": "episode", "eta_s": progress.eta()}
-        yield Sweeper(g, args.seed, spec, cache_dir=cache, server=server, progress=progress)
+    try:
+        if args.in_process:
+            yield Sweeper(g, args.seed, spec, cache_dir=cache, progress=progress)
+            return
+        with open_pool(args._transport, f"sweep-{uuid.uuid4().hex[:8]}", log_path=out / "workers.log") as server:
+            server.describe = lambda: {"kind": "sweep", "name": f"{progress.label or 'sweep'}: {', '.join(genomes)}",
+                                       "seed": args.seed, "done": progress.done, "total": progress.total,
+                                       "unit": "episode", "eta_s": progress.eta()}
+            yield Sweeper(g, args.seed, spec, cache_dir=cache, server=server, progress=progress)
+    finally:
+        progress.close()  # a stopped sweep's line ended
 
 
 # ------------------------------------------------------------------------------ sweeps

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
+import math
 import time
 import uuid
 from dataclasses import asdict
@@ -16,7 +16,7 @@ from common.wire.tmaze import GAWork
 from ..inprocess import pool_client
 from ..pool.client import PoolClient, Submission
 from ..pool.session import Transport, open_pool
-from ..progress import eta_s, fmt_duration
+from ..progress import Progress, eta_s, fmt_duration
 from ..spec import RunSpec
 from .ga import GA, GAState
 from .rundir import RunDir
@@ -73,12 +73,14 @@ class Writer:
 
 
 class Display:
-    """Progress line (tty), JSON lines (--jsonl), or nothing (--quiet)."""
+    """A run's generation line on the one progress display (redrawn on a terminal, every 50
+    generations and at the first and last otherwise), its JSON lines on stdout with --jsonl
+    (data, not display: written with --quiet too)."""
 
-    def __init__(self, quiet: bool, jsonl: bool, total: int):
+    def __init__(self, quiet: bool, jsonl: bool, total: int, progress: Progress | None = None):
         self.quiet, self.jsonl, self.total = quiet, jsonl, total
-        self.tty = sys.stderr.isatty()
-        self.t0 = time.monotonic()
+        self.progress = progress or Progress(quiet, tty_s=0.0, plain_s=math.inf)
+        self.t0 = self.progress.clock()
         self.first_gen = None
 
     def generation(self, rec: dict) -> None:
@@ -86,22 +88,20 @@ class Display:
             print(json.dumps(rec), flush=True)
         if self.quiet:
             return
+        g = rec["generation"]
         if self.first_gen is None:
-            self.first_gen = rec["generation"]
-        done = rec["generation"] - self.first_gen + 1
-        el = time.monotonic() - self.t0
+            self.first_gen = g
+        done = g - self.first_gen + 1
+        now = self.progress.clock()
+        el = now - self.t0
         rate = done / el if el > 0 else 0.0
-        eta = eta_s(self.t0, self.first_gen - 1, rec["generation"], self.total)
-        line = (f"gen {rec['generation']}/{self.total}  best {rec['best_total']}  mean {rec['mean_total']:.1f}  "
+        eta = eta_s(self.t0, self.first_gen - 1, g, self.total, now)
+        line = (f"gen {g}/{self.total}  best {rec['best_total']}  mean {rec['mean_total']:.1f}  "
                 f"{rate:.2f} gen/s  {rec['workers']} workers  ETA {fmt_duration(eta)}")
-        if self.tty:
-            print("\r" + line.ljust(100), end="", file=sys.stderr, flush=True)
-        elif rec["generation"] % 50 == 0 or rec["generation"] == self.total or done == 1:
-            print(line, file=sys.stderr, flush=True)
+        self.progress.show([line], force=g % 50 == 0 or g == self.total or done == 1)
 
     def close(self):
-        if self.tty and not self.quiet:
-            print(file=sys.stderr)
+        self.progress.close()
 
 
 class GARun:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 import time
 import uuid
 from dataclasses import asdict
@@ -25,7 +24,7 @@ from ..ga.run import GARun, Writer
 from ..inprocess import pool_client
 from ..pool.client import PoolClient
 from ..pool.session import Transport, open_pool
-from ..progress import eta_s, fmt_duration
+from ..progress import Progress, eta_s, fmt_duration
 from .dynamics import agent_dynamics
 from .fingerprint import FINGERPRINTS, FORMAT, BasinBatch, FingerprintBatch, load_fingerprints
 from .spec import FALLBACK_GENERATION, Cell, StudySpec, second_agent1
@@ -161,35 +160,28 @@ class StudyRun:
 
 
 class StudyProgress:
-    """One line per run in flight plus the study's total and ETA (redrawn on a terminal, every
-    30 s otherwise); nothing with --quiet."""
+    """One line per run in flight plus the study's total and ETA on the one progress display
+    (redrawn at most every 0.5 s on a terminal, every 30 s otherwise); nothing with --quiet."""
 
-    def __init__(self, quiet: bool, total_gens: int, done_gens: int):
-        self.quiet, self.total, self.start_done = quiet, total_gens, done_gens
-        self.tty = sys.stderr.isatty()
-        self.t0 = self.last = time.monotonic()
-        self.lines = 0
+    def __init__(self, quiet: bool, total_gens: int, done_gens: int, progress: Progress | None = None):
+        self.total, self.start_done = total_gens, done_gens
+        self.progress = progress or Progress(quiet, tty_s=0.5, plain_s=30.0)
+        self.t0 = self.progress.clock()
 
     def eta(self, done_gens: int) -> float | None:
-        return eta_s(self.t0, self.start_done, done_gens, self.total)
+        return eta_s(self.t0, self.start_done, done_gens, self.total, self.progress.clock())
 
-    def show(self, slots, done_gens: int, runs_done: int, runs: int, force: bool = False) -> None:
-        if self.quiet:
+    def show(self, slots, done_gens: int, runs_done: int, runs: int, final: bool = False) -> None:
+        if not self.progress.due(final):
             return
-        now = time.monotonic()
-        if not force and now - self.last < (0.5 if self.tty else 30.0):
-            return
-        self.last = now
-        rate = (done_gens - self.start_done) / max(1e-9, now - self.t0)
+        rate = (done_gens - self.start_done) / max(1e-9, self.progress.clock() - self.t0)
         text = [s.status() for s in slots]
         text.append(f"study: {runs_done}/{runs} runs done, {done_gens}/{self.total} generations, "
                     f"{rate:.2f} gen/s, ETA {fmt_duration(self.eta(done_gens))}")
-        if self.tty:
-            up = f"\x1b[{self.lines}F" if self.lines else ""
-            print(up + "\n".join(t.ljust(78) + "\x1b[K" for t in text), file=sys.stderr, flush=True)
-            self.lines = len(text)
-        else:
-            print(" | ".join(text), file=sys.stderr, flush=True)
+        self.progress.show(text, final=final)
+
+    def close(self) -> None:
+        self.progress.close()
 
 
 def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: int | None = None,
@@ -246,6 +238,9 @@ def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: in
                         elif not was_fp:
                             done_gens += 1
                     progress.show(slots, done_gens, runs_done, len(todo))
+            except BaseException:
+                progress.close()  # the shell's next line below the block
+                raise
             finally:
                 try:
                     for slot in slots:  # a stopped study resumes where its runs were
@@ -254,7 +249,7 @@ def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: in
                 finally:
                     writer.flush()
                     writer.close()
-        progress.show([], done_gens, runs_done, len(todo), force=True)
+        progress.show([], done_gens, runs_done, len(todo), final=True)
     wall = time.monotonic() - t0
     page = write_study(study, out)
     summary = {"study": str(out), "runs": len(todo), "computed": runs_done - already,
