@@ -75,12 +75,11 @@ def bench_kernel(seconds: float = 3.0, cores: int | None = None) -> dict:
             "cores": cores, "machine": machine(), "workload": WORKLOAD}
 
 
-def bench_run(run_dir, size: int = 50, repeats: int = 3) -> dict:
-    """K_run: agent-steps/s of the kernel on one core on a run's last checkpointed population,
-    in the run's own maze, model parameters and arrangements (its generation's), in items of
-    `size` genomes as the pool cuts them (best of `repeats`)."""
-    from common.model.evaluate import evaluate_population, maze_arrays
-    from common.model.warmup import warm_kernel
+def run_workload(run_dir, size: int = 50):
+    """A run's last checkpointed population as the pool cuts it: (run dir, generation, items),
+    each item (genomes, arrangements, maze arrays, model parameters) in the run's own maze,
+    model parameters and arrangements (its generation's)."""
+    from common.model.evaluate import maze_arrays
 
     from .ga.ga import GA
     from .ga.rundir import RunDir
@@ -91,16 +90,27 @@ def bench_run(run_dir, size: int = 50, repeats: int = 3) -> dict:
     maze = spec.maze.load()
     m = maze_arrays(maze if spec.maze.text is not None else None)
     ga = GA(spec.ga, maze.positions)
-    parts = [(s, np.ascontiguousarray(pop[s:s + size]), ga.arrangements_of(gen, s, min(size, len(pop) - s)))
+    items = [(np.ascontiguousarray(pop[s:s + size]), ga.arrangements_of(gen, s, min(size, len(pop) - s)), m, spec.model)
              for s in range(0, len(pop), size)]
+    return rd, int(gen), items
+
+
+def bench_run(run_dir, size: int = 50, repeats: int = 3) -> dict:
+    """K_run: agent-steps/s of the kernel on one core on a run's last checkpointed population
+    (`run_workload`), in items of `size` genomes as the pool cuts them (best of `repeats`)."""
+    from common.model.evaluate import evaluate_population
+    from common.model.warmup import warm_kernel
+
+    rd, gen, items = run_workload(run_dir, size)
     warm_kernel()
     best, steps = 0.0, 0
     for _ in range(repeats):
         t0, steps = time.perf_counter(), 0
-        for _, g, arr in parts:
-            steps += evaluate_population(g, arr, m, spec.model)[1]
+        for g, arr, m, model in items:
+            steps += evaluate_population(g, arr, m, model)[1]
         best = max(best, steps / (time.perf_counter() - t0))
-    return {"agent_steps_per_s_1core": round(best), "run": str(rd.path), "generation": int(gen),
-            "genomes": int(len(pop)), "agent_steps": int(steps), "item_genomes": size, "machine": machine(),
+    return {"agent_steps_per_s_1core": round(best), "run": str(rd.path), "generation": gen,
+            "genomes": int(sum(len(g) for g, *_ in items)), "agent_steps": int(steps), "item_genomes": size,
+            "machine": machine(),
             "workload": f"the checkpointed population of {rd.path.name} (generation {gen}), its maze "
-                        f"({spec.maze.name}) and arrangements, items of {size} genomes, best of {repeats}"}
+                        f"({rd.spec.maze.name}) and arrangements, items of {size} genomes, best of {repeats}"}
