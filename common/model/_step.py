@@ -5,7 +5,7 @@ import numpy as np
 from .fastexp import sigmoid
 from .jit import njit
 
-LANES = 16
+LANES = 8
 ROWS = 376
 X0, GENOME0, O0, CODE0 = 0, 12, 372, 375
 

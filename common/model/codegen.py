@@ -13,7 +13,7 @@ from pathlib import Path
 
 from .genome import N_IN, N_MID, N_OUT, N_SENS
 
-LANES = 16  # episodes side by side in the state array (a multiple of every SIMD width)
+LANES = 8  # episodes side by side in the state array (a multiple of every SIMD width up to 512 bits)
 
 # Row layout of the flat lane-state array (each row holds LANES values, lane innermost).
 # Rows X0..X0+11 are the inputs x; GENOME0.. are the 360 genome values in genome order
