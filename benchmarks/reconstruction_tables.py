@@ -1,7 +1,10 @@
 """The tables and figures of docs/REPLICATION.md's "What each reconstruction choice decides", from
 a finished study directory (its claims.csv, screening.csv, run_claims.csv and run directories).
 
-    python benchmarks/reconstruction_tables.py studies/reconstruction [--img docs/img] [--copy docs/study/reconstruction]
+    python benchmarks/reconstruction_tables.py studies/reconstruction [--img docs/img] [--copy docs/study/reconstruction] [--runs]
+    python benchmarks/reconstruction_tables.py docs/study/reconstruction-full --runs   # from the kept copy
+
+With --runs, also a table of every run.
 
 Prints Markdown; with --img, draws recon_forest.png (one panel per cell) and recon_gen100.png
 (generation-100 best totals against the paper's about 2,900); with --copy, copies the CSVs.
@@ -28,7 +31,7 @@ def _rows(path: Path) -> list[dict]:
     return list(csv.DictReader(open(path)))
 
 
-def main(study: Path, img: Path | None, copy: Path | None) -> None:
+def main(study: Path, img: Path | None, copy: Path | None, per_run: bool = False) -> None:
     claims, screen = _rows(study / "claims.csv"), _rows(study / "screening.csv")
     cells = [s["cell"] for s in screen]
     rules = list(dict.fromkeys(r["agent1_rule"] for r in claims if r["agent1_rule"] != "-"))
@@ -64,12 +67,36 @@ def main(study: Path, img: Path | None, copy: Path | None) -> None:
         keys = [c if a == "-" or a == rules[0] else f"{c}@{a}" for c, a in cols]
         print(f"| {cell} | " + " ".join(str(sum(int(r[k]) for r in rs)) for k in keys) + " |")
     _diagnostics(study, cells)
+    if per_run:
+        _per_run(study, runs, [c.id for c in CLAIMS], rules)
     if img is not None:
         _figures(study, claims, screen, cols, cells, img)
     if copy is not None:
         copy.mkdir(parents=True, exist_ok=True)
         for name in CSVS:
             shutil.copy(study / name, copy / name)
+
+
+def _per_run(study: Path, runs: list[dict], claim_ids: list[str], rules: list[str]) -> None:
+    """One row per run: its agents' best totals and classes, when it first reached the maximum
+    (its history) and the claims that hold for it."""
+    from coordinator.ga.rundir import RunDir
+
+    metrics = {(m["cell"], int(m["seed"]), int(m["generation"])): m for m in _rows(study / "metrics.csv")}
+    print("\n| run | Agent 1, gen 100: best, class | first-partial: generation, best, class | Agent 2 (last): "
+          "best, class, accuracy | first generation at the maximum | claims that hold |")
+    print("|---|---|---|---|---|---|")
+    for r in runs:
+        cell, seed = r["cell"], int(r["seed"])
+        a1, alt, a2 = (metrics[(cell, seed, int(r[k]))] for k in ("agent1", "agent1_alt", "agent2"))
+        rd = RunDir.open(study / "runs" / f"{cell}-{seed}")
+        top = rd.spec.model.max_total(rd.spec.ga.trials)
+        first = next((int(h["generation"]) for h in _rows(rd.path / "history.csv") if int(h["best_total"]) >= top), None)
+        held = [c for c in claim_ids if r.get(c) == "1"]
+        held += [f"{c}@{rules[1]}" for c in AGENT1_CLAIMS if len(rules) > 1 and r.get(f"{c}@{rules[1]}") == "1"]
+        print(f"| {cell}-{seed} | {a1['best_total']}, {a1['strategy']} | {r['agent1_alt']}, {alt['best_total']}, "
+              f"{alt['strategy']} | {a2['best_total']}, {a2['strategy']}, {float(a2['single_accuracy']):.2f} | "
+              f"{first or '-'} | {' '.join(held) or '-'} |")
 
 
 def _diagnostics(study: Path, cells: list[str]) -> None:
@@ -164,5 +191,6 @@ if __name__ == "__main__":
     ap.add_argument("study", type=Path, nargs="?", default=Path("studies/reconstruction"))
     ap.add_argument("--img", type=Path, default=None)
     ap.add_argument("--copy", type=Path, default=None)
+    ap.add_argument("--runs", action="store_true", help="also a table of every run")
     a = ap.parse_args()
-    main(a.study, a.img, a.copy)
+    main(a.study, a.img, a.copy, a.runs)
