@@ -34,7 +34,7 @@ def main(argv=None) -> None:
     def result(self, res, now):
         ok = real_result(self, res, now)
         if ok:
-            computed.append((time.monotonic(), float(res.elapsed_s), int(res.work)))
+            computed.append((time.monotonic(), float(res.elapsed_s), int(res.agent_steps)))
         return ok
 
     def submit(self, client):

@@ -66,7 +66,7 @@ def _attack(port: int, stop: threading.Event, counts: dict) -> None:
                 # surely still out), then for items it did not get
                 for item_id in [it.item] + list(range(max(1, it.item - 5), it.item + 5)):
                     forged = bytes(rng.integers(0, 256, 16, dtype=np.uint8))
-                    for res in (Result(it.job, item_id, it.batch, forged, "ok", work=1, body=body),
+                    for res in (Result(it.job, item_id, it.batch, forged, "ok", agent_steps=1, body=body),
                                 Result(it.job, item_id, it.batch, forged, "error", error="forged")):
                         s.get(f"tmaze/job/{it.job}/work", payload=Request("evil-forger", res).encode(), timeout=1)
                         counts["forged"] += 1

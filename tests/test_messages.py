@@ -9,7 +9,7 @@ import pytest
 
 from common.model.params import ModelParams
 from common.wire.codec import ProtocolError
-from common.wire.envelope import Item, NoWork, Request, Result, decode_reply
+from common.wire.envelope import VERSION, Item, NoWork, Request, Result, decode_reply
 from common.wire.tmaze import (MAX_ITEM_AGENT_STEPS, EpisodesPayload, EpisodeOutcomes, GAPayload, GAScores,
                                max_units_episodes, max_units_ga)
 
@@ -42,13 +42,30 @@ def test_envelopes_and_payloads_round_trip():
                       ModelParams(), "maze text")
     back = EpisodesPayload.decode(ep.encode())
     assert np.array_equal(back.genome_index, [0, 2]) and np.array_equal(back.right, [0, 4]) and back.maze == "maze text"
-    res = Result("j1", 5, 4, LEASE, "ok", work=10, elapsed_s=0.5, body=GAScores(np.array([[1, 2, 3, 6]])).encode())
+    res = Result("j1", 5, 4, LEASE, "ok", agent_steps=10, elapsed_s=0.5, body=GAScores(np.array([[1, 2, 3, 6]])).encode())
     req = Request.decode(Request("w1", res).encode())
     assert req.worker == "w1" and req.result.lease == LEASE and req.result.batch == 4
     assert np.array_equal(GAScores.decode(req.result.body).scores, [[1, 2, 3, 6]])
     out = EpisodeOutcomes(np.array([0, 1, 2], np.int8), np.array([5, 6, 7]), np.array([0, 1, 0]), np.array([0, 1, 3], np.int8))
     assert np.array_equal(EpisodeOutcomes.decode(out.encode()).perceived, [0, 1, 3])
     assert isinstance(decode_reply(NoWork("j1", 30).encode()), NoWork)
+
+
+def test_a_results_agent_steps_travel_under_the_wire_key_work():
+    """`Result.agent_steps` is the Python name; on the wire it is still `work` (PROTOCOL.md section
+    0), byte for byte as before the rename, so older and newer peers read each other's results."""
+    res = Result("j1", 5, 4, LEASE, "ok", agent_steps=1234, elapsed_s=0.5, body=b"rows")
+    data = Request("w1", res).encode()
+    wire = msgpack.unpackb(data, raw=False)["result"]
+    assert wire["work"] == 1234 and "agent_steps" not in wire
+    assert list(wire) == ["job", "item", "batch", "lease", "kind", "work", "elapsed_s", "body", "error"]
+    old = {"job": "j1", "item": 5, "batch": 4, "lease": LEASE, "kind": "ok", "work": 1234, "elapsed_s": 0.5,
+           "body": b"rows", "error": ""}  # what a peer from before the rename sends
+    old_request = msgpack.packb({"v": VERSION, "t": "req", "worker": "w1", "wait": False, "result": old,
+                                 "auth": [], "to": None}, use_bin_type=True)
+    assert data == old_request
+    assert Request.decode(old_request).result.agent_steps == 1234
+    assert Result.from_obj(old) == res
 
 
 @pytest.mark.parametrize("data", [b"", b"\x00garbage\xff", ga_item().encode()[:-7], msgpack.packb([1, 2]),
@@ -102,7 +119,7 @@ def test_results_with_wrong_shapes_or_inconsistent_scores_are_refused():
         GAScores.decode(GAScores(np.array([[1, 2, 3, 7]])).encode())
     with pytest.raises(ProtocolError):
         GAScores.decode(_tamper(GAScores(np.array([[1, 2, 3, 6]])).encode(), scores=b"\x01\x02"))
-    good = Result("j", 1, 1, LEASE, "ok", work=1, elapsed_s=0.1).to_obj()
+    good = Result("j", 1, 1, LEASE, "ok", agent_steps=1, elapsed_s=0.1).to_obj()
     for bad in (dict(good, elapsed_s=float("nan")), dict(good, elapsed_s=1e300), dict(good, work=-3),
                 dict(good, kind="maybe"), dict(good, lease=b"")):
         with pytest.raises(ProtocolError):

@@ -36,7 +36,7 @@ def R(q, item, count, batch=1, elapsed=0.01, token=None, kind="ok", body=None):
     if body is None:
         body = truth(lease.start, lease.count) if lease is not None and lease.count == count else str(count).encode()
     return Result("job", item, batch, q.tokens.get(item, bytes(16)) if token is None else token, kind,
-                  work=count * 10, elapsed_s=elapsed, body=body, error="boom" if kind == "error" else "")
+                  agent_steps=count * 10, elapsed_s=elapsed, body=body, error="boom" if kind == "error" else "")
 
 
 class Evaluator:
@@ -227,8 +227,8 @@ def test_a_new_identity_outrun_by_its_backup_copy_is_proven_by_its_equal_late_re
         assert copy is not None and q.leases[copy[0]].start == far_lease.start
         assert q.result(R(q, copy[0], copy[2]), 0.3) and q.batch.finished
         body = truth(far_lease.start, far_lease.count) if honest else b",".join([b"7"] * far_lease.count)
-        late = Result("job", far_item, 1, q.tokens[far_item], "ok", work=far_lease.count * 10, elapsed_s=0.2, body=body)
-        forged = Result("job", far_item, 1, bytes(16), "ok", work=far_lease.count * 10, elapsed_s=0.2, body=body)
+        late = Result("job", far_item, 1, q.tokens[far_item], "ok", agent_steps=far_lease.count * 10, elapsed_s=0.2, body=body)
+        forged = Result("job", far_item, 1, bytes(16), "ok", agent_steps=far_lease.count * 10, elapsed_s=0.2, body=body)
         assert not q.result(forged, 0.35) and q.peer("far").delivered == 0  # a forged token proves nothing
         assert not q.result(late, 0.4)  # the range was accepted already: nothing changes
         assert q.peer("far").delivered == (1 if honest or evaluator else 0)  # (a second opinion counts)

@@ -68,7 +68,7 @@ def test_results_come_back_in_unit_order_and_each_part_once():
             items.append((f"w{w}", Item.decode(raw)))
     assert len(items) > 3 and not sub.finished
     for w, it in reversed(items):  # results in the reverse order of the units
-        res = Result("job", it.item, it.batch, it.lease, "ok", work=5, elapsed_s=0.01, body=squares(it.body))
+        res = Result("job", it.item, it.batch, it.lease, "ok", agent_steps=5, elapsed_s=0.01, body=squares(it.body))
         assert q.result(res, 0.1)
     assert sub.finished and sub.agent_steps == 5 * len(items) and sub.items == len(items)
     assert np.array_equal(sub.results["v"], np.arange(20) ** 2 + 1)

@@ -270,7 +270,7 @@ def test_a_job_leaves_requests_for_another_session_alone():
         (a,) = ask(Request("w-a", to=server.zid))  # ours: an identity and an item
         (b,) = ask(Request("w-b"))  # for any session: ours too
         assert isinstance(a, Item) and isinstance(b, Item) and a.auth and b.auth and len(server.idents) == 2
-        ok = Result("job-s", a.item, a.batch, a.lease, "ok", work=1, body=b"x")
+        ok = Result("job-s", a.item, a.batch, a.lease, "ok", agent_steps=1, body=b"x")
         # its result, in a request for another session: not looked at, the lease stays out
         assert ask(Request("w-a", ok, auth=[Proof.make("job-s", a.auth, 1, server.zid)], to=elsewhere)) == []
         assert not absorbed and a.item in server.queue.leases and server.elsewhere == 2

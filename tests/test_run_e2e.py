@@ -134,7 +134,7 @@ def _garbage_requests():
     from common.wire.envelope import VERSION, Request, Result
     from common.wire.tmaze import GAScores
 
-    good_result = Result("x", 1, 1, bytes(16), "ok", work=1, elapsed_s=0.1,
+    good_result = Result("x", 1, 1, bytes(16), "ok", agent_steps=1, elapsed_s=0.1,
                          body=GAScores(np.array([[1, 2, 3, 6]])).encode()).to_obj()
     yield b"\x00\xffgarbage"
     yield Request("w-evil").encode()[:-3]  # truncated msgpack

@@ -22,7 +22,7 @@ def test_an_item_is_computed_and_its_budget_follows_from_its_size():
     run, steps = prepare("episodes", ep.encode())
     assert steps == 2 * 300
     res = run_item(prepare, item(body=ep.encode()))
-    assert res.kind == "ok" and res.lease == bytes(range(16)) and res.work > 0
+    assert res.kind == "ok" and res.lease == bytes(range(16)) and res.agent_steps > 0
     assert len(EpisodeOutcomes.decode(res.body).judgment) == 2
     chunk = GAPayload(g, {"task1": np.arange(1, 4), "task2": np.arange(1, 3), "task3": np.ones((1, 2), int)}, ModelParams())
     assert prepare("ga", chunk.encode())[1] == 2 * 6 * 500

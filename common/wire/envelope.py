@@ -34,7 +34,7 @@ __all__ = ["VERSION", "ProtocolError", "Item", "Result", "Request", "NoWork", "C
 LEASE_BYTES = 16  # an unguessable token per lease: only its holder can answer for it
 MAX_ITEM_ID = 2**62
 MAX_ERROR = 2000  # characters of an error text kept
-MAX_WORK = 10**15  # agent-steps one result may report
+MAX_AGENT_STEPS = 10**15  # agent-steps one result may report
 MAX_ELAPSED_S = 86_400.0  # what a worker may say it spent (display only)
 KEY_BYTES = 16  # an identity's secret key, issued by the job
 MAC_BYTES = 16  # a Proof's HMAC-SHA256, cut to this
@@ -155,21 +155,22 @@ class Item:
 @dataclass
 class Result:
     """The answer to an Item: kind "ok" with the body of its payload's result, or "error" with
-    why it could not be computed.  `work` counts agent-steps; `elapsed_s` is for display."""
+    why it could not be computed.  `agent_steps` counts what it cost (wire `work`, kept so that
+    older and newer peers read each other); `elapsed_s` is for display."""
 
     job: str
     item: int
     batch: int
     lease: bytes
     kind: str  # "ok" or "error"
-    work: int = 0
+    agent_steps: int = 0  # wire `work`
     elapsed_s: float = 0.0
     body: bytes = b""
     error: str = ""
 
     def to_obj(self) -> dict:
         return {"job": self.job, "item": int(self.item), "batch": int(self.batch), "lease": bytes(self.lease),
-                "kind": self.kind, "work": int(self.work), "elapsed_s": float(self.elapsed_s),
+                "kind": self.kind, "work": int(self.agent_steps), "elapsed_s": float(self.elapsed_s),
                 "body": bytes(self.body), "error": str(self.error)[:MAX_ERROR]}
 
     @classmethod
@@ -185,7 +186,7 @@ class Result:
         lease = _sized(obj, "lease", LEASE_BYTES, "lease token", "result")
         return cls(job=get(obj, "job", str, "result"), item=count(obj, "item", MAX_ITEM_ID, "result"),
                    batch=count(obj, "batch", MAX_ITEM_ID, "result"), lease=lease, kind=kind,
-                   work=count(obj, "work", MAX_WORK, "result"), elapsed_s=elapsed,
+                   agent_steps=count(obj, "work", MAX_AGENT_STEPS, "result"), elapsed_s=elapsed,
                    body=get(obj, "body", bytes, "result"), error=get(obj, "error", str, "result")[:MAX_ERROR])
 
 

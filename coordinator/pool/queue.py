@@ -472,8 +472,8 @@ class WorkQueue:
         self._remove(res.item)
         b.done[rng] = True
         b.n_done += lease.count
-        b.agent_steps += int(res.work)
-        b.accepted[lease.start] = Accepted(lease.count, bytes(res.body), int(res.work), lease.worker)
+        b.agent_steps += int(res.agent_steps)
+        b.accepted[lease.start] = Accepted(lease.count, bytes(res.body), int(res.agent_steps), lease.worker)
         peer = self.peer(lease.worker)
         self._credit(lease.worker, res, lease, now)
         others = self._holders(b, lease.start)
@@ -509,7 +509,7 @@ class WorkQueue:
         if b.evaluator is not None and b.id in self.batches and b.accepted.get(lease.start) is acc:
             b.checking.add(lease.start)  # a second opinion (it confirms, or is settled)
             self._opinion(lease, res, now)
-        elif bytes(res.body) == acc.body and int(res.work) == acc.agent_steps:
+        elif bytes(res.body) == acc.body and int(res.agent_steps) == acc.agent_steps:
             self._credit(lease.worker, res, lease, now)
         else:
             self.stats.ignored += 1
@@ -520,7 +520,7 @@ class WorkQueue:
         peer.delivered += 1
         peer.errors = peer.strikes = 0
         self.delivering.add(worker)
-        self.stats.agent_steps += int(res.work)
+        self.stats.agent_steps += int(res.agent_steps)
         elapsed = min(float(res.elapsed_s), max(0.0, now - lease.issued))
         self.stats.compute_s += elapsed
         if elapsed > 0 and lease.count:
@@ -538,7 +538,7 @@ class WorkQueue:
             self.stats.ignored += 1
             return False
         self._credit(lease.worker, res, lease, now)
-        if bytes(res.body) == acc.body and int(res.work) == acc.agent_steps:
+        if bytes(res.body) == acc.body and int(res.agent_steps) == acc.agent_steps:
             acc.confirmed = lease.worker
             self.stats.confirmed += 1
             self._checked(b, lease.start)
@@ -547,16 +547,16 @@ class WorkQueue:
         truth = self._evaluate(b, lease.start, lease.count, "two workers' results differ")
         if truth is None:
             return True
-        body, work = truth
-        if (body, work) != (acc.body, acc.agent_steps):
+        body, agent_steps = truth
+        if (body, agent_steps) != (acc.body, acc.agent_steps):
             first = acc.worker
-            self._correct(b, lease.start, body, work)
+            self._correct(b, lease.start, body, agent_steps)
             self.quarantine(first, f"its result for units {lease.start}..{lease.start + lease.count - 1} "
                                    f"of batch {b.id} differs from the coordinator's")
         else:  # the first was true: the range is settled
             acc.confirmed = COORDINATOR
             self._checked(b, lease.start)
-        if (body, work) != (bytes(res.body), int(res.work)):
+        if (body, agent_steps) != (bytes(res.body), int(res.agent_steps)):
             self.quarantine(lease.worker, f"its second opinion on units {lease.start}..{lease.start + lease.count - 1} "
                                           f"of batch {b.id} differs from the coordinator's")
         return True
@@ -594,14 +594,14 @@ class WorkQueue:
         if it cannot be computed here either."""
         self.stats.evaluated += 1
         try:
-            body, work = b.evaluator.compute(b.kind, b.body(start, count), b.fetch)
+            body, agent_steps = b.evaluator.compute(b.kind, b.body(start, count), b.fetch)
         except Exception as exc:
             b.error = (f"units {start}..{start + count - 1} cannot be computed by the coordinator either "
                        f"({why}): {type(exc).__name__}: {exc}")
             return None
-        return bytes(body), int(work)
+        return bytes(body), int(agent_steps)
 
-    def _correct(self, b: Batch, start: int, body: bytes, work: int) -> None:
+    def _correct(self, b: Batch, start: int, body: bytes, agent_steps: int) -> None:
         """Replace an accepted range's result by the coordinator's own."""
         acc = b.accepted[start]
         try:
@@ -609,8 +609,8 @@ class WorkQueue:
         except ValueError as exc:
             b.error = f"units {start}..{start + acc.count - 1}: the coordinator's own result is refused: {exc}"
             return
-        b.agent_steps += work - acc.agent_steps
-        acc.body, acc.agent_steps, acc.confirmed = body, work, COORDINATOR
+        b.agent_steps += agent_steps - acc.agent_steps
+        acc.body, acc.agent_steps, acc.confirmed = body, agent_steps, COORDINATOR
         self._checked(b, start)
 
     def quarantine(self, worker: str, why: str) -> None:
@@ -729,7 +729,7 @@ class WorkQueue:
         truth = self._evaluate(b, start, count, f"workers reported {len(reporters)} errors, the last: {error}")
         if truth is None:
             return
-        body, work = truth
+        body, agent_steps = truth
         try:
             b.absorb(start, count, body)
         except ValueError as exc:
@@ -740,8 +740,8 @@ class WorkQueue:
             self._remove(v.item)
         b.done[start:start + count] = True
         b.n_done += count
-        b.agent_steps += work
-        b.accepted[start] = Accepted(count, body, work, COORDINATOR, COORDINATOR)
+        b.agent_steps += agent_steps
+        b.accepted[start] = Accepted(count, body, agent_steps, COORDINATOR, COORDINATOR)
         del b.failures[start]
         for w in dict.fromkeys(reporters):
             self.quarantine(w, f"reported that units {start}..{start + count - 1} of batch {b.id} cannot be "

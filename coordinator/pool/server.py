@@ -311,9 +311,9 @@ class PoolServer:
                 accepted = self.queue.result(res, now)
                 if accepted:
                     w.items += 1
-                    w.agent_steps += res.work
+                    w.agent_steps += res.agent_steps
                     for recent in (w.recent, self.recent):
-                        recent.append((now, res.work))
+                        recent.append((now, res.agent_steps))
                         _prune(recent, now)
                     self.items_done += 1
         item = self.queue.request(name, now, auth=cred)
