@@ -3,7 +3,9 @@
     python benchmarks/cpu_by_thread.py [--workers 2] [--generations 40] [--out DIR]
 
 Starts `coordinator run` (1000 genomes, its local workers) and samples the CPU time of every
-thread of the coordinator and of each of its descendants every 0.2 s.  At the end it prints, per
+thread of the coordinator and of each of its descendants every 0.2 s.  What is counted is the
+CPU from the end of generation 2 (the processes started, the kernel loaded, the pool warm) to
+the last sample, as `benchmarks/throughput.py` counts generations 2-40.  It prints, per
 process kind (coordinator, worker supervisor, worker), the CPU seconds of each thread name
 (zenoh's runtimes are named app/acc/tx/rx/net; numba's and Python's threads by their process
 name) and of the threads that had ended by the last sample (a worker computes each item on a
@@ -72,7 +74,8 @@ def main(argv=None) -> None:
     threads: dict[tuple[int, int], tuple[str, float]] = {}  # (pid, tid) -> (name, cpu)
     totals: dict[int, float] = {}
     kinds: dict[int, str] = {}
-    t0 = time.monotonic()
+    history = out / "tmaze-1" / "history.csv"
+    base: dict | None = None  # the first sample after generation 2: (threads, totals, time)
     while proc.poll() is None:
         todo = [proc.pid]
         while todo:
@@ -91,15 +94,23 @@ def main(argv=None) -> None:
                 if st is not None:
                     threads[(pid, int(tid))] = st
             todo += _children(pid)
+        if base is None and history.exists() and len(history.read_text().splitlines()) > 2:
+            base = (dict(threads), dict(totals), time.monotonic())
         time.sleep(0.2)
-    wall = time.monotonic() - t0
+    if base is None:
+        sys.exit("the run ended before generation 2 was sampled: give it more generations")
+    wall = time.monotonic() - base[2]
+    for key, (name, cpu) in list(threads.items()):
+        threads[key] = (name, cpu - base[0].get(key, (name, 0.0))[1])
+    for pid in totals:
+        totals[pid] -= base[1].get(pid, 0.0)
     if proc.returncode != 0:
         sys.exit(f"coordinator run failed ({proc.returncode})")
     per = defaultdict(lambda: defaultdict(float))
     for (pid, _), (name, cpu) in threads.items():
         per[pid][name] += cpu
-    print(f"{a.generations} generations, {a.workers} workers: {wall:.1f} s wall (until the last sample), "
-          f"CPU seconds and % of wall per thread name")
+    print(f"{a.generations} generations, {a.workers} workers: {wall:.1f} s wall from the end of generation 2 to the "
+          f"last sample; CPU seconds and % of that wall per thread name")
     print("| process | thread | CPU s | % of wall |")
     print("|---|---|---|---|")
     grand = 0.0

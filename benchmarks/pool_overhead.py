@@ -28,20 +28,22 @@ def fake_worker(port: int, ns: str, idx: int, done):
     from common.wire.envelope import Request, Result
     from common.wire.tmaze import PAYLOADS, GAScores, OffspringPayload
     from common.wire.zconfig import make_config
-    from worker.loop import BlobCache, ask
+    from worker.loop import BlobCache, Credentials, ask
 
     wid = f"fake-{idx}"
     with zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
         token = s.liveliness().declare_token(keys.worker_token(ns, wid))
         pending = None
-        job = None
+        job = sid = None
         blobs = BlobCache()
+        creds = Credentials()  # the identity the job gives, proved in every request as a real worker does
         while not done.is_set():
             key = keys.job_work(ns, job) if job else keys.any_work(ns)
-            items, idle, n = ask(s, key, Request(wid, pending).encode(), 5.0)
+            auth = creds.proofs(job, sid) if job else creds.proofs()
+            items, idle, n = ask(s, key, Request(wid, pending, auth=auth, to=sid).encode(), 5.0, sid, creds=creds)
             pending = None
             if items:
-                it = items[0]
+                it, sid = items[0]
                 job = it.job
                 p = PAYLOADS[it.kind].decode(it.body)  # a real worker decodes its item too
                 if isinstance(p, OffspringPayload):
@@ -50,6 +52,7 @@ def fake_worker(port: int, ns: str, idx: int, done):
                 pending = Result(it.job, it.item, it.batch, it.lease, "ok", elapsed_s=1e-6,
                                  body=GAScores(np.zeros((n_rows, 4), dtype=np.int64)).encode())
             elif not n:
+                job = sid = None
                 time.sleep(0.01)
         token.undeclare()
 

@@ -140,6 +140,34 @@ def test_kept_runs_restored_on_a_fresh_checkout_resume_the_study_without_computi
         assert (out / name).read_text() == (reference / name).read_text(), name
 
 
+def test_one_cell_of_a_study_runs_alone_and_its_tables_cover_that_cell(reference, tmp_path):
+    """--cell NAME: only that cell's runs are run (here: all finished already, so nothing is
+    computed), and its tables are the whole study's rows of that cell; an unknown cell is a
+    one-line error before anything is written."""
+    import shutil
+
+    (tmp_path / "tiny.toml").write_text(TINY)
+    bad = subprocess.run([sys.executable, "-m", "coordinator", "study", str(tmp_path / "tiny.toml"), "--out",
+                          str(tmp_path / "o"), "--workers", "0", "--cell", "nope"],
+                         capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert bad.returncode == 2 and "no such cell" in bad.stderr and "elites-1" in bad.stderr, bad.stderr
+    assert not (tmp_path / "o").exists()
+    out = tmp_path / "one"
+    shutil.copytree(reference / "runs", out / "runs")
+    ps = Procs(tmp_path)
+    try:
+        s = study(ps, tmp_path / "tiny.toml", out, "--workers", "0", "--cell", "elites-1", "--json")
+        assert s.wait(120) == 0, s.stderr()
+        summary = json.loads(s.all_lines[-1])
+        assert summary["runs"] == 1 and summary["computed"] == 0, summary
+    finally:
+        ps.close()
+    for name in ("metrics.csv", "run_claims.csv"):
+        mine = (out / name).read_text().splitlines()
+        whole = (reference / name).read_text().splitlines()
+        assert mine == [whole[0]] + [row for row in whole[1:] if row.startswith("elites-1,")], name
+
+
 @pytest.mark.parametrize("text, message", [
     ("name = 'x'\nseeds = [1]\ncolour = 'blue'\n", "unknown keys colour"),
     ("name = 'x'\nseeds = [1]\n[settings]\npopulation = 'many'\n", "population must be an integer"),

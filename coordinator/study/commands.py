@@ -22,6 +22,8 @@ def validate(args) -> None:
 
     try:
         study = load_study(Path(args.study))
+        if args.cell:
+            study = only_cells(study, args.cell)
         for cell, seed in study.runs():  # every run's spec is built now: a bad seed fails here
             cell.run_spec(seed)
     except SettingsError as exc:
@@ -33,6 +35,18 @@ def validate(args) -> None:
         raise UsageError(f"--out {out} exists and is not a directory")
     args._study, args._out = study, out
     args._transport = validate_transport(args, settings_from_args(PoolSettings, args))
+
+
+def only_cells(study, names: list[str]):
+    """The study with only the named cells (in the file's order), or SettingsError naming a cell
+    the file does not have."""
+    import dataclasses
+
+    have = [c.name for c in study.cells]
+    unknown = [n for n in names if n not in have]
+    if unknown:
+        raise SettingsError(f"--cell {unknown[0]}: the study {study.name} has no such cell (its cells: {', '.join(have)})")
+    return dataclasses.replace(study, cells=tuple(c for c in study.cells if c.name in names))
 
 
 def cmd_study(args) -> int:
@@ -57,6 +71,9 @@ def add_commands(sub) -> None:
     s.add_argument("--out", help="study directory (default: studies/<name>)")
     s.add_argument("--concurrency", type=int, default=None, metavar="K",
                    help="runs in flight at once (default: enough to keep every worker busy)")
+    s.add_argument("--cell", action="append", default=[], metavar="NAME",
+                   help="run only this cell of the file (repeatable); the tables then cover only the cells run, "
+                        "until the study is run whole")
     s.add_argument("--quiet", action="store_true", help="no progress display")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     add_flags(s, PoolSettings, "local pool")
