@@ -17,6 +17,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 
 
+class Clock:
+    """A clock a test sets by hand (`clock.t = ...`), for code that takes a `clock` callable."""
+
+    def __init__(self, t: float = 1000.0):
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -7,14 +7,7 @@ import threading
 import pytest
 
 from common.ops import Call, Limiter, StillWaiting, ThrottledLog, append_event, write_csv
-
-
-class Clock:
-    def __init__(self, t: float = 1000.0):
-        self.t = t
-
-    def __call__(self) -> float:
-        return self.t
+from helpers import Clock
 
 
 def test_the_limiter_lets_one_through_per_period_and_counts_the_ones_held_back():

@@ -8,14 +8,7 @@ import math
 import pytest
 
 from coordinator.progress import Progress, eta_s, fmt_duration
-
-
-class Clock:
-    def __init__(self, t: float = 1000.0):
-        self.t = t
-
-    def __call__(self) -> float:
-        return self.t
+from helpers import Clock
 
 
 def display(tty: bool, quiet: bool = False, tty_s: float = 0.5, plain_s: float = 30.0):
