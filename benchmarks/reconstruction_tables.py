@@ -80,7 +80,7 @@ def main(study: Path, img: Path | None, copy: Path | None, per_run: bool = False
 def _per_run(study: Path, runs: list[dict], claim_ids: list[str], rules: list[str]) -> None:
     """One row per run: its agents' best totals and classes, when it first reached the maximum
     (its history) and the claims that hold for it."""
-    from coordinator.ga.rundir import RunDir
+    from replication_summary import max_total
 
     metrics = {(m["cell"], int(m["seed"]), int(m["generation"])): m for m in _rows(study / "metrics.csv")}
     print("\n| run | Agent 1, gen 100: best, class | first-partial: generation, best, class | Agent 2 (last): "
@@ -89,9 +89,9 @@ def _per_run(study: Path, runs: list[dict], claim_ids: list[str], rules: list[st
     for r in runs:
         cell, seed = r["cell"], int(r["seed"])
         a1, alt, a2 = (metrics[(cell, seed, int(r[k]))] for k in ("agent1", "agent1_alt", "agent2"))
-        rd = RunDir.open(study / "runs" / f"{cell}-{seed}")
-        top = rd.spec.model.max_total(rd.spec.ga.trials)
-        first = next((int(h["generation"]) for h in _rows(rd.path / "history.csv") if int(h["best_total"]) >= top), None)
+        run = study / "runs" / f"{cell}-{seed}"
+        top = max_total(run)
+        first = next((int(h["generation"]) for h in _rows(run / "history.csv") if int(h["best_total"]) >= top), None)
         held = [c for c in claim_ids if r.get(c) == "1"]
         held += [f"{c}@{rules[1]}" for c in AGENT1_CLAIMS if len(rules) > 1 and r.get(f"{c}@{rules[1]}") == "1"]
         print(f"| {cell}-{seed} | {a1['best_total']}, {a1['strategy']} | {r['agent1_alt']}, {alt['best_total']}, "

@@ -13,6 +13,16 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+
+def max_total(run: Path) -> int:
+    """The best fitness there is in the run's own settings (ModelParams.max_total)."""
+    from coordinator.ga.rundir import RunDir
+
+    spec = RunDir.open(run).spec
+    return spec.model.max_total(spec.ga.trials)
+
 
 def load(run: Path) -> dict:
     an = run / "analysis"
@@ -39,7 +49,8 @@ def summarize(run: Path) -> dict:
     marks = [g for g in (1, 10, 50, 100, 500, 1000, len(h)) if g <= len(h)]
     out["history"] = {g: {"best_total": int(best[g - 1]), "mean_total": round(float(mean[g - 1]), 1),
                           "best_running_max": int(best[:g].max())} for g in marks}
-    out["first_generation_at_4500"] = int(np.argmax(best >= 4500) + 1) if (best >= 4500).any() else None
+    top = max_total(run)
+    out["first_generation_at_max"] = int(np.argmax(best >= top) + 1) if (best >= top).any() else None
     agents = list(d["default"])
     out["agents"] = agents
     levels = d["task3"]["levels"]

@@ -14,6 +14,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from coordinator.study.claims import CLAIMS, RULES_V1  # noqa: E402
+from replication_summary import max_total  # noqa: E402
 
 
 def main(study: Path) -> None:
@@ -43,8 +44,10 @@ def main(study: Path) -> None:
         rows = [m for m in metrics if m["cell"] == r["cell"] and m["seed"] == r["seed"]]
         a1 = next(m for m in rows if "agent1" in m["agent"])
         a2 = next(m for m in rows if "agent2" in m["agent"])
-        hist = list(csv.DictReader(open(study / "runs" / f"{r['cell']}-{r['seed']}" / "history.csv")))
-        first = next((h["generation"] for h in hist if int(h["best_total"]) >= 4500), "never")
+        run = study / "runs" / f"{r['cell']}-{r['seed']}"
+        hist = list(csv.DictReader(open(run / "history.csv")))
+        top = max_total(run)
+        first = next((h["generation"] for h in hist if int(h["best_total"]) >= top), "never")
         print(f"| {r['cell']}-{r['seed']} | {r['agent1']} | {a1['strategy']}, {float(a1['single_accuracy']):.2f} | "
               f"{a2['strategy']}, {float(a2['first_token_fraction']):.2f} | {first} |")
     print()
