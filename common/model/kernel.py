@@ -29,9 +29,7 @@ import numpy as np
 from .jit import njit, simd_bits
 from ._step import CODE0, GENOME0, LANES, O0, ROWS, X0, lanes_step
 from .constants import LEFT, NONE, RIGHT, SEEN_L, SEEN_R
-from .genome import GENOME_LEN, N_IN, N_MID
-
-PLASTIC = N_MID * N_IN  # genes 0..PLASTIC-1 (W1) change during an episode; the step writes no other gene
+from .genome import GENOME_LEN, N_IN
 
 
 class MazeArrays(NamedTuple):
@@ -213,17 +211,12 @@ def _zeros_aligned(n):
 
 
 @njit(inline="always")
-def _load(lane, e, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, seen, episode, ntok, tok_r, tok_c, tok_t,
-          holds):
-    """Start episode e in `lane`: fresh genome weights, initial input, start cell, tokens.  A lane
-    whose last episode was of the same genome (`holds`) still has its genes past PLASTIC, so
-    only the plastic ones are copied again."""
+def _load(lane, e, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, seen, episode, ntok, tok_r, tok_c, tok_t):
+    """Start episode e in `lane`: fresh genome weights, initial input, start cell, tokens."""
     L = LANES
-    gi = eps.genome[e]
-    g = genomes[gi]
-    for q in range(PLASTIC if holds[lane] == gi else GENOME_LEN):
+    g = genomes[eps.genome[e]]
+    for q in range(GENOME_LEN):
         st[(GENOME0 + q) * L + lane] = g[q]
-    holds[lane] = gi
     for j in range(N_IN):
         st[(X0 + j) * L + lane] = eps.x0[e, j]
     pos_r[lane] = maze.start_r
@@ -303,7 +296,7 @@ def _score(e, judg, seen, crashes, eps, gate, scores, left_todo, first3, n_ep):
 
 
 @njit(inline="always")
-def _fill_hole(lane, last, st, pos_r, pos_c, steps, crashes, seen, code, episode, ntok, tok_r, tok_c, tok_t, holds):
+def _fill_hole(lane, last, st, pos_r, pos_c, steps, crashes, seen, code, episode, ntok, tok_r, tok_c, tok_t):
     """Lane `last` (not moved yet this step) moves into the idle `lane`."""
     L = LANES
     for q in range(ROWS):
@@ -320,7 +313,6 @@ def _fill_hole(lane, last, st, pos_r, pos_c, steps, crashes, seen, code, episode
     code[lane] = code[last]
     episode[lane] = episode[last]
     ntok[lane] = ntok[last]
-    holds[lane] = holds[last]
 
 
 @njit(cache=True, error_model="numpy", nogil=True)  # nogil: a worker's other thread keeps watch meanwhile
@@ -350,7 +342,6 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
     tok_r = np.zeros((ntok_max, L), dtype=np.int64)
     tok_c = np.zeros((ntok_max, L), dtype=np.int64)
     tok_t = np.zeros((ntok_max, L), dtype=np.int64)
-    holds = np.full(L, -1, dtype=np.int64)  # the genome whose genes each lane holds (-1: none)
     total_steps = 0
     next_ep = 0
     n = 0  # live lanes are 0..n-1
@@ -358,7 +349,7 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
         # fill idle lanes (at the start, and when task-3 trials were added after lanes idled)
         while n < L and next_ep < n_ep:
             _load(n, next_ep, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, seen, episode, ntok,
-                  tok_r, tok_c, tok_t, holds)
+                  tok_r, tok_c, tok_t)
             n += 1
             next_ep += 1
         if n == 0:
@@ -390,12 +381,11 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
             n_ep = _score(e, judg, seen[lane], crashes[lane], eps, gate, scores, left_todo, first3, n_ep)
             if next_ep < n_ep:
                 _load(lane, next_ep, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, seen, episode, ntok,
-                      tok_r, tok_c, tok_t, holds)
+                      tok_r, tok_c, tok_t)
                 next_ep += 1
                 lane += 1
                 continue
             n -= 1
             if lane < n:
-                _fill_hole(lane, n, st, pos_r, pos_c, steps, crashes, seen, code, episode, ntok, tok_r, tok_c, tok_t,
-                           holds)
+                _fill_hole(lane, n, st, pos_r, pos_c, steps, crashes, seen, code, episode, ntok, tok_r, tok_c, tok_t)
     return total_steps, n_ep
