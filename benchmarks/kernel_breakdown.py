@@ -18,7 +18,6 @@ import argparse
 import dataclasses
 import json
 import os
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -82,8 +81,9 @@ def measure(root: str, run_dir: str, repeats: int) -> dict:
 
 def variant_root(tmp: Path) -> str:
     """A copy of the sources whose kernel skips the genome copy (for timing only)."""
-    for pkg in ("common", "coordinator"):
-        shutil.copytree(ROOT / pkg, tmp / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    from kernel_ab import working_tree  # this folder is on the path: the script's own
+
+    working_tree(tmp)
     k = tmp / "common" / "model" / "kernel.py"
     text = k.read_text()
     if text.count(COPY) != 1:
