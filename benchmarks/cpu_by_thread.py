@@ -22,6 +22,8 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+from common.model.maze import BUILTIN_MAZE  # the maze docs/PERFORMANCE.md's figures are measured in
+
 ROOT = Path(__file__).resolve().parent.parent
 TICK = os.sysconf("SC_CLK_TCK")
 
@@ -70,7 +72,8 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
     out = a.out or Path(tempfile.mkdtemp())
     proc = subprocess.Popen([sys.executable, "-m", "coordinator", "run", "--generations", str(a.generations),
-                             "--workers", str(a.workers), "--out", str(out), "--quiet"], cwd=ROOT)
+                             "--workers", str(a.workers), "--maze", BUILTIN_MAZE, "--out", str(out), "--quiet"],
+                            cwd=ROOT)
     threads: dict[tuple[int, int], tuple[str, float]] = {}  # (pid, tid) -> (name, cpu)
     totals: dict[int, float] = {}
     kinds: dict[int, str] = {}

@@ -25,6 +25,7 @@ def main(argv=None) -> None:
     from coordinator.ga import run as garun
     from coordinator.pool.queue import WorkQueue
     from coordinator.pool.session import PoolSettings, Transport
+    from common.model.maze import BUILTIN_MAZE  # the maze docs/PERFORMANCE.md's figures are measured in
     from coordinator.spec import RunSpec
 
     marks: list[tuple[str, float]] = []  # ("submit" | "finish", time)
@@ -46,7 +47,8 @@ def main(argv=None) -> None:
         return real_finish(self, workers)
 
     WorkQueue.result, garun.GARun.submit, garun.GARun.finish = result, submit, finish
-    spec = RunSpec().with_flat({"name": "timeline", "generations": args.generations, "population": args.population})
+    spec = RunSpec().with_flat({"name": "timeline", "generations": args.generations, "population": args.population,
+                                "maze": BUILTIN_MAZE})
     with tempfile.TemporaryDirectory() as tmp:
         garun.run(spec, Transport(PoolSettings(workers=args.workers)), out=Path(tmp), quiet=True)
     subs = [t for k, t in marks if k == "submit"]

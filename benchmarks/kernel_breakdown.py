@@ -42,7 +42,7 @@ def measure(root: str, run_dir: str, repeats: int) -> dict:
 
     _, gen, run_items = run_workload(run_dir)
     bg, barr = _workload()
-    bench_items = [(bg, barr, None, ModelParams())]  # the bench: default maze and parameters
+    bench_items = [(bg, barr, None, ModelParams())]  # the bench: the built-in maze and default parameters
     warm_kernel()
     episodes = [0]
     inner = K.run_population

@@ -17,13 +17,15 @@ import sys
 import tempfile
 from pathlib import Path
 
+from common.model.maze import BUILTIN_MAZE  # the maze docs/PERFORMANCE.md's figures are measured in
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(out: Path, recheck: float, population: int, generations: int) -> dict:
     cmd = [sys.executable, "-m", "coordinator", "run", "--out", str(out), "--name", "rc", "--seed", "1",
            "--population", str(population), "--generations", str(generations), "--workers", "2",
-           "--recheck", str(recheck), "--quiet", "--jsonl"]
+           "--recheck", str(recheck), "--maze", BUILTIN_MAZE, "--quiet", "--jsonl"]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     if res.returncode != 0:
         sys.exit(f"run failed:\n{res.stderr[-3000:]}")

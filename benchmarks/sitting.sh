@@ -6,23 +6,24 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
 OUT=${1:-$(mktemp -d)}
+# every run here is in the maze the figures are measured in (the built-in one, a new run's maze until issue 17)
+MAZE=$("$PY" -c 'from common.model.maze import BUILTIN_MAZE; print(BUILTIN_MAZE)')
 date -u
 for i in 1 2 3 4 5; do "$PY" -m coordinator bench --cores 1 | grep "M agent" | tr '\n' ' '; echo; done
 "$PY" -m coordinator bench --cores 2 | tail -2
 "$PY" benchmarks/throughput.py --workers 2 --generations 40 --runs 4
 rm -rf "$OUT/k40"
-"$PY" -m coordinator run --generations 40 --out "$OUT/k40" --quiet
+"$PY" -m coordinator run --generations 40 --maze "$MAZE" --out "$OUT/k40" --quiet
 "$PY" -m coordinator bench --run "$OUT/k40/tmaze-1" | tail -1
 "$PY" benchmarks/kernel_breakdown.py "$OUT/k40/tmaze-1"
 "$PY" benchmarks/cpu_by_thread.py --workers 2 --generations 40
 "$PY" benchmarks/generation_timeline.py --workers 2
 "$PY" benchmarks/generation_timeline.py --workers 1
 rm -rf "$OUT/paper"
-/usr/bin/time -v "$PY" -m coordinator run --out "$OUT/paper" --quiet 2>&1 | grep -E "^run |Elapsed|Maximum resident"
+/usr/bin/time -v "$PY" -m coordinator run --maze "$MAZE" --out "$OUT/paper" --quiet 2>&1 | grep -E "^run |Elapsed|Maximum resident"
 "$PY" benchmarks/pool_overhead.py --workers 4 --items 3000
 "$PY" benchmarks/pool_overhead.py --workers 4 --items 3000 --kind ga | head -1
-if [ -f studies/paper/runs/default-1/history.csv ] && [ "$(wc -l < studies/paper/runs/default-1/history.csv)" -eq 1501 ]; then
-  cmp "$OUT/paper/tmaze-1/history.csv" studies/paper/runs/default-1/history.csv && echo "history identical to the study's seed-1 run"
-fi
+# the paper study's seed-1 run, kept under docs/ (the same history since 2026-12-15)
+cmp "$OUT/paper/tmaze-1/history.csv" docs/study/paper/runs/default-1/history.csv && echo "history identical to the study's seed-1 run"
 time "$PY" -m coordinator analyze "$OUT/paper/tmaze-1" --out "$OUT/analysis" | tail -1
 date -u

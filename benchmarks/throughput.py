@@ -20,6 +20,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from common.model.maze import BUILTIN_MAZE  # the maze docs/PERFORMANCE.md's figures are measured in
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -53,7 +55,7 @@ def main(argv=None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         coordinator("run", "--out", str(tmp), "--name", "one", "--generations", str(args.generations),
-                    "--workers", str(args.workers), "--quiet")
+                    "--workers", str(args.workers), "--maze", BUILTIN_MAZE, "--quiet")
         with open(tmp / "one-1" / "timing.csv") as fh:
             rows = [r for r in csv.DictReader(fh) if int(r["generation"]) >= 2]
         with open(tmp / "one-1" / "history.csv") as fh:
@@ -68,7 +70,8 @@ def main(argv=None) -> None:
               f"200 / 50 / 20 / 4 genomes: {' / '.join(f'{r / 1e6:.2f}' for r in own.values())} M/s; "
               f"the run delivers {100 * rate / (args.workers * own[50]):.0f} % of {args.workers} x the second")
         toml = tmp / "bench.toml"
-        toml.write_text(f'name = "bench"\nseeds = "1-{args.runs}"\n[settings]\ngenerations = {args.generations}\n')
+        toml.write_text(f'name = "bench"\nseeds = "1-{args.runs}"\n[settings]\ngenerations = {args.generations}\n'
+                        f'maze = "{BUILTIN_MAZE}"\n')
         summary = json.loads(coordinator("study", str(toml), "--out", str(tmp / "study"), "--workers",
                                          str(args.workers), "--concurrency", str(args.runs), "--quiet", "--json"))
         rate = summary["agent_steps_per_s"]

@@ -8,7 +8,8 @@ import time
 
 import numpy as np
 
-WORKLOAD = "200 genomes (spec initial ranges, seed 7) x tasks 1-3 x 10 trials, gate applied"
+WORKLOAD = ("200 genomes (spec initial ranges, seed 7) x tasks 1-3 x 10 trials, gate applied, in the built-in "
+            "maze stem5-climb53-pair (fixed across sittings, whatever a new run's maze)")
 
 
 def _workload():

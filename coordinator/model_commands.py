@@ -81,7 +81,7 @@ def _validate_model(args) -> None:
 def validate_maze(args) -> None:
     if args.file is not None:
         if args.maze is not None:
-            raise CLIError("give the maze once: as FILE or as --maze FILE, not both")
+            raise CLIError("give the maze once: as NAME|FILE or as --maze NAME|FILE, not both")
         args.maze = args.file
     if args.check and (args.left or args.right):
         raise CLIError("--check places the tokens itself: it takes no --left or --right")
@@ -192,13 +192,13 @@ def cmd_bench(args) -> int:
 
 def add_commands(sub) -> None:
     m = sub.add_parser("maze", help="print the maze (and token cells), or --check it against the paper",
-                       description="Print a maze (FILE, or --maze FILE; default: the default maze) with the "
+                       description="Print a maze (NAME or FILE, or --maze NAME|FILE; default: a new run's maze) with the "
                                    "tokens at --left/--right, or with --check test the paper's six statements "
                                    "about the maze's geometry (docs/MODEL.md section 10). Exit status: 0; "
                                    "with --check 0 when all six hold and 1 when some fail; 2 for a bad file "
                                    "or argument.")
-    m.add_argument("file", nargs="?", default=None, metavar="FILE",
-                   help="maze file (the same as --maze FILE; default: the default maze)")
+    m.add_argument("file", nargs="?", default=None, metavar="NAME|FILE",
+                   help="a shipped maze's name or a maze file (the same as --maze; default: a new run's maze)")
     m.add_argument("--left", type=positions_arg, default=0, help="token L Position")
     m.add_argument("--right", type=positions_arg, default=0, help="token R Position")
     m.add_argument("--check", action="store_true",

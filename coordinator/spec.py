@@ -3,10 +3,10 @@
     RunSpec
       ga     GASettings   name, seed, generations, population, elites, mutation, initial ranges, trials
       model  ModelParams  beta, mu, t_max and the points of the score (common/model/params.py)
-      maze   MazeSource   the maze file given and its text (None: the default maze)
+      maze   MazeSource   the maze named or file given and its text (both None: the built-in maze)
 
 Defaults, help and bounds are written once, on the fields; the command-line flags, the TOML
-file (flat keys: `seed = 3`, `t_max = 300`, `maze = "my.maze"`), settings.json, `--resume`, the
+file (flat keys: `seed = 3`, `t_max = 300`, `maze = "my.maze"` or a shipped maze's name), settings.json, `--resume`, the
 workers' parameters and the analysis all come from this tree.
 """
 from __future__ import annotations
@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from common.evolve import ARRANGEMENTS, MAX_MUTATION
-from common.model.maze import Maze, MazeError, default_maze, format_maze, load_maze, parse_maze
+from common.model.maze import (BUILTIN_MAZE, DEFAULT_MAZE, Maze, MazeError, builtin_maze, format_maze, load_maze,
+                               parse_maze, shipped_maze, shipped_names)
 from common.model.params import MAX_TRIALS, ModelParams
 from common.settings import SettingsError, add_flags, check, coerce, fields, from_mapping, given, setting, to_mapping
 from common.wire.keys import check_chunk
@@ -61,30 +62,47 @@ class GASettings:
 
 @dataclass(frozen=True)
 class MazeSource:
-    """The maze of a run: the file it came from (for the record) and its text (what counts)."""
+    """The maze of a run: where it came from (for the record) and its text (what counts).
+
+    file: a shipped maze's name (`stem3-climb60-bar`) or the file given; text: the maze in the
+    canonical format of `format_maze`.  Both None is the built-in maze (BUILTIN_MAZE), as every
+    run recorded it before the default changed (issue 17): such run directories keep their maze.
+    """
 
     file: str | None = None
     text: str | None = None
 
     @classmethod
-    def read(cls, path: str | None) -> "MazeSource":
-        """The maze in file `path` (validated), or the default maze for None."""
-        if path is None:
+    def read(cls, value: str) -> "MazeSource":
+        """The maze named `value` (a shipped maze, docs/MODEL.md section 10) or in file `value`.
+
+        A name wins over a file of the same name in the working directory; write ./NAME for the file.
+        """
+        if not isinstance(value, str) or not value:
+            raise SettingsError(f"maze must be a shipped maze's name or a file name, got {value!r}")
+        if value == BUILTIN_MAZE:
             return cls()
-        if not isinstance(path, str) or not path:
-            raise SettingsError(f"maze must be a file name, got {path!r}")
-        maze = load_maze(path)  # MazeError (a SettingsError's sibling) with the reason
-        return cls(str(path), format_maze(maze))
+        if value in shipped_names():
+            return cls(value, format_maze(shipped_maze(value)))
+        if "/" not in value and not Path(value).exists():
+            raise MazeError(f"no shipped maze or file called {value!r} (shipped: {', '.join(shipped_names())})")
+        maze = load_maze(value)  # MazeError (a SettingsError's sibling) with the reason
+        return cls(value, format_maze(maze))
+
+    @classmethod
+    def default(cls) -> "MazeSource":
+        """A new run's maze (DEFAULT_MAZE)."""
+        return cls.read(DEFAULT_MAZE)
 
     def load(self) -> Maze:
         if self.text is None:
-            return default_maze()
+            return builtin_maze()
         name = Path(self.file).name if self.file else "maze"
         return parse_maze(self.text, name)
 
     @property
     def name(self) -> str:
-        return "default" if self.text is None else Path(self.file or "maze").name
+        return BUILTIN_MAZE if self.text is None else Path(self.file or "maze").name
 
 
 # where each flat key lives
@@ -106,7 +124,7 @@ def flat_keys() -> list[str]:
 class RunSpec:
     ga: GASettings = field(default_factory=GASettings)
     model: ModelParams = field(default_factory=ModelParams)
-    maze: MazeSource = field(default_factory=MazeSource)
+    maze: MazeSource = field(default_factory=MazeSource.default)
 
     # ------------------------------------------------------------------ building
     def with_flat(self, values: dict, where: str = "settings") -> "RunSpec":
@@ -132,7 +150,7 @@ class RunSpec:
         out = {}
         for g in _GROUPS:
             out.update(to_mapping(getattr(self, g)))
-        out["maze"] = self.maze.file
+        out["maze"] = self.maze.file if self.maze.text is not None else BUILTIN_MAZE  # with_flat reads it back
         return out
 
     # ------------------------------------------------------------------ files
@@ -176,8 +194,9 @@ def add_spec_flags(parser, groups=("ga", "model", "maze")) -> None:
     titles = {"ga": "GA settings", "model": "model parameters"}
     for g in groups:
         if g == "maze":
-            parser.add_argument("--maze", default=None, metavar="FILE",
-                                help="maze file (docs/MODEL.md section 10; default: the default maze of docs/MODEL.md section 1)")
+            parser.add_argument("--maze", default=None, metavar="NAME|FILE",
+                                help=f"a shipped maze ({', '.join(shipped_names())}) or a maze file "
+                                     f"(docs/MODEL.md section 10; default: {DEFAULT_MAZE})")
         else:
             add_flags(parser, _GROUPS[g], titles[g])
 

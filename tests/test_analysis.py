@@ -145,12 +145,12 @@ def test_a_run_is_analysed_in_its_own_maze_and_parameters(tmp_path):
     import reference as ref
 
     from common.model.genome import load_genome
-    from common.model.maze import default_maze, format_maze
+    from common.model.maze import builtin_maze, format_maze
     from coordinator.analysis.commands import traces_of
     from coordinator.ga.rundir import RunDir
 
     maze_file = tmp_path / "mirrored.maze"
-    maze_file.write_text(format_maze(default_maze()).translate(str.maketrans("<>", "><")))
+    maze_file.write_text(format_maze(builtin_maze()).translate(str.maketrans("<>", "><")))
     ps = Procs(tmp_path)
     try:
         c = ps.coordinator(tmp_path / "runs", "--name", "mirror", "--seed", "3", "--population", "60",

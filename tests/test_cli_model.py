@@ -9,7 +9,7 @@ import pytest
 
 import reference as ref
 from common.model.genome import GenomeError, load_genome, save_genome, split
-from common.model.maze import MazeError, default_maze, format_maze, load_maze, parse_maze
+from common.model.maze import BUILTIN_MAZE, MazeError, builtin_maze, format_maze, load_maze, parse_maze
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -28,7 +28,7 @@ def genome_file(tmp_path_factory):
 
 
 def test_maze_json_matches_the_spec_and_the_reference():
-    out = cli("maze", "--left", "3", "--right", "7", "--json")
+    out = cli("maze", BUILTIN_MAZE, "--left", "3", "--right", "7", "--json")  # the reference's maze
     assert out.returncode == 0, out.stderr
     m = json.loads(out.stdout)
     assert m["grid"] == ref.default_grid()
@@ -40,7 +40,7 @@ def test_maze_json_matches_the_spec_and_the_reference():
 
 def test_trace_json_is_the_reference_episode(genome_file):
     path, g = genome_file
-    out = cli("trace", "--genome", str(path), "--left", "12", "--json")
+    out = cli("trace", "--genome", str(path), "--left", "12", "--json", "--maze", BUILTIN_MAZE)
     assert out.returncode == 0, out.stderr
     t = json.loads(out.stdout)
     r = ref.run_episode(g, 12, None)
@@ -58,7 +58,7 @@ def test_evaluate_equals_the_reference_scores(genome_file, tmp_path):
            "task3": [[1, 30], [30, 1], [5, 5], [10, 20], [20, 10], [2, 3], [3, 2], [15, 16], [16, 15], [29, 28]]}
     a = tmp_path / "a.json"
     a.write_text(json.dumps(arr))
-    out = cli("evaluate", "--genome", str(path), "--arrangements", str(a), "--json")
+    out = cli("evaluate", "--genome", str(path), "--arrangements", str(a), "--json", "--maze", BUILTIN_MAZE)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout) == ref.evaluate_genome(g, arr["task1"], arr["task2"], arr["task3"])
 
@@ -114,12 +114,9 @@ def test_bench_json_reports_rates():
     assert b["agent_steps_per_s_1core"] > 0 and b["agent_steps_per_s_all"] > 0 and b["cores"] >= 1
 
 
-def test_maze_file_round_trips_and_the_shipped_file_is_the_default():
-    m = default_maze()
+def test_maze_file_round_trips():
+    m = builtin_maze()
     assert np.array_equal(parse_maze(format_maze(m)).grid, m.grid)
-    shipped = load_maze(ROOT / "common" / "model" / "mazes" / "default.maze")
-    assert np.array_equal(shipped.grid, m.grid) and shipped.start == m.start
-    assert shipped.left_end == m.left_end and shipped.token_offsets == m.token_offsets
 
 
 @pytest.mark.parametrize("mutate, message", [
@@ -132,7 +129,7 @@ def test_maze_file_round_trips_and_the_shipped_file_is_the_default():
     (lambda t: t.replace("token L: 0,-1 0,0", "token L: a,b"), "dr,dc"),
 ])
 def test_bad_maze_files_are_refused_with_a_reason(tmp_path, mutate, message):
-    text = mutate(format_maze(default_maze()))
+    text = mutate(format_maze(builtin_maze()))
     with pytest.raises(MazeError, match=message):
         parse_maze(text)
     f = tmp_path / "bad.maze"
@@ -142,7 +139,7 @@ def test_bad_maze_files_are_refused_with_a_reason(tmp_path, mutate, message):
 
 
 def test_unreachable_end_is_refused():
-    m = default_maze()
+    m = builtin_maze()
     g = m.grid.copy()
     g[1:4, 10] = 1  # wall off the left arm
     with pytest.raises(MazeError, match="left end"):

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from common.model.maze import Maze, default_maze, load_maze
+from common.model.maze import BUILTIN_MAZE, DEFAULT_MAZE, Maze, builtin_maze, load_maze
 from common.model.mazecheck import check_maze
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -16,13 +16,13 @@ ALL = dict.fromkeys(IDS, True)
 
 # The expected result of every check on every maze file of the project.
 EXPECTED = {
-    "default": {**ALL, "climb-59": False, "left-49": False},
-    "common/model/mazes/default.maze": {**ALL, "climb-59": False, "left-49": False},
+    "built-in": {**ALL, "climb-59": False, "left-49": False},
+    "common/model/mazes/stem5-climb53-pair.maze": {**ALL, "climb-59": False, "left-49": False},
     "common/model/mazes/stem3-climb60-side.maze": ALL,
     "common/model/mazes/stem3-climb60-bar.maze": ALL,
     "common/model/mazes/stem3-climb53-side.maze": {**ALL, "climb-59": False},
     "common/model/mazes/stem5-climb60-pair.maze": {**ALL, "left-49": False},
-    # the default maze with L at columns 11-12 and R at 14-15: off centre, so tokens-centred fails too
+    # the built-in maze with L at columns 11-12 and R at 14-15: off centre, so tokens-centred fails too
     "benchmarks/mazes/tokens-apart.maze": {**ALL, "tokens-centred": False, "climb-59": False, "left-49": False},
 }
 
@@ -41,17 +41,17 @@ def results(maze) -> dict:
 def test_every_maze_file_is_listed():
     files = {str(p.relative_to(ROOT)) for p in ROOT.glob("common/model/mazes/*.maze")}
     files |= {str(p.relative_to(ROOT)) for p in ROOT.glob("benchmarks/mazes/*.maze")}
-    assert files == set(EXPECTED) - {"default"}
+    assert files == set(EXPECTED) - {"built-in"}
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED))
 def test_each_maze_file_meets_the_expected_statements(name):
-    maze = default_maze() if name == "default" else load_maze(ROOT / name)
+    maze = builtin_maze() if name == "built-in" else load_maze(ROOT / name)
     assert results(maze) == EXPECTED[name]
 
 
 def test_details_carry_the_numbers():
-    d = {c.id: c for c in check_maze(default_maze())}
+    d = {c.id: c for c in check_maze(builtin_maze())}
     assert "crotch row 4" in d["token-rows"].detail and "row 34" in d["token-rows"].detail
     assert "F = 53" in d["climb-59"].detail
     assert "(5, 13)" in d["left-49"].detail and "2 free left moves" in d["left-49"].detail
@@ -112,16 +112,16 @@ def test_cli_check_on_the_side_maze_holds():
     assert sum(ln.startswith("[ok]") for ln in lines) == 6 and lines[-1] == "6 of 6 statements hold"
 
 
-def test_cli_check_on_the_default_maze_fails_naming_climb_59():
-    out = cli("maze", "--check")
+def test_cli_check_on_the_built_in_maze_fails_naming_climb_59():
+    out = cli("maze", BUILTIN_MAZE, "--check")
     assert out.returncode == 1, out.stderr
     assert any(ln.startswith("[FAIL] climb-59:") for ln in out.stdout.splitlines())
     assert out.stdout.splitlines()[-1] == "4 of 6 statements hold"
-    j = cli("maze", "--check", "--json")
+    j = cli("maze", "--check", "--json", "--maze", BUILTIN_MAZE)
     assert j.returncode == 1
     checks = json.loads(j.stdout)
     assert [c["id"] for c in checks] == list(IDS)
-    assert {c["id"]: c["holds"] for c in checks} == EXPECTED["default"]
+    assert {c["id"]: c["holds"] for c in checks} == EXPECTED["built-in"]
     assert set(checks[0]) == {"id", "statement", "holds", "detail"}
 
 
@@ -137,4 +137,7 @@ def test_cli_maze_file_errors_and_the_old_interface(tmp_path):
     old = cli("maze", "--maze", "common/model/mazes/stem3-climb60-side.maze", "--left", "2")
     new = cli("maze", "common/model/mazes/stem3-climb60-side.maze", "--left", "2")
     assert old.returncode == new.returncode == 0 and old.stdout == new.stdout and "L" in new.stdout
-    assert cli("maze").stdout == cli("maze", "common/model/mazes/default.maze").stdout
+    # no maze given: a new run's maze, the same by its name and by its file
+    assert cli("maze").stdout == cli("maze", DEFAULT_MAZE).stdout == \
+        cli("maze", f"common/model/mazes/{DEFAULT_MAZE}.maze").stdout
+    assert cli("maze", "--check").returncode == 0  # the default maze meets all six statements

@@ -10,7 +10,7 @@ import pytest
 from common.evolve import offspring
 from common.model.evaluate import evaluate_population, evaluate_episodes
 from common.model.genome import random_genomes
-from common.model.maze import default_maze
+from common.model.maze import builtin_maze
 from common.model.params import ModelParams
 from common.wire.envelope import Item, Result
 from common.wire.tmaze import DrawnArrangements, EpisodesPayload, EpisodeWork, GAWork
@@ -115,7 +115,7 @@ def test_ga_work_as_genomes_or_offspring_scores_what_the_kernel_scores(per_genom
     pop = offspring(parents, seed, gen - 1, 0.05, 0, n)
     shared = None if per_genome else {"task1": np.array([3, 9]), "task2": np.array([5, 1]),
                                       "task3": np.array([[2, 7], [8, 4]])}
-    arr = (DrawnArrangements(seed, gen, 0, trials).draw(n, default_maze().positions) if per_genome else shared)
+    arr = (DrawnArrangements(seed, gen, 0, trials).draw(n, builtin_maze().positions) if per_genome else shared)
     want, _ = evaluate_population(pop, arr, None, params)
 
     def rows(idx):  # the job's own rows of the bred generation, as GAState.rows gives them

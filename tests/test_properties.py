@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from common.model.evaluate import check_arrangements
 from common.model.genome import GenomeError, load_genome, save_genome
-from common.model.maze import MazeError, default_maze, format_maze, parse_maze
+from common.model.maze import MazeError, builtin_maze, format_maze, parse_maze
 from common.settings import SettingsError
 from common.wire.codec import ProtocolError
 from common.wire.envelope import Item, Request, Result, decode_reply
@@ -125,7 +125,7 @@ def test_maze_parser_raises_only_maze_errors_on_any_text(text):
 @FAST
 @given(data=st.data())
 def test_maze_parser_raises_only_maze_errors_on_damaged_files(data):
-    text = list(format_maze(default_maze()))
+    text = list(format_maze(builtin_maze()))
     for _ in range(data.draw(st.integers(1, 6))):
         k = data.draw(st.integers(0, len(text) - 1))
         text[k] = data.draw(st.sampled_from(list("#.S<>\n 9,-x")))

@@ -12,6 +12,7 @@ import pytest
 from coordinator.study.claims import AGENT1_CLAIMS, IDS, decide, verdict, wilson
 from coordinator.study.dynamics import _first_sight, motor_class, same_share
 from coordinator.study.fingerprint import BASIN_PAPER, Fingerprint, basin_pairs, regions
+from common.model.maze import DEFAULT_MAZE
 from coordinator.study.report import choose_cell
 from coordinator.study.spec import FIRST_PARTIAL, PAPER_AGENT1, AgentRule, second_agent1
 from helpers import ROOT, Procs, assert_same_run, images_loaded_in_chromium
@@ -69,8 +70,9 @@ def test_study_writes_its_runs_tables_and_page(reference, tmp_path):
     assert sorted({int(r[2]) for r in rows if r[0] == "default" and r[1] == "1"}) == [2, 3, 6, 8]
     assert {r[3] for r in rows if r[2] == "8"} <= {"agent2", "agent1_alt+agent2"}
     screening = (reference / "screening.csv").read_text().splitlines()
-    assert len(screening) == 3 and screening[1].startswith("default,default,0,2,")  # the default maze fails a check
-    assert (reference / "choice.txt").read_text().startswith("none")
+    # a new run's maze meets every check, so both cells may be chosen (docs/REPLICATION.md's rule)
+    assert len(screening) == 3 and screening[1].startswith(f"default,{DEFAULT_MAZE},1,2,")
+    assert (reference / "choice.txt").read_text().strip() in ("default", "elites-1")
     assert images_loaded_in_chromium(reference / "study.html", tmp_path) == (4, 4)
     page = (reference / "study.html").read_text()
     # the page opens with what a researcher reads first: the claims x cells matrix, then the forest

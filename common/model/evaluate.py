@@ -14,18 +14,18 @@ import numpy as np
 from . import kernel
 from .constants import JUDGMENTS, SEEN_L, SEEN_R, X_INIT
 from .genome import N_IN, check_genomes
-from .maze import NO_TOKEN, Maze, default_maze
+from .maze import NO_TOKEN, Maze, builtin_maze
 from .params import MAX_POSITIONS, MAX_TRIALS, ModelParams, totals
 
 
 def maze_arrays(maze: Maze | None) -> kernel.MazeArrays:
-    """The kernel's arrays of `maze` (None: the default maze, built once)."""
+    """The kernel's arrays of `maze` (None: the built-in maze, built once)."""
     return _default_arrays() if maze is None else _arrays(maze)
 
 
 @lru_cache(maxsize=1)
 def _default_arrays() -> kernel.MazeArrays:
-    return _arrays(default_maze())
+    return _arrays(builtin_maze())
 
 
 def _arrays(maze: Maze) -> kernel.MazeArrays:

@@ -1,8 +1,9 @@
 """The T-maze as plain data: grid, start, arm ends and token stamps (docs/MODEL.md sections 1-2).
 
-A maze can be the default one (`default_maze()`, docs/MODEL.md) or read from a small text file
-(`load_maze(path)`), whose format is documented in docs/MODEL.md and shown by
-`common/model/mazes/default.maze`.  Every maze is validated when it is built.
+A maze is built in code (`builtin_maze()`: the maze of the model spec, stem5-climb53-pair), shipped
+with the project under a name (`shipped_maze(name)`, files in common/model/mazes/; DEFAULT_MAZE is
+a new run's) or read from any text file (`load_maze(path)`), whose format is documented in
+docs/MODEL.md section 10.  Every maze is validated when it is built.
 """
 from __future__ import annotations
 
@@ -15,6 +16,10 @@ from .constants import POSITIONS
 from .params import MAX_POSITIONS
 
 NO_TOKEN = 0  # a Position of 0 means "this token is absent"
+
+MAZE_DIR = Path(__file__).resolve().parent / "mazes"  # the shipped mazes, <name>.maze
+BUILTIN_MAZE = "stem5-climb53-pair"  # the maze built in code: the model spec's, the default until issue 17
+DEFAULT_MAZE = "stem3-climb60-bar"  # a new run's maze: issue 17's verdict (docs/MODEL.md section 1)
 
 # Motor directions: forward, left, right (maze directions, no heading).
 MOVES = ((-1, 0), (0, -1), (0, 1))
@@ -43,7 +48,7 @@ class Maze:
     token_offsets: dict = field(default_factory=dict)
     anchor: tuple[int, int] = (5, 13)
     positions: int = POSITIONS
-    name: str = "default"
+    name: str = "maze"
 
     def __post_init__(self):
         validate(self)
@@ -183,8 +188,8 @@ def validate(maze: Maze) -> None:
             raise MazeError(f"no {side} end can be reached from the start by forward/left/right moves")
 
 
-def default_maze() -> Maze:
-    """The maze of docs/MODEL.md section 1 with the tokens of section 2."""
+def builtin_maze() -> Maze:
+    """The model spec's maze (stem5-climb53-pair, docs/MODEL.md section 1), built in code."""
     h, w = 56, 27
     grid = np.ones((h, w), dtype=np.uint8)
     grid[1:4, 1:26] = 0  # crossbar interior: rows 1..3, columns 1..25
@@ -197,14 +202,28 @@ def default_maze() -> Maze:
         token_offsets={"L": ((0, -1), (0, 0)), "R": ((0, 0), (0, 1))},
         anchor=(5, 13),
         positions=POSITIONS,
-        name="default",
+        name=BUILTIN_MAZE,
     )
+
+
+def shipped_names() -> list[str]:
+    """The names of the mazes shipped in common/model/mazes/, sorted."""
+    return sorted(p.stem for p in MAZE_DIR.glob("*.maze"))
+
+
+def shipped_maze(name: str) -> Maze:
+    """The shipped maze called `name` (the built-in one is built in code; its file is the same maze)."""
+    if name == BUILTIN_MAZE:
+        return builtin_maze()
+    if name not in shipped_names():
+        raise MazeError(f"no shipped maze called {name!r} (shipped: {', '.join(shipped_names())})")
+    return load_maze(MAZE_DIR / f"{name}.maze")
 
 
 # ---------------------------------------------------------------- text files
 
 def parse_maze(text: str, name: str = "maze") -> Maze:
-    """Parse the maze text format (see docs/MODEL.md and common/model/mazes/default.maze).
+    """Parse the maze text format (docs/MODEL.md section 10; the files in common/model/mazes/).
 
     Grid lines use '#' wall, '.' empty, 'S' start, '<' left end, '>' right end.  Settings lines:
     `token L: dr,dc dr,dc ...`, `token R: ...`, `anchor: ROW COL` (anchor of Position 1),
@@ -284,10 +303,8 @@ def format_maze(maze: Maze) -> str:
     return "\n".join(lines) + "\n"
 
 
-def load_maze(path: str | Path | None) -> Maze:
-    """The maze in `path`, or the default maze for None."""
-    if path is None:
-        return default_maze()
+def load_maze(path: str | Path) -> Maze:
+    """The maze in the file `path`, named after the file."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")

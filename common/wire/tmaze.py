@@ -131,7 +131,7 @@ class GAPayload:
     genomes: np.ndarray  # (n, 360) float64
     arrangements: dict | DrawnArrangements  # shared {"task1": (k,), "task2": (k,), "task3": (k, 2)}
     params: ModelParams
-    maze: str | None = None  # maze file text, None for the default maze
+    maze: str | None = None  # maze file text, None for the built-in maze (stem5-climb53-pair)
 
     kind = "ga"
 
