@@ -26,4 +26,9 @@ rm -rf "$OUT/paper"
 # the paper study's seed-1 run, kept under docs/ (the same history since 2026-12-15)
 cmp "$OUT/paper/tmaze-1/history.csv" docs/study/paper/runs/default-1/history.csv && echo "history identical to the study's seed-1 run"
 time "$PY" -m coordinator analyze "$OUT/paper/tmaze-1" --out "$OUT/analysis" | tail -1
+# a run in the default maze, as `coordinator run` alone makes it: the full reconstruction study's seed 1
+rm -rf "$OUT/default"
+/usr/bin/time -v "$PY" -m coordinator run --out "$OUT/default" --quiet 2>&1 | grep -E "^run |Elapsed|Maximum resident"
+cmp "$OUT/default/tmaze-1/history.csv" docs/study/reconstruction-full/runs/s3c60-bar-1/history.csv \
+  && echo "history identical to the reconstruction study's seed-1 run"
 date -u
