@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import numpy as np
+
 from common.evolve import offspring
 from common.model.evaluate import evaluate_episodes, evaluate_population, maze_arrays
 from common.model.maze import parse_maze
@@ -64,3 +66,35 @@ def compute(kind: str, body: bytes, fetch=None) -> tuple[bytes, int]:
     """(result body, agent-steps) of one item, here and now."""
     run, _ = prepare(kind, body, fetch)
     return run()
+
+
+def _ga_inputs(kind: str, body: bytes, fetch):
+    """(genomes, every genome's own arrangements, maze text, params) of a GA item."""
+    p = PAYLOADS[kind].decode(body)
+    m = _maze_arrays(p.maze)
+    if isinstance(p, OffspringPayload):
+        p = rebuild(p, fetch)
+    arr, n = p.arrangements, len(p.genomes)
+    if isinstance(arr, DrawnArrangements):
+        arr = arr.draw(n, m.positions)
+    own = {k: np.broadcast_to(a, (n,) + a.shape[-(2 if k == "task3" else 1):]) for k, a in arr.items()}
+    return p.genomes, own, p.maze, p.params
+
+
+def compute_many(kind: str, bodies: list[bytes], fetch=None) -> list[bytes]:
+    """The result body of each item, as `compute` gives it.  GA items of one maze, parameters
+    and trial counts are scored in one kernel call (lanes full, one call's overhead): the
+    kernel scores each genome alone, whatever else it runs beside."""
+    if kind not in (GAPayload.kind, OffspringPayload.kind) or len(bodies) < 2:
+        return [compute(kind, b, fetch)[0] for b in bodies]
+    inputs = [_ga_inputs(kind, b, fetch) for b in bodies]
+    g0, a0, maze, params = inputs[0]
+    shapes = {k: a.shape[1:] for k, a in a0.items()}
+    if any(m != maze or p != params or {k: a.shape[1:] for k, a in arr.items()} != shapes
+           for _, arr, m, p in inputs):
+        return [compute(kind, b, fetch)[0] for b in bodies]
+    genomes = np.concatenate([g for g, _, _, _ in inputs])
+    arr = {k: np.concatenate([a[k] for _, a, _, _ in inputs]) for k in a0}
+    scores, _ = evaluate_population(genomes, arr, _maze_arrays(maze), params)
+    ends = np.cumsum([len(g) for g, _, _, _ in inputs])
+    return [GAScores(s).encode() for s in np.split(scores, ends[:-1])]

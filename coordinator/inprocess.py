@@ -8,14 +8,21 @@ from __future__ import annotations
 from common.wire.tmaze import EpisodesPayload, EpisodeOutcomes, GAScores
 
 from .pool.client import PoolClient
+from .pool.queue import Evaluator
 
 
-class TMazeEvaluator:
+class TMazeEvaluator(Evaluator):
     def compute(self, kind: str, body: bytes, fetch) -> tuple[bytes, int]:
         """(result body, agent-steps) of one item, as a worker computes it."""
         from common.compute import compute  # the kernel is loaded only when needed
 
         return compute(kind, body, fetch)
+
+    def compute_units(self, kind: str, bodies: list[bytes], fetch) -> list[bytes]:
+        """The result body of each one-unit item, computed together (common/compute.py)."""
+        from common.compute import compute_many
+
+        return compute_many(kind, bodies, fetch)
 
     def units(self, kind: str, body: bytes) -> list[bytes]:
         """A result body as one comparable value per unit (a genome's scores, an episode's outcome)."""

@@ -1,19 +1,21 @@
 """The GA setting `arrangements`: "shared" (one set per generation, as before) or "per-genome"
 (each genome its own set, drawn from (seed, generation, genome index) wherever it is scored)."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import reference as R
 from common.evolve import ARRANGE, arrangements, genome_arrangements, offspring, rng_for
 from common.model.evaluate import evaluate_population
-from common.model.genome import random_genomes, split
+from common.model.genome import load_genome, random_genomes, split
 from common.settings import SettingsError
 from common.wire.codec import ProtocolError
 from common.wire.tmaze import DrawnArrangements, GAPayload, OffspringPayload, GAScores, digest, genome_bytes
 from coordinator.ga.ga import GA
 from coordinator.spec import GASettings, RunSpec
 from helpers import assert_same_run, undisturbed_run
-from common.compute import prepare
+from common.compute import compute, compute_many, prepare
 
 
 def test_a_genome_draws_the_same_set_alone_or_among_others():
@@ -92,6 +94,29 @@ def test_offspring_item_draws_its_rows_sets_on_the_worker_and_stays_small():
     chunk = GAPayload(rows, DrawnArrangements(seed, gen, start, 10), RunSpec().model, None)
     run, _ = prepare(GAPayload.kind, chunk.encode())
     assert np.array_equal(GAScores.decode(run()[0]).scores, want)
+
+
+@pytest.mark.parametrize("per_genome", [False, True])
+def test_the_coordinator_s_units_computed_together_equal_each_computed_alone(per_genome):
+    """compute_many (the elites the coordinator confirms, in one kernel call) gives each item's
+    result body byte for byte as compute does, with shared or per-genome arrangements."""
+    kept = sorted((Path(__file__).parent.parent / "docs/study/paper/runs").glob("default-*/best/*.npz"))
+    parents = np.stack([load_genome(f) for f in kept[:10]])  # evolved genomes: scores that differ
+    blob = genome_bytes(parents)
+    fetch = {digest(blob): blob}.get
+    seed, gen = 5, 7
+    shared = arrangements(seed, gen, 10, 30)
+    bodies = []
+    for u in (0, 3, 4, 17, 999):
+        row = offspring(parents, seed, gen - 1, 0.01, u, 1)
+        arr = DrawnArrangements(seed, gen, u, 10) if per_genome else shared
+        bodies.append(OffspringPayload(digest(blob), 10, seed, gen - 1, 0.01, u, 1, digest(genome_bytes(row[-1])),
+                                       arr, RunSpec().model, None).encode())
+    alone = [compute(OffspringPayload.kind, b, fetch)[0] for b in bodies]
+    assert compute_many(OffspringPayload.kind, bodies, fetch) == alone
+    assert len({bytes(a) for a in alone}) > 1  # the units differ: a mix-up would show
+    assert compute_many(OffspringPayload.kind, bodies[:1], fetch) == alone[:1]
+    assert compute_many(OffspringPayload.kind, [], fetch) == []
 
 
 def test_a_bad_arrangement_mode_on_the_wire_is_a_protocol_error():

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from common.wire.envelope import Item, Result
-from coordinator.pool.queue import COORDINATOR, Batch, ItemPolicy, WorkQueue
+from coordinator.pool.queue import COORDINATOR, Batch, Evaluator as BaseEvaluator, ItemPolicy, WorkQueue
 
 
 class Q(WorkQueue):
@@ -39,7 +39,7 @@ def R(q, item, count, batch=1, elapsed=0.01, token=None, kind="ok", body=None):
                   agent_steps=count * 10, elapsed_s=elapsed, body=body, error="boom" if kind == "error" else "")
 
 
-class Evaluator:
+class Evaluator(BaseEvaluator):
     """The coordinator's own evaluation of a test batch (or an error, if `broken`)."""
 
     def __init__(self, broken=False):

@@ -16,7 +16,7 @@ from common.wire.envelope import Item, Result
 from common.wire.tmaze import DrawnArrangements, EpisodesPayload, EpisodeWork, GAWork
 from coordinator.inprocess import pool_client
 from coordinator.pool.client import PoolClient
-from coordinator.pool.queue import ItemPolicy, WorkQueue
+from coordinator.pool.queue import Evaluator as BaseEvaluator, ItemPolicy, WorkQueue
 
 
 class Squares:
@@ -42,7 +42,7 @@ def squares(body: bytes, sign: int = 1) -> bytes:
     return ",".join(str(sign * (u * u + 1)) for u in range(start, start + count)).encode()
 
 
-class Evaluator:
+class Evaluator(BaseEvaluator):
     def __init__(self):
         self.items = []
 

@@ -38,7 +38,7 @@ import math
 import secrets
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from typing import Callable
 
 import numpy as np
 
@@ -51,15 +51,22 @@ log = logging.getLogger("coordinator")
 COORDINATOR = "the coordinator"  # who confirmed a result that the job computed itself
 
 
-class Evaluator(Protocol):
+class Evaluator:
     """What the coordinator needs to compute items itself (given by the client: the pool knows
     envelopes, not T-mazes).  `compute(kind, body, fetch) -> (result body, agent-steps)` is the worker's
-    own compute function; `units(kind, result body) -> [bytes]` splits a result into one
-    comparable value per unit."""
+    own compute function; `compute_units(kind, bodies, fetch) -> [result body]` computes several
+    one-unit items (a generation's elites) as `compute` would each (here: one by one; a client's
+    evaluator may compute them at once); `units(kind, result body) -> [bytes]` splits a result
+    into one comparable value per unit."""
 
-    def compute(self, kind: str, body: bytes, fetch) -> tuple[bytes, int]: ...
+    def compute(self, kind: str, body: bytes, fetch) -> tuple[bytes, int]:
+        raise NotImplementedError
 
-    def units(self, kind: str, body: bytes) -> list[bytes]: ...
+    def compute_units(self, kind: str, bodies: list[bytes], fetch) -> list[bytes]:
+        return [self.compute(kind, body, fetch)[0] for body in bodies]
+
+    def units(self, kind: str, body: bytes) -> list[bytes]:
+        raise NotImplementedError
 
 
 @dataclass
@@ -672,20 +679,25 @@ class WorkQueue:
                         return
             if b.critical_ok or b.checking or b.n_done < b.n:
                 continue
-            ok = True
+            todo = []  # (unit, its range's start, the result accepted for it): critical, not confirmed
             for u in sorted({int(u) for u in b.critical()}):
                 start = b.range_of(u)
-                acc = b.accepted[start]
-                if acc.confirmed is not None:
-                    continue
-                self.stats.evaluated += 1
-                try:
-                    one, _ = b.evaluator.compute(b.kind, b.body(u, 1), b.fetch)
-                    same = b.evaluator.units(b.kind, one)[0] == b.evaluator.units(b.kind, acc.body)[u - start]
-                except Exception as exc:
-                    b.error = f"unit {u} cannot be computed by the coordinator: {type(exc).__name__}: {exc}"
-                    return
-                if not same:
+                if b.accepted[start].confirmed is None:
+                    todo.append((u, start, b.accepted[start]))
+            self.stats.evaluated += len(todo)
+            try:  # all in one computation: the workers wait for it
+                mine = b.evaluator.compute_units(b.kind, [b.body(u, 1) for u, _, _ in todo], b.fetch) if todo else []
+                if len(mine) != len(todo):
+                    raise ValueError(f"{len(mine)} results for {len(todo)} units")
+                same = [b.evaluator.units(b.kind, one)[0] == b.evaluator.units(b.kind, acc.body)[u - start]
+                        for (u, start, acc), one in zip(todo, mine)]
+            except Exception as exc:
+                units = ", ".join(str(u) for u, _, _ in todo)
+                b.error = f"units {units} cannot be computed by the coordinator: {type(exc).__name__}: {exc}"
+                return
+            ok = True
+            for (u, _, acc), equal in zip(todo, same):
+                if not equal:
                     self.stats.mismatches += 1
                     self.quarantine(acc.worker, f"its result for unit {u} of batch {b.id}, a critical one, differs "
                                                 f"from the coordinator's")
