@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Every figure of docs/PERFORMANCE.md in one sitting (about 6 minutes on the 2-core Intel test machine of 2026-12-15),
+# Every figure of docs/PERFORMANCE.md in one sitting (about 6 minutes on the 2-core Intel test machine of 2026-12-15,
+# 25 on the AMD EPYC one of 2026-12-17),
 # so that the whole-run and study figures share the machine state of the kernel figure.
 #   bash benchmarks/sitting.sh [OUT_DIR]      (OUT_DIR: scratch space, default a temporary directory)
 set -euo pipefail
@@ -22,7 +23,8 @@ rm -rf "$OUT/k40"
 rm -rf "$OUT/paper"
 /usr/bin/time -v "$PY" -m coordinator run --maze "$MAZE" --out "$OUT/paper" --quiet 2>&1 | grep -E "^run |Elapsed|Maximum resident"
 "$PY" benchmarks/pool_overhead.py --workers 4 --items 3000
-"$PY" benchmarks/pool_overhead.py --workers 4 --items 3000 --kind ga | head -1
+"$PY" benchmarks/pool_overhead.py --workers 4 --items 3000 --kind ga > "$OUT/pool_ga.txt"  # (| head: a broken pipe)
+head -1 "$OUT/pool_ga.txt"
 # the paper study's seed-1 run, kept under docs/ (the same history since 2026-12-15)
 cmp "$OUT/paper/tmaze-1/history.csv" docs/study/paper/runs/default-1/history.csv && echo "history identical to the study's seed-1 run"
 time "$PY" -m coordinator analyze "$OUT/paper/tmaze-1" --out "$OUT/analysis" | tail -1

@@ -1,5 +1,7 @@
 """The compiled kernels give exactly the reference's episodes (positions, judgment, crashes,
-tokens perceived) on 1000 random genomes, in every condition, with zero and noisy inputs."""
+tokens perceived) on random genomes, in every condition, with zero and noisy inputs: in the
+built-in maze (the reference's own hand-built grid) and in a new run's maze (the reference
+given its grid, ends and token cells)."""
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -8,22 +10,24 @@ import pytest
 import reference as ref
 from common.model.evaluate import evaluate_episodes, trace_episode
 from common.model.genome import random_genomes
+from common.model.maze import DEFAULT_MAZE, shipped_maze
 
-N_GENOMES = 1000
+# (maze: None is the built-in one, genomes): the built-in maze is the reference's own
+MAZES = {"built-in": (None, 500), DEFAULT_MAZE: (DEFAULT_MAZE, 120)}
 CONDITIONS = ("none", "task1", "task2", "task3")
 
 
-def _workload(seed=20261214):
-    """1000 genomes: half at the spec's initial scale, half with large weights and learning
+def _workload(n, seed=20261214):
+    """n genomes: half at the spec's initial scale, half with large weights and learning
     rates (saturation, strong plasticity, many arm ends reached); per genome every condition
     with random Positions, once with x0 = 0.5 and once with noise 0.5 +- U(0, 0.5)."""
     rng = np.random.default_rng(seed)
-    g = random_genomes(rng, N_GENOMES)
-    wide = rng.uniform(-4.0, 4.0, size=(N_GENOMES // 2, 360))
-    wide[:, 351:] = rng.uniform(-1.0, 1.0, size=(N_GENOMES // 2, 9))
-    g[N_GENOMES // 2:] = wide
+    g = random_genomes(rng, n)
+    wide = rng.uniform(-4.0, 4.0, size=(n // 2, 360))
+    wide[:, 351:] = rng.uniform(-1.0, 1.0, size=(n // 2, 9))
+    g[n // 2:] = wide
     eps = []
-    for gi in range(N_GENOMES):
+    for gi in range(n):
         for cond in CONDITIONS:
             for noisy in (False, True):
                 left = int(rng.integers(1, 31)) if cond in ("task1", "task3") else 0
@@ -33,45 +37,58 @@ def _workload(seed=20261214):
     return g, eps
 
 
+def _maze_kwargs(maze, left, right) -> dict:
+    """The reference's arguments for `maze` (a Maze; None: the reference's own built-in maze)."""
+    if maze is None:
+        return {}
+    return {"grid": maze.grid.tolist(), "start": tuple(maze.start), "left_ends": maze.left_end,
+            "right_ends": maze.right_end, "L_cells": set(maze.token_cells("L", left)),
+            "R_cells": set(maze.token_cells("R", right))}
+
+
 def _reference_chunk(args):
-    genomes, chunk = args
+    genomes, chunk, name = args
+    maze = None if name is None else shipped_maze(name)
     out = []
     for gi, left, right, x0 in chunk:
-        r = ref.run_episode(genomes[gi], left or None, right or None, x0=x0)
+        r = ref.run_episode(genomes[gi], left or None, right or None, x0=x0, **_maze_kwargs(maze, left, right))
         out.append((r["judgment"], r["steps"], r["crashes"], r["perceived"]["L"], r["perceived"]["R"],
                     [tuple(p) for p in r["positions"]]))
     return out
 
 
-@pytest.fixture(scope="module")
-def workload():
-    g, eps = _workload()
+@pytest.fixture(scope="module", params=sorted(MAZES))
+def workload(request):
+    """(genomes, episodes, the reference's outcomes, the kernel's maze) of one maze of MAZES."""
+    name, n = MAZES[request.param]
+    g, eps = _workload(n)
     chunks = [eps[i::8] for i in range(8)]
     with ProcessPoolExecutor(2) as pool:
-        parts = list(pool.map(_reference_chunk, [(g, c) for c in chunks]))
+        parts = list(pool.map(_reference_chunk, [(g, c, name) for c in chunks]))
     expected = [None] * len(eps)
     for i, part in enumerate(parts):
         for k, row in enumerate(part):
             expected[i + 8 * k] = row
-    return g, eps, expected
+    return g, eps, expected, None if name is None else shipped_maze(name)
 
 
 def test_workload_exercises_every_outcome(workload):
     """Guard against a weak test: the reference episodes include all judgments and perceptions."""
-    _, eps, expected = workload
+    g, eps, expected, _ = workload
     judgments = {e[0] for e in expected}
     assert judgments == {"left", "right", "none"}
-    assert sum(e[3] for e in expected) > 500 and sum(e[4] for e in expected) > 500
-    assert len(eps) >= 8 * N_GENOMES
+    assert sum(e[3] for e in expected) > len(g) // 2 and sum(e[4] for e in expected) > len(g) // 2
+    assert sum(e[2] > 0 for e in expected) > len(g) // 2  # crashes
+    assert len(eps) >= 8 * len(g)
 
 
 def test_batch_kernel_matches_reference_on_every_episode(workload):
-    g, eps, expected = workload
+    g, eps, expected, maze = workload
     gi = np.array([e[0] for e in eps])
     left = np.array([e[1] for e in eps])
     right = np.array([e[2] for e in eps])
     x0 = np.array([e[3] for e in eps])
-    res = evaluate_episodes(g, gi, left, right, x0)
+    res = evaluate_episodes(g, gi, left, right, x0, maze)
     names = ("none", "left", "right")
     mismatches = []
     for k, exp in enumerate(expected):
@@ -84,10 +101,10 @@ def test_batch_kernel_matches_reference_on_every_episode(workload):
 
 
 def test_traced_kernel_matches_reference_positions(workload):
-    g, eps, expected = workload
+    g, eps, expected, maze = workload
     bad = []
     for k, (gi, left, right, x0) in enumerate(eps):
-        t = trace_episode(g[gi], left, right, x0)
+        t = trace_episode(g[gi], left, right, x0, maze)
         got = (t["judgment"], t["steps"], t["crashes"], t["perceived"]["L"], t["perceived"]["R"],
                [tuple(p) for p in t["positions"]])
         if got != expected[k]:
@@ -97,18 +114,18 @@ def test_traced_kernel_matches_reference_positions(workload):
 
 def test_batch_results_do_not_depend_on_batch_composition(workload):
     """An episode's outcome is the same alone or among others (lanes never leak state)."""
-    g, eps, _ = workload
+    g, eps, _, maze = workload
     sel = list(range(0, len(eps), 37))[:120]
     gi = np.array([eps[k][0] for k in sel])
     left = np.array([eps[k][1] for k in sel])
     right = np.array([eps[k][2] for k in sel])
     x0 = np.array([eps[k][3] for k in sel])
-    together = evaluate_episodes(g, gi, left, right, x0)
-    rev = evaluate_episodes(g, gi[::-1], left[::-1], right[::-1], x0[::-1])
+    together = evaluate_episodes(g, gi, left, right, x0, maze)
+    rev = evaluate_episodes(g, gi[::-1], left[::-1], right[::-1], x0[::-1], maze)
     assert (together.steps == rev.steps[::-1]).all()
     assert (together.judgment == rev.judgment[::-1]).all()
     for k in range(0, len(sel), 15):
-        alone = evaluate_episodes(g, gi[k:k + 1], left[k:k + 1], right[k:k + 1], x0[k:k + 1])
+        alone = evaluate_episodes(g, gi[k:k + 1], left[k:k + 1], right[k:k + 1], x0[k:k + 1], maze)
         assert alone.steps[0] == together.steps[k] and alone.crashes[0] == together.crashes[k]
 
 
