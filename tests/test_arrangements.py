@@ -107,7 +107,7 @@ def test_the_coordinator_s_units_computed_together_equal_each_computed_alone(per
     seed, gen = 5, 7
     shared = arrangements(seed, gen, 10, 30)
     bodies = []
-    for u in (0, 3, 4, 17, 999):
+    for u in (0, 3, 4, 9, 17, 18, 250, 501, 777, 999):  # 10: computed on several threads
         row = offspring(parents, seed, gen - 1, 0.01, u, 1)
         arr = DrawnArrangements(seed, gen, u, 10) if per_genome else shared
         bodies.append(OffspringPayload(digest(blob), 10, seed, gen - 1, 0.01, u, 1, digest(genome_bytes(row[-1])),
