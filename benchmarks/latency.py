@@ -30,6 +30,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
 
 import netns  # noqa: E402
+from common.model.maze import BUILTIN_MAZE  # noqa: E402  (the maze docs/PERFORMANCE.md's figures are measured in)
 
 
 def measure(run_dir: Path) -> dict:
@@ -62,7 +63,8 @@ def one_delay(delay_ms: float | None, sizes: list[float], args, tmp: Path) -> li
             env = {"RUN_NAME": f"lat{k}", "RUN_SEED": str(args.seed), "POPULATION": str(args.population),
                    "GENERATIONS": str(args.generations)}
             t0 = time.time()
-            c = dep.coordinator(coord, env, "--item-seconds", str(size), log_name=f"coordinator-{k}")
+            c = dep.coordinator(coord, env, "--item-seconds", str(size), "--maze", BUILTIN_MAZE,
+                                log_name=f"coordinator-{k}")
             code = c.wait(args.timeout)
             if code != 0:
                 raise SystemExit(f"run failed ({code}):\n{c.stderr()}")

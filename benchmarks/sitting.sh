@@ -28,6 +28,10 @@ head -1 "$OUT/pool_ga.txt"
 # the paper study's seed-1 run, kept under docs/ (the same history since 2026-12-15)
 cmp "$OUT/paper/tmaze-1/history.csv" docs/study/paper/runs/default-1/history.csv && echo "history identical to the study's seed-1 run"
 time "$PY" -m coordinator analyze "$OUT/paper/tmaze-1" --out "$OUT/analysis" | tail -1
+"$PY" benchmarks/confirm_cost.py
+"$PY" benchmarks/recheck_cost.py --population 1000 --generations 20 --repeats 2 | tail -6
+"$PY" benchmarks/zenoh_latency.py | tail -2
+if [ "$(id -u)" = 0 ]; then "$PY" benchmarks/latency.py 2>/dev/null | tail -7; fi   # network namespaces: root
 # a run in the default maze, as `coordinator run` alone makes it: the full reconstruction study's seed 1
 rm -rf "$OUT/default"
 /usr/bin/time -v "$PY" -m coordinator run --out "$OUT/default" --quiet 2>&1 | grep -E "^run |Elapsed|Maximum resident"
