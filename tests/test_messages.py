@@ -114,6 +114,22 @@ def test_items_past_their_work_budget_are_refused():
     assert max_units_episodes(10_000) * 10_000 <= MAX_ITEM_AGENT_STEPS
 
 
+def test_the_largest_episodes_item_fits_one_message():
+    """A sweep's items are cut small enough to send: at short t_max the episode bound (10^6,
+    about 104 MB) would not fit a 64 MiB message, so the item size is held below it too."""
+    from common.wire.codec import MAX_MESSAGE_BYTES
+    from common.wire.tmaze import EpisodeWork
+
+    n = 1_000_000
+    genomes = np.zeros((200, 360))
+    work = EpisodeWork(EpisodesPayload(genomes, np.zeros(n, int), np.ones(n, int), np.zeros(n, int),
+                                       np.full((n, 12), 0.5), ModelParams(t_max=10)))
+    assert work.max_units < n
+    body = work.body(0, work.max_units)
+    assert len(body) <= MAX_MESSAGE_BYTES
+    assert EpisodesPayload.decode(body).genome_index.shape == (work.max_units,)
+
+
 def test_results_with_wrong_shapes_or_inconsistent_scores_are_refused():
     with pytest.raises(ProtocolError, match="total"):
         GAScores.decode(GAScores(np.array([[1, 2, 3, 7]])).encode())

@@ -22,7 +22,7 @@ from common.model.genome import GENOME_LEN, N_IN
 from common.model.params import MAX_POSITIONS, MAX_T_MAX, MAX_TRIALS, ModelParams, totals
 from common.settings import SettingsError, from_mapping, to_mapping
 
-from .codec import DIGEST_BYTES, MAX_TEXT, ProtocolError, array, count, digest, get, pack, to_bytes, unpack
+from .codec import DIGEST_BYTES, MAX_MESSAGE_BYTES, MAX_TEXT, ProtocolError, array, count, digest, get, pack, to_bytes, unpack
 
 MAX_ITEM_GENOMES = 10_000  # genomes in one item
 MAX_ITEM_EPISODES = 1_000_000  # episodes one item may run (memory: about 150 bytes each)
@@ -35,8 +35,15 @@ def max_units_ga(trials: int, t_max: int) -> int:
     return max(1, min(MAX_ITEM_GENOMES, MAX_ITEM_EPISODES // per, MAX_ITEM_AGENT_STEPS // (per * t_max)))
 
 
-def max_units_episodes(t_max: int) -> int:
-    return max(1, min(MAX_ITEM_EPISODES, MAX_ITEM_AGENT_STEPS // t_max))
+EPISODE_BYTES = 4 + 2 + 2 + 8 * N_IN  # one episode of an episodes item on the wire: gi, left, right, x0
+MESSAGE_ROOM = MAX_TEXT + 64 * 1024  # bytes of a message left for the rest of an item (maze text, envelope)
+
+
+def max_units_episodes(t_max: int, genome_bytes: int = 0) -> int:
+    """The most episodes an item may hold: within the decoders' bounds, and few enough that the
+    item, with its `genome_bytes` of genomes, fits one message (10^6 episodes would not)."""
+    fit = (MAX_MESSAGE_BYTES - MESSAGE_ROOM - genome_bytes) // EPISODE_BYTES
+    return max(1, min(MAX_ITEM_EPISODES, MAX_ITEM_AGENT_STEPS // t_max, fit))
 
 
 def _params(obj: dict) -> ModelParams:
@@ -353,7 +360,7 @@ class EpisodeWork:
 
     def __post_init__(self):
         self.n = len(self.episodes.genome_index)
-        self.max_units = max_units_episodes(self.episodes.params.t_max)
+        self.max_units = max_units_episodes(self.episodes.params.t_max, self.episodes.genomes.nbytes)
         self.blobs = {}
 
     def body(self, start: int, count: int) -> bytes:
