@@ -11,6 +11,8 @@ import threading
 import time
 from pathlib import Path
 
+MAX_PROCESSES = 4096  # worker processes one coordinator (PoolSettings.workers) or one worker (--jobs) starts
+
 
 class Limiter:
     """Lets one of each kind through at most once per `every_s` seconds and counts, per kind,

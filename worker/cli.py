@@ -14,11 +14,11 @@ import uuid
 from dataclasses import dataclass
 
 from common.exit import entry_point
+from common.ops import MAX_PROCESSES
 from common.settings import SettingsError, add_flags, check, from_flags, setting, to_mapping
 
 from .loop import NO_JOB_WARN_S
 
-MAX_JOBS = 4096  # processes of one worker: as many as a coordinator may start (PoolSettings.workers)
 MAX_PID = 2**22  # Linux's pid_max limit
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
@@ -27,7 +27,7 @@ LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 class WorkerSettings:
     """The worker's settings: every flag of `worker` but the Zenoh connection's (common/wire/zconfig.py)."""
 
-    jobs: int = setting(min(os.cpu_count() or 1, MAX_JOBS), "evaluation processes to run", lo=1, hi=MAX_JOBS,
+    jobs: int = setting(min(os.cpu_count() or 1, MAX_PROCESSES), "evaluation processes to run", lo=1, hi=MAX_PROCESSES,
                         short="-j", shown="all cores")
     warn_after: float = setting(NO_JOB_WARN_S, "warn every WARN_AFTER seconds while no job answers, e.g. when the "
                                 "router cannot be reached or refuses us (0: never)", lo=0.0, hi=86_400.0)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
+from common.ops import MAX_PROCESSES
 from common.settings import check, setting
 
 # items one coordinator serves per second, with room to spare (docs/PERFORMANCE.md: about 2,500)
@@ -17,7 +18,7 @@ class PoolSettings:
     """The local side of the pool (flags, or keys of a run's TOML file)."""
 
     workers: int = setting(-1, "local worker processes (-1: one per core; 0: none, wait for external ones)",
-                           lo=-1, hi=4096)
+                           lo=-1, hi=MAX_PROCESSES)
     item_seconds: float = setting(0.25, "compute time wanted per work item, in seconds (longer in pools of more "
                                   f"than item_seconds x {ITEMS_PER_S:.0f} workers)", lo=0.001, hi=600.0)
     recheck: float = setting(0.03, "fraction of every worker's results computed again on another worker, to catch "
