@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 MAX_PROCESSES = 4096  # worker processes one coordinator (PoolSettings.workers) or one worker (--jobs) starts
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")  # --log-level of the coordinator and the worker
 
 
 class Limiter:

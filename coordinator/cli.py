@@ -7,6 +7,7 @@ import signal
 import sys
 
 from common.exit import entry_point
+from common.ops import LOG_LEVELS
 
 from .errors import CLIError, UsageError
 
@@ -18,7 +19,7 @@ def parser() -> argparse.ArgumentParser:
     from .study import commands as study
 
     p = argparse.ArgumentParser(prog="coordinator", description=__doc__)
-    p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    p.add_argument("--log-level", default="WARNING", choices=LOG_LEVELS)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     ga.add_commands(sub)
     model_commands.add_commands(sub)

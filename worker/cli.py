@@ -14,13 +14,12 @@ import uuid
 from dataclasses import dataclass
 
 from common.exit import entry_point
-from common.ops import MAX_PROCESSES
+from common.ops import LOG_LEVELS, MAX_PROCESSES
 from common.settings import SettingsError, add_flags, check, from_flags, setting, to_mapping
 
 from .loop import NO_JOB_WARN_S
 
 MAX_PID = 2**22  # Linux's pid_max limit
-LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
 
 @dataclass(frozen=True)
