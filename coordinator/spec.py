@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 from common.evolve import ARRANGEMENTS, MAX_MUTATION
@@ -83,7 +84,7 @@ class MazeSource:
         if value == BUILTIN_MAZE:
             return cls()
         if value in shipped_names():
-            return cls(value, format_maze(shipped_maze(value)))
+            return _shipped(value)
         if "/" not in value and not Path(value).exists():
             raise MazeError(f"no shipped maze or file called {value!r} (shipped: {', '.join(shipped_names())})")
         maze = load_maze(value)  # MazeError (a SettingsError's sibling) with the reason
@@ -103,6 +104,12 @@ class MazeSource:
     @property
     def name(self) -> str:
         return BUILTIN_MAZE if self.text is None else Path(self.file or "maze").name
+
+
+@lru_cache(maxsize=None)
+def _shipped(name: str) -> MazeSource:
+    """A shipped maze as a run records it (read once: every RunSpec() starts from the default)."""
+    return MazeSource(name, format_maze(shipped_maze(name)))
 
 
 # where each flat key lives
