@@ -17,6 +17,7 @@ undisturbed one.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -272,3 +273,21 @@ def test_a_run_directory_with_generations_is_still_protected(tmp_path):
         assert out.returncode == 2 and ("already holds a run" in out.stderr or "nothing to resume" in out.stderr)
         assert "Traceback" not in out.stderr
     assert (_tree(d), (d / "history.csv").read_text()) == before
+
+
+def test_a_worker_given_malformed_identities_says_so_and_serves_without_them(tmp_path):
+    """TMAZE_LOCAL_IDENTITIES (set by a coordinator for the workers it starts) that does not
+    decode is reported in one line and ignored: the worker goes on as any other would."""
+    from helpers import free_port
+
+    env = {**os.environ, "TMAZE_LOCAL_IDENTITIES": "not json"}
+    p = subprocess.Popen([sys.executable, "-m", "worker", "--jobs", "1", "--connect", f"tcp/127.0.0.1:{free_port()}",
+                          "--warn-after", "1"], stderr=subprocess.PIPE, text=True, env=env,
+                         cwd=Path(__file__).resolve().parent.parent)
+    try:
+        first = p.stderr.readline()
+        assert "ignoring the identities given at start" in first and "TMAZE_LOCAL_IDENTITIES" in first
+        assert p.poll() is None  # still running: waiting for its router
+    finally:
+        p.kill()
+        p.wait()

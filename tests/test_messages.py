@@ -215,3 +215,20 @@ def test_requests_and_proofs_name_the_session_they_are_for():
         raw["auth"][0]["to"] = bad
         with pytest.raises(ProtocolError, match="session id"):
             Request.decode(msgpack.packb(raw, use_bin_type=True))
+
+
+def test_local_identities_round_trip_and_a_malformed_value_is_refused():
+    """The identities a job gives the workers it starts (in their environment): encoded and
+    decoded as they were; anything else is a ProtocolError the worker reports and ignores."""
+    from common.wire.envelope import Credential, LocalIdentity
+
+    ids = [LocalIdentity("job-1", "a1b2c3", Credential(7, bytes(range(16)))),
+           LocalIdentity("job-1", "a1b2c3", Credential(8, bytes(16)))]
+    assert LocalIdentity.decode_all(LocalIdentity.encode_all(ids)) == ids
+    for bad in ("", "{", "{}", "[1]", '[{"job": "j", "id": 1, "key": "00"}]',
+                '[{"job": "j", "session": "a1", "id": 1, "key": "zz"}]',
+                '[{"job": "a/b", "session": "a1", "id": 1, "key": "' + "00" * 16 + '"}]',
+                '[{"job": "j", "session": "A1", "id": 1, "key": "' + "00" * 16 + '"}]',
+                '[{"job": "j", "session": "a1", "id": -1, "key": "' + "00" * 16 + '"}]'):
+        with pytest.raises(ProtocolError):
+            LocalIdentity.decode_all(bad)

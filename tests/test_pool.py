@@ -432,6 +432,35 @@ def test_a_liar_on_a_critical_unit_is_caught_by_the_coordinator():
     assert q.stats.evaluated >= 5
 
 
+def test_the_workers_the_job_started_itself_are_not_checked_and_the_others_still_are():
+    """A trusted worker (one the job started and gave its identity at its start): none of its
+    results is computed again, neither in probation nor as a critical unit; the untrusted worker
+    beside it is checked as before: its first results by another worker, its critical units by
+    the coordinator."""
+    n = 400
+    values = np.zeros(n, np.int64)
+    ev = Evaluator()
+    q = Q(ItemPolicy(recheck=0.0, probation=2, min_units=4))
+    q.trust("local")
+    every = np.arange(0, n, 7)  # critical units in both workers' ranges
+    q.start(make_batch(n, [], ev, critical=lambda: every, values=values))
+    _drive(q, ["local", "far"])
+    b = q.batch
+    assert b.finished and (values == [u * u + 1 for u in range(n)]).all()
+    by = {s: a for s, a in b.accepted.items()}
+    mine = [s for s, a in by.items() if a.worker == "local"]
+    theirs = sorted(s for s, a in by.items() if a.worker == "far")
+    assert len(mine) > 2 and len(theirs) > 2
+    assert all(by[s].confirmed is None for s in mine)  # never computed twice
+    assert sum(by[s].confirmed == "local" for s in theirs) == 2  # far's probation, checked by local
+    far_critical = {b.range_of(int(u)) for u in every if by[b.range_of(int(u))].worker == "far"
+                    and by[b.range_of(int(u))].confirmed is None}
+    local_critical = [u for u in every if by[b.range_of(int(u))].worker == "local"]
+    assert local_critical and far_critical
+    # the coordinator computed far's unconfirmed critical units, one each, and none of local's
+    assert q.stats.evaluated == sum(1 for u in every if b.range_of(int(u)) in far_critical)
+
+
 def test_a_fraction_of_ranges_is_checked_by_a_keyed_hash_of_the_range():
     q = Q(ItemPolicy(recheck=0.1, probation=0, min_units=1))
     b = q.start(make_batch(4000, [], Evaluator()))

@@ -41,6 +41,9 @@ def test_same_seed_same_run_with_more_workers(reference, procs, tmp_path, worker
     summary = json.loads(c.all_lines[-1])["summary"]
     assert summary["workers"] == workers
     assert 9 <= summary["blobs_served"] <= 9 * workers  # parents once per worker and generation at most
+    # the workers the coordinator started itself hold the identities it gave them: none of their
+    # results is computed twice, yet the run equals the external workers' below, all checked
+    assert summary["rechecks"] == 0 and summary["evaluated_in_process"] == 0
 
 
 def test_external_workers_and_a_worker_killed_mid_run(reference, procs, tmp_path):
@@ -54,6 +57,8 @@ def test_external_workers_and_a_worker_killed_mid_run(reference, procs, tmp_path
     assert_same_run(reference[0], tmp_path / "runs" / "t-11")
     events = [json.loads(l) for l in (tmp_path / "runs" / "t-11" / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "worker_left" for e in events)
+    summary = json.loads(c.all_lines[-1])["summary"]
+    assert summary["rechecks"] + summary["evaluated_in_process"] > 0  # workers it did not start are checked
 
 
 def test_worker_joining_mid_run_gets_work(procs, tmp_path):

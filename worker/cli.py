@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 from common.exit import entry_point
 from common.ops import LOG_LEVELS, MAX_PROCESSES
+from common.wire.envelope import LOCAL_IDENTITIES_ENV, LocalIdentity, ProtocolError
 from common.settings import SettingsError, add_flags, check, from_flags, setting, to_mapping
 
 from .loop import NO_JOB_WARN_S
@@ -96,7 +97,8 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
-def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: int | None = None) -> None:
+def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: int | None = None,
+           identity=None) -> None:
     if parent is not None:
         _die_with_parent(parent)
     logging.basicConfig(level=args.log_level, format=f"%(asctime)s worker[{index}] %(levelname)s %(message)s")
@@ -124,7 +126,8 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: i
             signal.signal(signal.SIGTERM, lambda *_: stop.set())
             logging.getLogger("worker").info("worker %s serving namespace %s", worker_id, args.namespace)
             try:
-                serve(session, args.namespace, worker_id, prepare, stop, args.max_items, watch)
+                serve(session, args.namespace, worker_id, prepare, stop, args.max_items, watch,
+                      identities=[identity] if identity is not None else [])
             except OverBudget:
                 logging.getLogger("worker").error("an item ran over its time budget; this process exits so that "
                                                   "a fresh one takes over (the kernel cannot be interrupted)")
@@ -140,9 +143,21 @@ def _alive(pid: int) -> bool:
 
 def main(argv=None) -> int:
     args = parse(argv)
+    # the identities the coordinator that started us gave its workers, one per process: taken
+    # out of the environment, so that nothing this process starts inherits them
+    local = os.environ.pop(LOCAL_IDENTITIES_ENV, None)
+    try:
+        identities = LocalIdentity.decode_all(local) if local else []
+    except ProtocolError as exc:
+        print(f"worker: ignoring the identities given at start ({exc})", file=sys.stderr)
+        identities = []
+
+    def own(i: int):
+        return identities[i] if i < len(identities) else None
+
     if args.jobs == 1 and not args.parent_pid:
         try:
-            _child(args, 0, spawned=False)
+            _child(args, 0, spawned=False, identity=own(0))
         except KeyboardInterrupt:
             pass
         return 0
@@ -159,7 +174,7 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGINT, stop)
     procs = {}
     for i in range(args.jobs):
-        procs[i] = ctx.Process(target=_child, args=(args, i, True, os.getpid()), daemon=False)
+        procs[i] = ctx.Process(target=_child, args=(args, i, True, os.getpid(), own(i)), daemon=False)
         procs[i].start()
     try:
         while not stopping.is_set():
@@ -169,7 +184,7 @@ def main(argv=None) -> int:
                         del procs[i]
                         continue
                     print(f"worker: process {i} exited ({p.exitcode}); restarting", file=sys.stderr)
-                    procs[i] = ctx.Process(target=_child, args=(args, i, True, os.getpid()))
+                    procs[i] = ctx.Process(target=_child, args=(args, i, True, os.getpid(), own(i)))
                     procs[i].start()
             if not procs:
                 break

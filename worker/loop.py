@@ -133,8 +133,8 @@ class Credentials:
         self.data: OrderedDict[tuple, list] = OrderedDict()
         self.most = most
 
-    def learn(self, job: str, session: str | None, cred: Credential) -> None:
-        self.data[(job, session)] = [cred, 0]
+    def learn(self, job: str, session: str | None, cred: Credential, counter: int = 0) -> None:
+        self.data[(job, session)] = [cred, counter]
         self.data.move_to_end((job, session))
         while len(self.data) > self.most:
             self.data.popitem(last=False)
@@ -461,11 +461,12 @@ class Hand:
 
 
 def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: threading.Event | None = None,
-          max_items: int | None = None, watch: NoJobWatch | None = None) -> int:
+          max_items: int | None = None, watch: NoJobWatch | None = None, identities=()) -> int:
     """Serve until `stop` is set (or `max_items` items are done); returns the items done.
     `prepare(kind, body, fetch) -> (run, most agent-steps)` is the compute function (see run_item);
     an item over its time budget is reported to its job and raises OverBudget.  While no job
-    answers, `watch` (by default a NoJobWatch started here) warns.  See Serving for the steps."""
+    answers, `watch` (by default a NoJobWatch started here) warns.  `identities` (LocalIdentity)
+    are the ones a job gave this process at its start.  See Serving for the steps."""
     stop = stop or threading.Event()
     own_watch = watch is None
     if own_watch:
@@ -473,6 +474,8 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: thread
     watch.session = session
     token = session.liveliness().declare_token(keys.worker_token(ns, worker_id))  # keep alive
     serving = Serving(session, ns, worker_id, prepare, stop, watch)
+    for ident in identities:  # its counter starts at the clock: a restarted process still counts upward
+        serving.creds.learn(ident.job, ident.session, ident.cred, time.time_ns())
     try:
         return serving.run(max_items)
     finally:

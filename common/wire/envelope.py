@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import json
 from dataclasses import dataclass, field
 
 from .codec import VERSION, ProtocolError, chunk, count, framed, get, pack
@@ -79,6 +80,43 @@ class Credential:
             raise ProtocolError("credential is not a map")
         key = _sized(obj, "key", KEY_BYTES, "credential key", "credential")
         return cls(count(obj, "id", MAX_ITEM_ID, "credential"), key)
+
+
+LOCAL_IDENTITIES_ENV = "TMAZE_LOCAL_IDENTITIES"  # a job's identities for the workers it starts itself
+
+
+@dataclass(frozen=True)
+class LocalIdentity:
+    """Job -> a worker process it starts itself, at its start, in its environment (never on the
+    network): the identity `cred` of `job` at the Zenoh session `session`.  The job trusts the
+    results sent under it (docs/DEPLOY.md, threat model)."""
+
+    job: str
+    session: str
+    cred: Credential
+
+    @staticmethod
+    def encode_all(identities: list["LocalIdentity"]) -> str:
+        return json.dumps([{"job": i.job, "session": i.session, "id": i.cred.id, "key": i.cred.key.hex()}
+                           for i in identities])
+
+    @staticmethod
+    def decode_all(text: str) -> list["LocalIdentity"]:
+        """The identities of LOCAL_IDENTITIES_ENV's value; ProtocolError if it is not one."""
+        try:
+            raw = json.loads(text)
+            if not isinstance(raw, list) or not all(isinstance(r, dict) for r in raw):
+                raise ValueError("not a list of maps")
+            out = []
+            for r in raw:
+                session = session_id(r, "session", "local identity")
+                if session is None:
+                    raise ValueError("an identity without its session")
+                cred = Credential.from_obj({"id": r.get("id"), "key": bytes.fromhex(str(r.get("key")))})
+                out.append(LocalIdentity(chunk(r, "job", "job id"), session, cred))
+        except (ValueError, TypeError) as exc:  # json and hex errors, shapes (ProtocolError is a ValueError)
+            raise ProtocolError(f"{LOCAL_IDENTITIES_ENV} is not a list of identities: {exc}") from None
+        return out
 
 
 def proof_mac(key: bytes, job: str, ident: int, n: int) -> bytes:

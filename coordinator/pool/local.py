@@ -7,12 +7,19 @@ import subprocess
 import sys
 from pathlib import Path
 
+from common.wire.envelope import LOCAL_IDENTITIES_ENV, LocalIdentity
+
 
 def start_workers(n: int, connect: list[str], ns: str, zenoh_config: str | None = None,
-                  log_path: Path | None = None) -> subprocess.Popen | None:
-    """`worker --jobs n` connected to `connect`, in its own process group; None if n == 0."""
+                  log_path: Path | None = None, identities: list[LocalIdentity] | None = None) -> subprocess.Popen | None:
+    """`worker --jobs n` connected to `connect`, in its own process group; None if n == 0.
+    `identities` (the job's, one per process) reach it in its environment, which only this
+    user can read (LOCAL_IDENTITIES_ENV, worker/cli.py)."""
     if n <= 0:
         return None
+    env = dict(os.environ)
+    if identities:
+        env[LOCAL_IDENTITIES_ENV] = LocalIdentity.encode_all(identities)
     cmd = [sys.executable, "-m", "worker", "--jobs", str(n), "--namespace", ns, "--log-level", "WARNING",
            "--parent-pid", str(os.getpid())]
     for ep in connect:
@@ -22,7 +29,7 @@ def start_workers(n: int, connect: list[str], ns: str, zenoh_config: str | None 
     out = open(log_path, "ab") if log_path else subprocess.DEVNULL
     try:
         return subprocess.Popen(cmd, stdout=out, stderr=out, stdin=subprocess.DEVNULL, start_new_session=True,
-                                cwd=str(Path(__file__).resolve().parent.parent))
+                                cwd=str(Path(__file__).resolve().parent.parent), env=env)
     finally:
         if log_path:
             out.close()

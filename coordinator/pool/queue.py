@@ -231,6 +231,7 @@ class WorkQueue:
         self.peers: dict[str, Peer] = {}
         self.dropped: set[str] = set()  # workers whose items failed repeatedly: they get no more
         self.liars: dict[str, str] = {}  # quarantined workers -> why
+        self.trusted: set[str] = set()  # workers this job started itself: none of their results is checked
         self._key = secrets.token_bytes(32)  # keys the choice of ranges to re-check (never seeded: it
         # changes no result, and no worker can tell which of its items will be checked)
         self._turn = 0  # round robin over open batches
@@ -484,8 +485,8 @@ class WorkQueue:
         peer = self.peer(lease.worker)
         self._credit(lease.worker, res, lease, now)
         others = self._holders(b, lease.start)
-        wanted = b.evaluator is not None and (peer.delivered <= self.policy.probation
-                                              or self._chosen(b, lease.start, lease.count))
+        wanted = b.evaluator is not None and lease.worker not in self.trusted and (
+            peer.delivered <= self.policy.probation or self._chosen(b, lease.start, lease.count))
         if wanted:  # copies still out become the second opinion; else one is queued
             for v in others:
                 v.check = True
@@ -620,6 +621,11 @@ class WorkQueue:
         acc.body, acc.agent_steps, acc.confirmed = body, agent_steps, COORDINATOR
         self._checked(b, start)
 
+    def trust(self, worker: str) -> None:
+        """`worker` is one this job started itself (given its identity at its start): its results
+        are neither checked nor its critical units computed again."""
+        self.trusted.add(worker)
+
     def quarantine(self, worker: str, why: str) -> None:
         """`worker` gave a false result: it gets no more items, its results are refused, and every
         result of it that an open batch uses (not confirmed by the coordinator) is computed again."""
@@ -682,8 +688,9 @@ class WorkQueue:
             todo = []  # (unit, its range's start, the result accepted for it): critical, not confirmed
             for u in sorted({int(u) for u in b.critical()}):
                 start = b.range_of(u)
-                if b.accepted[start].confirmed is None:
-                    todo.append((u, start, b.accepted[start]))
+                acc = b.accepted[start]
+                if acc.confirmed is None and acc.worker not in self.trusted:
+                    todo.append((u, start, acc))
             self.stats.evaluated += len(todo)
             try:  # all in one computation: the workers wait for it
                 mine = b.evaluator.compute_units(b.kind, [b.body(u, 1) for u, _, _ in todo], b.fetch) if todo else []

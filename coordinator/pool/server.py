@@ -26,7 +26,7 @@ import zenoh
 
 from common.ops import Limiter, StillWaiting
 from common.wire import keys
-from common.wire.envelope import KEY_BYTES, Credential, NoWork, ProtocolError, Request
+from common.wire.envelope import KEY_BYTES, Credential, LocalIdentity, NoWork, ProtocolError, Request
 from common.wire.status import MAX_WORKERS, JobStatus, WorkerStatus
 
 from .queue import WorkQueue
@@ -52,6 +52,7 @@ class _Ident:
     key: bytes
     claimed: str
     n: int = 0
+    trusted: bool = False  # given to a worker this job started itself (`local_identities`)
 
     @property
     def name(self) -> str:
@@ -350,9 +351,23 @@ class PoolServer:
         self.throttled("identity", worker=ident.name, identities=len(self.idents))
         return ident, Credential(ident.id, ident.key)
 
+    def local_identities(self, n: int) -> list[LocalIdentity]:
+        """`n` identities for the worker processes this job starts itself, handed to them at their
+        start (never over the network): their results are trusted, so the queue computes none
+        of them a second time (docs/DEPLOY.md, threat model)."""
+        out = []
+        for k in range(n):
+            ident = _Ident(self.next_ident, secrets.token_bytes(KEY_BYTES), f"local-{k + 1}", trusted=True)
+            self.next_ident += 1
+            self.idents[ident.id] = ident
+            self.by_claim.setdefault(ident.claimed, set()).add(ident.name)
+            self.queue.trust(ident.name)
+            out.append(LocalIdentity(self.job, self.zid, Credential(ident.id, ident.key)))
+        return out
+
     def _forget_idents(self) -> None:
         """Keep at most MAX_IDENTS identities: forget the longest silent ones that hold no lease,
-        never a quarantined one (it stays refused)."""
+        never a quarantined one (it stays refused) nor a local one."""
         tries = 0
         for num in list(self.idents):
             if len(self.idents) <= MAX_IDENTS or tries > 1000:
@@ -360,7 +375,7 @@ class PoolServer:
             tries += 1
             ident = self.idents[num]
             peer = self.queue.peers.get(ident.name)
-            if ident.name in self.queue.liars or (peer is not None and peer.held):
+            if ident.trusted or ident.name in self.queue.liars or (peer is not None and peer.held):
                 continue
             del self.idents[num]
             self.queue.forget(ident.name)
