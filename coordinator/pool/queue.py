@@ -10,7 +10,8 @@ leased to one worker with an unguessable token that only that worker receives; a
 error counts only with the token of a lease that is still out.  The lease returns to the queue
 when the worker's liveliness token disappears or the lease times out.
 
-No worker is trusted (docs/DEPLOY.md, threat model).  Workers are the identities the job gave
+No worker is trusted but the ones the job started itself (`trust`: identities given them at their
+start, docs/DEPLOY.md, threat model), whose results are never checked.  Workers are the identities the job gave
 them (coordinator/pool/server.py), and what one may hold depends on what it has delivered: a new
 identity gets one item at a time, one whose leases expire fewer, then none for a while.  When
 nothing is left to hand out but leased items, a worker that has delivered gets a backup copy of

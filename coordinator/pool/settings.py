@@ -21,8 +21,9 @@ class PoolSettings:
                            lo=-1, hi=MAX_PROCESSES)
     item_seconds: float = setting(0.25, "compute time wanted per work item, in seconds (longer in pools of more "
                                   f"than item_seconds x {ITEMS_PER_S:.0f} workers)", lo=0.001, hi=600.0)
-    recheck: float = setting(0.03, "fraction of every worker's results computed again on another worker, to catch "
-                             "false ones (besides every worker's first results and each generation's elites)",
+    recheck: float = setting(0.03, "fraction of the results of every worker this job did not start computed again on "
+                             "another worker, to catch false ones (besides their first results and the "
+                             "generation's elites they computed)",
                              lo=0.0, hi=1.0)
 
     def __post_init__(self):
