@@ -27,14 +27,14 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("common", "coordinator")
 
 
-def working_tree(dst: Path) -> Path:
-    for pkg in PACKAGES:
+def working_tree(dst: Path, packages=PACKAGES) -> Path:
+    for pkg in packages:
         shutil.copytree(ROOT / pkg, dst / pkg, ignore=shutil.ignore_patterns("__pycache__"))
     return dst
 
 
-def revision(dst: Path, rev: str) -> Path:
-    tar = subprocess.run(["git", "archive", rev, *PACKAGES], cwd=ROOT, capture_output=True, check=True).stdout
+def revision(dst: Path, rev: str, packages=PACKAGES) -> Path:
+    tar = subprocess.run(["git", "archive", rev, *packages], cwd=ROOT, capture_output=True, check=True).stdout
     dst.mkdir(parents=True)
     with tarfile.open(fileobj=io.BytesIO(tar)) as tf:
         tf.extractall(dst, filter="data")

@@ -29,6 +29,7 @@ head -1 "$OUT/pool_ga.txt"
 cmp "$OUT/paper/tmaze-1/history.csv" docs/study/paper/runs/default-1/history.csv && echo "history identical to the study's seed-1 run"
 time "$PY" -m coordinator analyze "$OUT/paper/tmaze-1" --out "$OUT/analysis" | tail -1
 "$PY" benchmarks/confirm_cost.py
+"$PY" benchmarks/run_ab.py --rev f0b0cec --rounds 5   # before the workers a job starts were trusted
 "$PY" benchmarks/recheck_cost.py --population 1000 --generations 20 --repeats 2 | tail -6
 "$PY" benchmarks/zenoh_latency.py | tail -2
 if [ "$(id -u)" = 0 ]; then "$PY" benchmarks/latency.py 2>/dev/null | tail -7; fi   # network namespaces: root
