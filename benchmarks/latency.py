@@ -18,7 +18,6 @@ Needs root (namespaces); every namespace, veth and process is removed at the end
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import statistics
 import sys
@@ -30,19 +29,16 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
 
 import netns  # noqa: E402
+from run_rate import steady  # noqa: E402
 from common.model.maze import BUILTIN_MAZE  # noqa: E402  (the maze docs/PERFORMANCE.md's figures are measured in)
 
 
 def measure(run_dir: Path) -> dict:
-    with open(run_dir / "timing.csv") as fh:
-        timing = [r for r in csv.DictReader(fh) if int(r["generation"]) >= 2]
-    with open(run_dir / "history.csv") as fh:
-        steps = {int(r["generation"]): int(r["agent_steps"]) for r in csv.DictReader(fh)}
-    wall = sum(float(r["wall_s"]) for r in timing)
-    work = sum(steps[int(r["generation"])] for r in timing)
-    return {"steps_per_s": work / wall, "gens_per_s": len(timing) / wall, "wall_s": wall,
-            "items_per_gen": statistics.median(int(r["items"]) for r in timing),
-            "steps_per_gen": work / len(timing)}
+    r = steady(run_dir)
+    timing, wall = r["rows"], r["wall_s"]
+    return {"steps_per_s": r["steps_per_s"], "gens_per_s": len(timing) / wall, "wall_s": wall,
+            "items_per_gen": statistics.median(int(t["items"]) for t in timing),
+            "steps_per_gen": r["agent_steps"] / len(timing)}
 
 
 def one_delay(delay_ms: float | None, sizes: list[float], args, tmp: Path) -> list[dict]:

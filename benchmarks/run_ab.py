@@ -13,7 +13,6 @@ and whether every version's history is the same.
 from __future__ import annotations
 
 import argparse
-import csv
 import hashlib
 import statistics
 import subprocess
@@ -22,6 +21,7 @@ import tempfile
 from pathlib import Path
 
 from kernel_ab import revision, working_tree
+from run_rate import steady
 
 from common.model.maze import BUILTIN_MAZE  # the maze docs/PERFORMANCE.md's figures are measured in
 
@@ -33,13 +33,8 @@ def one_run(root: Path, out: Path, generations: int) -> tuple[float, float, str]
     subprocess.run([sys.executable, "-m", "coordinator", "run", "--generations", str(generations), "--maze",
                     BUILTIN_MAZE, "--out", str(out), "--quiet"], cwd=root, check=True, capture_output=True)
     run = out / "tmaze-1"
-    with open(run / "timing.csv") as fh:
-        rows = [r for r in csv.DictReader(fh) if int(r["generation"]) >= 2]
-    with open(run / "history.csv") as fh:
-        steps = {int(r["generation"]): int(r["agent_steps"]) for r in csv.DictReader(fh)}
-    wall = sum(float(r["wall_s"]) for r in rows)
-    work = sum(steps[int(r["generation"])] for r in rows)
-    return wall, work / wall, hashlib.sha256((run / "history.csv").read_bytes()).hexdigest()[:12]
+    r = steady(run)
+    return r["wall_s"], r["steps_per_s"], hashlib.sha256((run / "history.csv").read_bytes()).hexdigest()[:12]
 
 
 def main(argv=None) -> None:

@@ -13,12 +13,13 @@ in one sitting so that the three figures share one machine state.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from run_rate import steady
 
 from common.model.maze import BUILTIN_MAZE  # the maze docs/PERFORMANCE.md's figures are measured in
 
@@ -56,12 +57,7 @@ def main(argv=None) -> None:
         tmp = Path(tmp)
         coordinator("run", "--out", str(tmp), "--name", "one", "--generations", str(args.generations),
                     "--workers", str(args.workers), "--maze", BUILTIN_MAZE, "--quiet")
-        with open(tmp / "one-1" / "timing.csv") as fh:
-            rows = [r for r in csv.DictReader(fh) if int(r["generation"]) >= 2]
-        with open(tmp / "one-1" / "history.csv") as fh:
-            steps = {int(r["generation"]): int(r["agent_steps"]) for r in csv.DictReader(fh)}
-        wall = sum(float(r["wall_s"]) for r in rows)
-        rate = sum(steps[int(r["generation"])] for r in rows) / wall
+        rate = steady(tmp / "one-1")["steps_per_s"]
         print(f"one run, generations 2-{args.generations}: {rate / 1e6:.2f} M agent-steps/s = "
               f"{100 * rate / ideal:.0f} % of {args.workers} x kernel, {100 * rate / together:.0f} % of "
               f"{args.workers} kernels at once")

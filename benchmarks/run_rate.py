@@ -1,0 +1,19 @@
+"""A run directory's steady rate: its generations from the second on (the first includes the
+workers' start), from timing.csv (wall time per generation) and history.csv (agent-steps per
+generation).  Shared by the benchmarks that time whole runs."""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+
+def steady(run_dir: Path, first: int = 2) -> dict:
+    """{wall_s, agent_steps, steps_per_s, rows}: generations `first`.. of the run in `run_dir`
+    (`rows`: their timing.csv rows)."""
+    with open(Path(run_dir) / "timing.csv") as fh:
+        rows = [r for r in csv.DictReader(fh) if int(r["generation"]) >= first]
+    with open(Path(run_dir) / "history.csv") as fh:
+        steps = {int(r["generation"]): int(r["agent_steps"]) for r in csv.DictReader(fh)}
+    wall = sum(float(r["wall_s"]) for r in rows)
+    work = sum(steps[int(r["generation"])] for r in rows)
+    return {"wall_s": wall, "agent_steps": work, "steps_per_s": work / wall, "rows": rows}
