@@ -33,20 +33,27 @@ def rebuild(p: OffspringPayload, fetch) -> GAPayload:
     return GAPayload(genomes, p.arrangements, p.params, p.maze)
 
 
-def prepare(kind: str, body: bytes, fetch=None):
-    """(run, most agent-steps) of one item; `run()` returns (result body, agent-steps).
-    `fetch(digest) -> bytes` gives the blobs of the item's job.  Raises ValueError
-    (ProtocolError, MazeError) on an item that cannot be run."""
+def _decode(kind: str, body: bytes, fetch):
+    """(payload, the maze's kernel arrays) of an item: an offspring item's genomes rebuilt (a
+    GAPayload then), a GA payload's arrangements drawn where it names them (a dict then)."""
     if kind not in PAYLOADS:
         raise ValueError(f"unknown payload kind {kind!r}")
     p = PAYLOADS[kind].decode(body)
     m = _maze_arrays(p.maze)
     if isinstance(p, OffspringPayload):
         p = rebuild(p, fetch)
+    if isinstance(p, GAPayload) and isinstance(p.arrangements, DrawnArrangements):
+        p = GAPayload(p.genomes, p.arrangements.draw(len(p.genomes), m.positions), p.params, p.maze)
+    return p, m
+
+
+def prepare(kind: str, body: bytes, fetch=None):
+    """(run, most agent-steps) of one item; `run()` returns (result body, agent-steps).
+    `fetch(digest) -> bytes` gives the blobs of the item's job.  Raises ValueError
+    (ProtocolError, MazeError) on an item that cannot be run."""
+    p, m = _decode(kind, body, fetch)
     if isinstance(p, GAPayload):
         arr = p.arrangements
-        if isinstance(arr, DrawnArrangements):
-            arr = arr.draw(len(p.genomes), m.positions)
         trials = sum(a.shape[-2] if k == "task3" else a.shape[-1] for k, a in arr.items())
 
         def run_ga():
@@ -70,14 +77,9 @@ def compute(kind: str, body: bytes, fetch=None) -> tuple[bytes, int]:
 
 def _ga_inputs(kind: str, body: bytes, fetch):
     """(genomes, every genome's own arrangements, maze text, params) of a GA item."""
-    p = PAYLOADS[kind].decode(body)
-    m = _maze_arrays(p.maze)
-    if isinstance(p, OffspringPayload):
-        p = rebuild(p, fetch)
-    arr, n = p.arrangements, len(p.genomes)
-    if isinstance(arr, DrawnArrangements):
-        arr = arr.draw(n, m.positions)
-    own = {k: np.broadcast_to(a, (n,) + a.shape[-(2 if k == "task3" else 1):]) for k, a in arr.items()}
+    p, _ = _decode(kind, body, fetch)
+    n = len(p.genomes)
+    own = {k: np.broadcast_to(a, (n,) + a.shape[-(2 if k == "task3" else 1):]) for k, a in p.arrangements.items()}
     return p.genomes, own, p.maze, p.params
 
 

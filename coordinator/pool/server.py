@@ -52,7 +52,6 @@ class _Ident:
     key: bytes
     claimed: str
     n: int = 0
-    trusted: bool = False  # given to a worker this job started itself (`local_identities`)
 
     @property
     def name(self) -> str:
@@ -357,7 +356,7 @@ class PoolServer:
         of them a second time (docs/DEPLOY.md, threat model)."""
         out = []
         for k in range(n):
-            ident = _Ident(self.next_ident, secrets.token_bytes(KEY_BYTES), f"local-{k + 1}", trusted=True)
+            ident = _Ident(self.next_ident, secrets.token_bytes(KEY_BYTES), f"local-{k + 1}")
             self.next_ident += 1
             self.idents[ident.id] = ident
             self.by_claim.setdefault(ident.claimed, set()).add(ident.name)
@@ -375,7 +374,7 @@ class PoolServer:
             tries += 1
             ident = self.idents[num]
             peer = self.queue.peers.get(ident.name)
-            if ident.trusted or ident.name in self.queue.liars or (peer is not None and peer.held):
+            if ident.name in self.queue.trusted or ident.name in self.queue.liars or (peer is not None and peer.held):
                 continue
             del self.idents[num]
             self.queue.forget(ident.name)
