@@ -20,6 +20,7 @@ from pathlib import Path
 from common.evolve import ARRANGEMENTS, MAX_MUTATION
 from common.model.maze import (BUILTIN_MAZE, DEFAULT_MAZE, Maze, MazeError, builtin_maze, format_maze, load_maze,
                                parse_maze, shipped_maze, shipped_names)
+from common.model.constants import CRASH_COUNTS, GATES
 from common.model.params import MAX_TRIALS, ModelParams
 from common.settings import SettingsError, add_flags, check, coerce, fields, from_mapping, given, setting, to_mapping
 from common.wire.keys import check_chunk
@@ -114,6 +115,9 @@ def _shipped(name: str) -> MazeSource:
 
 # where each flat key lives
 _GROUPS = {"ga": GASettings, "model": ModelParams}
+# settings added after runs were recorded, with the value every run had before: a record leaves
+# them out at that value, so the spec hash of every run made before them holds
+_LATER = {"ga": {"arrangements": "shared"}, "model": {"gate": GATES[0], "crashes": CRASH_COUNTS[0]}}
 
 
 def _owner(key: str) -> str | None:
@@ -162,11 +166,12 @@ class RunSpec:
 
     # ------------------------------------------------------------------ files
     def to_json(self) -> dict:
-        ga = to_mapping(self.ga)
-        if ga["arrangements"] == "shared":  # the setting's default before it existed: old hashes hold
-            del ga["arrangements"]
-        return {"ga": ga, "model": to_mapping(self.model),
-                "maze": {"file": self.maze.file, "text": self.maze.text}}
+        parts = {g: to_mapping(getattr(self, g)) for g in _GROUPS}
+        for g, later in _LATER.items():  # at the value every run had before they existed: old hashes hold
+            for k, before in later.items():
+                if parts[g][k] == before:
+                    del parts[g][k]
+        return {**parts, "maze": {"file": self.maze.file, "text": self.maze.text}}
 
     @classmethod
     def from_json(cls, obj) -> "RunSpec":

@@ -185,3 +185,13 @@ def images_loaded_in_chromium(page: Path, tmp: Path) -> tuple[int, int]:
     m = re.search(r"<title>loaded (\d+) of (\d+)</title>", out.stdout)
     assert m, f"chromium did not run the probe: {out.stderr[-2000:]}"
     return int(m.group(1)), int(m.group(2))
+
+
+def reference_maze(maze, left: int, right: int) -> dict:
+    """tests/reference.py's arguments for an episode in `maze` (a Maze; None: the reference's own
+    built-in maze) with token L at `left` and R at `right` (0: absent)."""
+    if maze is None:
+        return {}
+    return {"grid": maze.grid.tolist(), "start": tuple(maze.start), "left_ends": maze.left_end,
+            "right_ends": maze.right_end, "L_cells": set(maze.token_cells("L", left)),
+            "R_cells": set(maze.token_cells("R", right))}

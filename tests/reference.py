@@ -215,9 +215,17 @@ def argmax_motor(o):
 # ---------------------------------------------------------------------------------------------
 # Episode (sections 3, 4)
 # ---------------------------------------------------------------------------------------------
+CRASH_COUNTS = ("per-step", "per-contact")  # the crash count's readings (docs/MODEL.md section 9)
+GATES = ("each-positive", "sum-positive", "each-arrival")  # the task-3 gate's readings
+
+
 def run_episode(genome, left_pos=None, right_pos=None, x0=None, T=T_MAX, grid=None, start=START,
-                left_ends=None, right_ends=None, L_cells=None, R_cells=None, beta=BETA, mu=MU):
+                left_ends=None, right_ends=None, L_cells=None, R_cells=None, beta=BETA, mu=MU,
+                crashes="per-step"):
     """Run one episode; returns a dict (see module docstring of the task / spec section 3-4).
+
+    crashes: "per-step" counts every refused move; "per-contact" only a refused move whose step
+    before was not refused (a run of refused moves against a wall is one crash).
 
     Keys: judgment ("left"|"right"|"none"), steps, crashes, perceived {"L","R"},
     positions (start first, then one per step), motor ([o0, o1, o2] per step).
@@ -248,11 +256,14 @@ def run_episode(genome, left_pos=None, right_pos=None, x0=None, T=T_MAX, grid=No
             return True
         return grid[r][c] != 0 or (r, c) in tokens
 
+    if crashes not in CRASH_COUNTS:
+        raise ValueError("crashes must be one of %s, got %r" % (", ".join(CRASH_COUNTS), crashes))
     r, c = int(start[0]), int(start[1])
     positions = [(r, c)]
     motor = []
     perceived = {"L": False, "R": False}
-    crashes = 0
+    n_crashes = 0
+    refused_before = False
     steps = 0
     judgment = "none"
 
@@ -274,10 +285,13 @@ def run_episode(genome, left_pos=None, right_pos=None, x0=None, T=T_MAX, grid=No
         # 6. move
         dr, dc = MOVES[argmax_motor(o)]
         nr, nc = r + dr, c + dc
-        if occupied(nr, nc):
-            crashes += 1
+        refused = occupied(nr, nc)
+        if refused:
+            if crashes == "per-step" or not refused_before:
+                n_crashes += 1
         else:
             r, c = nr, nc
+        refused_before = refused
         positions.append((r, c))
         # 7. feedback
         x = o[3:15]
@@ -292,7 +306,7 @@ def run_episode(genome, left_pos=None, right_pos=None, x0=None, T=T_MAX, grid=No
     return {
         "judgment": judgment,
         "steps": steps,
-        "crashes": crashes,
+        "crashes": n_crashes,
         "perceived": perceived,
         "positions": positions,
         "motor": motor,
@@ -326,21 +340,38 @@ def score_trial(task, result):
     return score
 
 
-def evaluate_genome(genome, task1_positions, task2_positions, task3_pairs, **episode_kwargs):
+def gate_open(gate, t1, t2, arrived_left, arrived_right):
+    """Whether task 3 is run, by the gate's reading of "The agent can proceed to task 3 only if
+    the score of task 1 and task 2 exceeds 0"."""
+    if gate == "each-positive":
+        return t1 > 0 and t2 > 0
+    if gate == "sum-positive":
+        return t1 + t2 > 0
+    if gate == "each-arrival":
+        return arrived_left and arrived_right
+    raise ValueError("gate must be one of %s, got %r" % (", ".join(GATES), gate))
+
+
+def evaluate_genome(genome, task1_positions, task2_positions, task3_pairs, gate="each-positive", **episode_kwargs):
     """Fitness of one genome on one set of arrangements: {"task1", "task2", "task3", "total"}.
 
-    episode_kwargs (e.g. T, x0) are passed to run_episode.  Task 3 runs only if task1 > 0 and
-    task2 > 0; otherwise it scores 0.
+    episode_kwargs (e.g. T, x0, crashes) are passed to run_episode.  Task 3 runs only through
+    the gate (`gate_open`: by default task1 > 0 and task2 > 0); otherwise it scores 0.
     """
     flat = flatten_genome(genome)
     t1 = 0
+    arrived_left = arrived_right = False
     for p in task1_positions:
-        t1 += score_trial(1, run_episode(flat, left_pos=p, right_pos=None, **episode_kwargs))
+        res = run_episode(flat, left_pos=p, right_pos=None, **episode_kwargs)
+        t1 += score_trial(1, res)
+        arrived_left = arrived_left or res["judgment"] == "left"
     t2 = 0
     for p in task2_positions:
-        t2 += score_trial(2, run_episode(flat, left_pos=None, right_pos=p, **episode_kwargs))
+        res = run_episode(flat, left_pos=None, right_pos=p, **episode_kwargs)
+        t2 += score_trial(2, res)
+        arrived_right = arrived_right or res["judgment"] == "right"
     t3 = 0
-    if t1 > 0 and t2 > 0:
+    if gate_open(gate, t1, t2, arrived_left, arrived_right):
         for pl, pr in task3_pairs:
             t3 += score_trial(3, run_episode(flat, left_pos=pl, right_pos=pr, **episode_kwargs))
     return {"task1": t1, "task2": t2, "task3": t3, "total": t1 + t2 + t3}

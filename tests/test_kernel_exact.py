@@ -11,6 +11,7 @@ import reference as ref
 from common.model.evaluate import evaluate_episodes, trace_episode
 from common.model.genome import random_genomes
 from common.model.maze import DEFAULT_MAZE, shipped_maze
+from helpers import reference_maze
 
 # (maze: None is the built-in one, genomes): the built-in maze is the reference's own
 MAZES = {"built-in": (None, 500), DEFAULT_MAZE: (DEFAULT_MAZE, 120)}
@@ -37,21 +38,12 @@ def _workload(n, seed=20261214):
     return g, eps
 
 
-def _maze_kwargs(maze, left, right) -> dict:
-    """The reference's arguments for `maze` (a Maze; None: the reference's own built-in maze)."""
-    if maze is None:
-        return {}
-    return {"grid": maze.grid.tolist(), "start": tuple(maze.start), "left_ends": maze.left_end,
-            "right_ends": maze.right_end, "L_cells": set(maze.token_cells("L", left)),
-            "R_cells": set(maze.token_cells("R", right))}
-
-
 def _reference_chunk(args):
     genomes, chunk, name = args
     maze = None if name is None else shipped_maze(name)
     out = []
     for gi, left, right, x0 in chunk:
-        r = ref.run_episode(genomes[gi], left or None, right or None, x0=x0, **_maze_kwargs(maze, left, right))
+        r = ref.run_episode(genomes[gi], left or None, right or None, x0=x0, **reference_maze(maze, left, right))
         out.append((r["judgment"], r["steps"], r["crashes"], r["perceived"]["L"], r["perceived"]["R"],
                     [tuple(p) for p in r["positions"]]))
     return out

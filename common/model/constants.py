@@ -9,3 +9,8 @@ JUDGMENTS = ("none", "left", "right")
 
 # Perceived tokens, as bits of one number
 SEEN_L, SEEN_R = 1, 2
+
+# The score's readings (docs/MODEL.md section 9): a run setting's value, and its code in the kernel
+# (the index in the tuple).  The first of each is the reading every run had before they were settings.
+GATES = ("each-positive", "sum-positive", "each-arrival")  # when task 3 is run
+CRASH_COUNTS = ("per-step", "per-contact")  # which refused moves count as crashes

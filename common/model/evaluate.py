@@ -12,7 +12,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import kernel
-from .constants import JUDGMENTS, SEEN_L, SEEN_R, X_INIT
+from .constants import CRASH_COUNTS, GATES, JUDGMENTS, SEEN_L, SEEN_R, X_INIT
 from .genome import N_IN, check_genomes
 from .maze import NO_TOKEN, Maze, builtin_maze
 from .params import MAX_POSITIONS, MAX_TRIALS, ModelParams, totals
@@ -39,7 +39,7 @@ def _m(maze) -> kernel.MazeArrays:
 
 
 def _net(p: ModelParams) -> kernel.Net:
-    return kernel.Net(int(p.t_max), float(p.beta), float(p.mu))
+    return kernel.Net(int(p.t_max), float(p.beta), float(p.mu), CRASH_COUNTS.index(p.crashes))
 
 
 def _points(p: ModelParams) -> np.ndarray:
@@ -191,7 +191,8 @@ def evaluate_population(genomes, arrangements: dict, maze: Maze | kernel.MazeArr
     left[: n * k12] = np.concatenate([t1, np.zeros((n, k2), np.int64)], axis=1).ravel()
     right[: n * k12] = np.concatenate([np.zeros((n, k1), np.int64), t2], axis=1).ravel()
     eps = kernel.Episodes(gi, left, right, np.full((cap, N_IN), X_INIT))
-    gate = kernel.Gate(k1, k2, np.ascontiguousarray(t3[:, :, 0]), np.ascontiguousarray(t3[:, :, 1]), _points(params))
+    gate = kernel.Gate(k1, k2, np.ascontiguousarray(t3[:, :, 0]), np.ascontiguousarray(t3[:, :, 1]), _points(params),
+                       GATES.index(params.gate))
     task_scores = np.zeros((n, 3), dtype=np.int64)
     total, _ = kernel.run_population(genomes, eps, m, _net(params), gate, kernel.outcomes(cap), task_scores)
     scores[:, :3] = task_scores

@@ -52,6 +52,7 @@ class Net(NamedTuple):
     t_max: int
     beta: float
     mu: float
+    per_contact: int  # the crash count (CRASH_COUNTS): 0 every refused move, 1 those not preceded by one
 
 
 class Episodes(NamedTuple):
@@ -73,14 +74,15 @@ class Outcomes(NamedTuple):
 
 class Gate(NamedTuple):
     """Population mode: genome g's episodes g*(k1+k2).. are its k1 task-1 and k2 task-2
-    trials; task 3 (left3[g, k], right3[g, k]: each genome's own pairs) is run for genomes whose
-    task-1 and task-2 scores are both > 0 (the gate), with these points (perceive, goal, crash)."""
+    trials; task 3 (left3[g, k], right3[g, k]: each genome's own pairs) is run for genomes
+    through the gate (`gate_open` of reading `rule`), with these points (perceive, goal, crash)."""
 
     k1: int
     k2: int
     left3: np.ndarray  # int64 (N, k3)
     right3: np.ndarray  # int64 (N, k3)
     points: np.ndarray  # int64 (3,)
+    rule: int  # the gate's reading: its index in GATES
 
 
 class Trace(NamedTuple):
@@ -95,7 +97,7 @@ def outcomes(n: int) -> Outcomes:
 VEC = max(1, simd_bits() // 64)  # float64 values per SIMD vector of the compiled code
 
 _NO_INT2 = np.zeros((0, 0), dtype=np.int64)
-_NO_GATE = Gate(0, 0, _NO_INT2, _NO_INT2, np.zeros(3, dtype=np.int64))
+_NO_GATE = Gate(0, 0, _NO_INT2, _NO_INT2, np.zeros(3, dtype=np.int64), 0)
 _NO_SCORES = np.zeros((0, 3), dtype=np.int64)
 _NO_TRACE = Trace(np.zeros((0, 2), dtype=np.int64), np.zeros((0, 3)))
 
@@ -150,10 +152,30 @@ def trial_score(task, judgment, perceived, crashes, points):
     return sc
 
 
+ARRIVED_1, ARRIVED_2 = 1, 2  # a genome's task-1 trial ended at the left end; its task-2 trial at the right
+
+
 @njit(inline="always")
-def gate_open(task1, task2):
-    """Task 3 is run only when both task scores are positive (docs/MODEL.md section 6)."""
-    return task1 > 0 and task2 > 0
+def gate_open(rule, task1, task2, arrived):
+    """Whether task 3 is run, by the gate's reading `rule` (docs/MODEL.md sections 6 and 9):
+    0 each-positive, task 1 > 0 and task 2 > 0; 1 sum-positive, task 1 + task 2 > 0;
+    2 each-arrival, a task-1 trial ended at the left end and a task-2 trial at the right end
+    (`arrived`: ARRIVED_1 | ARRIVED_2).  The one definition of the gate."""
+    if rule == 0:
+        return task1 > 0 and task2 > 0
+    if rule == 1:
+        return task1 + task2 > 0
+    return arrived == ARRIVED_1 | ARRIVED_2
+
+
+@njit(inline="always")
+def counted_crash(refused, refused_before, per_contact):
+    """Whether a step's refused move counts as a crash (docs/MODEL.md sections 3 and 9): every
+    one (per-step), or one whose step before was not refused (per-contact).  The one definition
+    of the crash count."""
+    if per_contact:
+        return refused & (1 - refused_before)
+    return refused
 
 
 # ------------------------------------------------------------------------------ the core
@@ -211,7 +233,8 @@ def _zeros_aligned(n):
 
 
 @njit(inline="always")
-def _load(lane, e, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, seen, episode, ntok, tok_r, tok_c, tok_t):
+def _load(lane, e, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, refused, seen, episode, ntok, tok_r, tok_c,
+          tok_t):
     """Start episode e in `lane`: fresh genome weights, initial input, start cell, tokens."""
     L = LANES
     g = genomes[eps.genome[e]]
@@ -223,6 +246,7 @@ def _load(lane, e, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, seen, e
     pos_c[lane] = maze.start_c
     steps[lane] = 0
     crashes[lane] = 0
+    refused[lane] = 0
     seen[lane] = 0
     episode[lane] = e
     ntok[lane] = _place_tokens(eps.left[e], eps.right[e], maze, tok_r, tok_c, tok_t, lane)
@@ -271,10 +295,10 @@ def _finish(out, e, judg, steps, crashes, seen):
 
 
 @njit(inline="always")
-def _score(e, judg, seen, crashes, eps, gate, scores, left_todo, first3, n_ep):
-    """Population mode: the ended episode's trial score added to its genome's; after a genome's
-    last task-1 or task-2 trial, its task-3 episodes appended if it passes the gate.  Returns
-    the episodes to run."""
+def _score(e, judg, seen, crashes, eps, gate, scores, left_todo, arrived, first3, n_ep):
+    """Population mode: the ended episode's trial score added to its genome's (and its arrival,
+    for the gate); after a genome's last task-1 or task-2 trial, its task-3 episodes appended if
+    it passes the gate.  Returns the episodes to run."""
     k12 = gate.k1 + gate.k2
     if e >= first3:
         if k12 > 0:
@@ -283,8 +307,12 @@ def _score(e, judg, seen, crashes, eps, gate, scores, left_todo, first3, n_ep):
     g = e // k12
     task = 1 if e % k12 < gate.k1 else 2
     scores[g, task - 1] += trial_score(task, judg, seen, crashes, gate.points)
+    if task == 1 and judg == LEFT:
+        arrived[g] |= ARRIVED_1
+    elif task == 2 and judg == RIGHT:
+        arrived[g] |= ARRIVED_2
     left_todo[g] -= 1
-    if left_todo[g] == 0 and gate_open(scores[g, 0], scores[g, 1]):
+    if left_todo[g] == 0 and gate_open(gate.rule, scores[g, 0], scores[g, 1], arrived[g]):
         for k in range(gate.left3.shape[1]):
             eps.genome[n_ep] = g
             eps.left[n_ep] = gate.left3[g, k]
@@ -296,7 +324,7 @@ def _score(e, judg, seen, crashes, eps, gate, scores, left_todo, first3, n_ep):
 
 
 @njit(inline="always")
-def _fill_hole(lane, last, st, pos_r, pos_c, steps, crashes, seen, code, episode, ntok, tok_r, tok_c, tok_t):
+def _fill_hole(lane, last, st, pos_r, pos_c, steps, crashes, refused, seen, code, episode, ntok, tok_r, tok_c, tok_t):
     """Lane `last` (not moved yet this step) moves into the idle `lane`."""
     L = LANES
     for q in range(ROWS):
@@ -309,6 +337,7 @@ def _fill_hole(lane, last, st, pos_r, pos_c, steps, crashes, seen, code, episode
     pos_c[lane] = pos_c[last]
     steps[lane] = steps[last]
     crashes[lane] = crashes[last]
+    refused[lane] = refused[last]
     seen[lane] = seen[last]
     code[lane] = code[last]
     episode[lane] = episode[last]
@@ -326,6 +355,7 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
     n_gen = 0 if k12 == 0 else n_ep // k12  # genomes whose task-3 trials may be appended
     first3 = n_gen * k12  # episodes from here on are task 3
     left_todo = np.full(n_gen, k12, dtype=np.int64)
+    arrived = np.zeros(n_gen, dtype=np.int64)
     record = trace.pos.shape[0] > 0  # one episode, recorded step by step
     # the lanes' state: the flat network state (codegen.py) and, per lane, the agent's cell, its
     # counts so far, its sensor code, its episode and its episode's token cells
@@ -335,6 +365,7 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
     pos_c = np.zeros(L, dtype=np.int64)
     steps = np.zeros(L, dtype=np.int64)
     crashes = np.zeros(L, dtype=np.int64)
+    refused = np.zeros(L, dtype=np.int64)  # the lane's last move was refused
     seen = np.zeros(L, dtype=np.int64)
     code = np.zeros(L, dtype=np.int64)
     episode = np.zeros(L, dtype=np.int64)
@@ -348,7 +379,7 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
     while True:
         # fill idle lanes (at the start, and when task-3 trials were added after lanes idled)
         while n < L and next_ep < n_ep:
-            _load(n, next_ep, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, seen, episode, ntok,
+            _load(n, next_ep, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, refused, seen, episode, ntok,
                   tok_r, tok_c, tok_t)
             n += 1
             next_ep += 1
@@ -368,7 +399,8 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
         while lane < n:
             m = _motor(st[O0 * L + lane], st[(O0 + 1) * L + lane], st[(O0 + 2) * L + lane])
             pos_r[lane], pos_c[lane], crash = _move(m, code[lane], pos_r[lane], pos_c[lane])
-            crashes[lane] += crash
+            crashes[lane] += counted_crash(crash, refused[lane], net.per_contact)
+            refused[lane] = crash
             if record:
                 _record(trace, steps[0], st, pos_r[0], pos_c[0])
             steps[lane] += 1
@@ -378,14 +410,15 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
                 continue
             e = episode[lane]
             _finish(out, e, judg, steps[lane], crashes[lane], seen[lane])
-            n_ep = _score(e, judg, seen[lane], crashes[lane], eps, gate, scores, left_todo, first3, n_ep)
+            n_ep = _score(e, judg, seen[lane], crashes[lane], eps, gate, scores, left_todo, arrived, first3, n_ep)
             if next_ep < n_ep:
-                _load(lane, next_ep, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, seen, episode, ntok,
+                _load(lane, next_ep, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, refused, seen, episode, ntok,
                       tok_r, tok_c, tok_t)
                 next_ep += 1
                 lane += 1
                 continue
             n -= 1
             if lane < n:
-                _fill_hole(lane, n, st, pos_r, pos_c, steps, crashes, seen, code, episode, ntok, tok_r, tok_c, tok_t)
+                _fill_hole(lane, n, st, pos_r, pos_c, steps, crashes, refused, seen, code, episode, ntok, tok_r, tok_c,
+                           tok_t)
     return total_steps, n_ep

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 from common.settings import check, setting
 
+from .constants import CRASH_COUNTS, GATES
+
 MAX_T_MAX = 10_000  # steps per episode
 MAX_TRIALS = 1_000  # trials per task
 MAX_POSITIONS = 1_000  # token Positions of a maze
@@ -24,6 +26,13 @@ class ModelParams:
                                    lo=-MAX_POINTS, hi=MAX_POINTS)
     goal_points: int = setting(100, "points per trial ending at a correct end [paper]", lo=-MAX_POINTS, hi=MAX_POINTS)
     crash_points: int = setting(-5, "points per crash [paper]", lo=-MAX_POINTS, hi=MAX_POINTS)
+    gate: str = setting(GATES[0], "when task 3 is run (docs/MODEL.md section 9, 'The agent can proceed to task 3 only "
+                        "if the score of task 1 and task 2 exceeds 0'): each-positive (task 1 > 0 and task 2 > 0), "
+                        "sum-positive (task 1 + task 2 > 0), each-arrival (a task-1 trial ended at the left end "
+                        "and a task-2 trial at the right end)", choices=GATES)
+    crashes: str = setting(CRASH_COUNTS[0], "which refused moves are crashes (docs/MODEL.md section 9, 'every time "
+                           "it crushes to the wall'): per-step (every one), per-contact (one not preceded by a "
+                           "refused move: a run of them counts once)", choices=CRASH_COUNTS)
 
     def __post_init__(self):
         check(self)
@@ -32,8 +41,12 @@ class ModelParams:
         """The lowest and highest score one task can have with `trials` trials (docs/MODEL.md
         section 6, the rule of kernel.trial_score): per trial perceive points or none, goal
         points or none, crash points for each of at most t_max crashes."""
-        terms = ((0, self.perceive_points), (0, self.goal_points), (0, self.crash_points * self.t_max))
+        terms = ((0, self.perceive_points), (0, self.goal_points), (0, self.crash_points * self.most_crashes()))
         return sum(min(t) for t in terms) * trials, sum(max(t) for t in terms) * trials
+
+    def most_crashes(self) -> int:
+        """The most crashes one trial can count: every step, or every other one per contact."""
+        return self.t_max if self.crashes == "per-step" else (self.t_max + 1) // 2
 
     def max_total(self, trials: int) -> int:
         """The best fitness there is: three tasks of `trials` trials, each perceived and correct
