@@ -15,6 +15,7 @@ from .errors import CLIError, UsageError
 def parser() -> argparse.ArgumentParser:
     from . import model_commands, status
     from .analysis import commands as analysis
+    from .analysis import landscape
     from .ga import commands as ga
     from .study import commands as study
 
@@ -24,6 +25,7 @@ def parser() -> argparse.ArgumentParser:
     ga.add_commands(sub)
     model_commands.add_commands(sub)
     analysis.add_commands(sub)
+    landscape.add_commands(sub)
     study.add_commands(sub)
     status.add_commands(sub)
     return p
