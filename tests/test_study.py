@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator.study.claims import AGENT1_CLAIMS, IDS, decide, verdict, wilson
-from coordinator.study.dynamics import _first_sight, motor_class, same_share
+from coordinator.study.claims import AGENT1_CLAIMS, IDS, claims_of, decide, verdict, wilson
+from coordinator.study.dynamics import _first_sight, agent_dynamics, motor_class, same_share
 from coordinator.study.fingerprint import BASIN_PAPER, Fingerprint, basin_pairs, regions
 from common.model.maze import DEFAULT_MAZE
 from coordinator.study.report import choose_cell
@@ -273,6 +273,50 @@ def test_claims_of_one_run():
     assert not decide(best, 4500, {2: _fp(np.ones((2, p), int), by_distance), 300: agent2}, {}, dyn, 2, 300)["C3"]
     assert regions(maze) == 3 and regions(np.zeros((3, 3))) == 1
     assert set(AGENT1_CLAIMS) < set(IDS)
+
+
+def test_the_readings_rules_revise_c1_and_c11_only():
+    """C1 counts from generation 1 (a run solved by generation 100 can hold it); C11 looks at the
+    FIRST_STEPS choices from first sight (a climbing agent's later steps differ with the
+    Position); every other claim is judged as in the reconstruction rules."""
+    p = 30
+    pl, pr = np.meshgrid(np.arange(1, p + 1), np.arange(1, p + 1), indexing="ij")
+    correct = np.array([np.full(p, 1), np.full(p, 2)])
+    fps = {100: _fp(correct, np.where(pl > pr, 1, 2)), 300: _fp(correct, np.where(pl > pr, 1, 2))}
+    same = np.zeros(p, int)
+    dyn = {100: {**_dyn(FIXED), "first": np.arange(p)}, 300: {**_dyn(FIXED), "first": same}}
+    solved_early = {1: 3500, 100: 4500, 300: 4500}
+    old = decide(solved_early, 4500, fps, {}, dyn, 100, 300)
+    new = decide(solved_early, 4500, fps, {}, dyn, 100, 300, "readings")
+    assert not old["C1"] and new["C1"]
+    assert not old["C11"] and new["C11"]  # "after" differs at every Position, the first six steps do not
+    assert {c: v for c, v in old.items() if c not in ("C1", "C11")} == \
+        {c: v for c, v in new.items() if c not in ("C1", "C11")}
+    assert not decide({1: 4500, 100: 4500, 300: 4500}, 4500, fps, {}, dyn, 100, 300, "readings")["C1"]
+    with pytest.raises(ValueError, match="first-sight"):
+        decide(solved_early, 4500, fps, {}, {100: _dyn(FIXED), 300: {**_dyn(FIXED), "first": None}}, 100, 300,
+               "readings")
+    with pytest.raises(ValueError, match="rules"):
+        decide(solved_early, 4500, fps, {}, dyn, 100, 300, "newest")
+    assert [c.id for c in claims_of("readings")] == list(IDS)
+    assert [c.rule for c in claims_of("readings")] != [c.rule for c in claims_of("reconstruction")]
+
+
+def test_first_sight_choices_are_a_prefix_of_those_after_it():
+    """agent_dynamics: `first` tells Positions apart exactly as the first FIRST_STEPS choices
+    after first sight do (on an evolved agent of the kept full study)."""
+    from common.model.genome import load_genome
+    from coordinator.ga.rundir import RunDir
+    from helpers import ROOT
+
+    run = ROOT / "docs/study/reconstruction-full/runs/s3c60-bar-3"
+    spec = RunDir.open(run).spec
+    d = agent_dynamics(load_genome(run / "best/gen_01500.npz"), spec)
+    assert d["first"].shape == d["after"].shape == (30,)
+    assert same_share(d["first"]) >= same_share(d["after"])  # a prefix can only merge sequences
+    for i in range(30):
+        for j in range(30):
+            assert d["after"][i] != d["after"][j] or d["first"][i] == d["first"][j]
 
 
 def test_motor_outputs_are_classed_fixed_periodic_or_neither():

@@ -15,7 +15,7 @@ from common.model.constants import LEFT, RIGHT
 
 from ..spec import RunSpec
 
-from .dynamics import motor_class, same_share
+from .dynamics import FIRST_STEPS, motor_class, same_share
 from .fingerprint import Fingerprint, regions
 
 Z95 = 1.959963984540054  # the 97.5 % quantile of the standard normal
@@ -80,6 +80,27 @@ CLAIMS = (
 )
 AGENT1_CLAIMS = ("C3", "C4", "C7", "C8", "C9", "C12", "C13")  # judged under both Agent-1 rules
 
+# The rules of the score-readings study (issue 25), fixed before its numbers (docs/REPLICATION.md,
+# "The score-readings study: rules"): C1 and C11 revised for the faults the full reconstruction
+# study found, every other claim as in CLAIMS.  A study file names its set (`rules`); the studies
+# made before keep "reconstruction".
+RULE_SETS = ("reconstruction", "readings")
+REVISED = {"readings": {
+    "C1": Claim("C1", "evolution keeps improving to near the maximum",
+                "the best total of the last generation is above generation 1's and at least 95 % of the maximum"),
+    "C11": Claim("C11", "Agent 2 shows the same pattern whenever the token is presented (Fig. 4b)",
+                 f"at 90 % or more of the Positions of task 1, Agent 2's motor choices in the {FIRST_STEPS} steps "
+                 "from the step it first perceives the token are one sequence, or its whole trajectory is one "
+                 "(noise 0)"),
+}}
+
+
+def claims_of(rules: str) -> tuple[Claim, ...]:
+    """The claims as rule set `rules` judges them."""
+    if rules not in RULE_SETS:
+        raise ValueError(f"rules must be one of {', '.join(RULE_SETS)}, got {rules!r}")
+    return tuple(REVISED.get(rules, {}).get(c.id, c) for c in CLAIMS)
+
 _PAPER = RunSpec()  # the paper's settings, those of the 10-seed study
 RULES_V1 = {  # the rules of the 10-seed paper study (docs/study/), before the revision
     "C1": f"best total is the maximum ({_PAPER.model.max_total(_PAPER.ga.trials)}) in the last generation",
@@ -110,14 +131,22 @@ SAME_SHARE = 0.9  # C11: the share of Positions with the same moves after first 
 
 
 def decide(best: dict[int, int], max_total: int, fps: dict, basins: dict, dynamics: dict,
-           agent1: int, agent2: int) -> dict[str, bool]:
-    """Every claim for one run: `best` maps generation -> best total; fps, basins and dynamics
-    are keyed by generation (basins: {(L, R): grid}); agent1 and agent2 are generations."""
+           agent1: int, agent2: int, rules: str = RULE_SETS[0]) -> dict[str, bool]:
+    """Every claim for one run by rule set `rules`: `best` maps generation -> best total; fps,
+    basins and dynamics are keyed by generation (basins: {(L, R): grid}); agent1 and agent2 are
+    generations."""
     last = max(best)
     a1, a2 = fps[agent1], fps[agent2]
     d2 = dynamics[agent2]
+    claims_of(rules)  # a known set
+    readings = rules == "readings"
+    if readings and d2.get("first") is None:
+        raise ValueError("the readings rules' C11 needs Agent 2's first-sight choices, which this run's "
+                         "fingerprints (made before them) do not hold")
+    c1_from = 1 if readings else min(100, last)
+    after = d2["first"] if readings else d2["after"]
     return {
-        "C1": best[last] > best[min(100, last)] and best[last] >= 0.95 * max_total,
+        "C1": best[last] > best[c1_from] and best[last] >= 0.95 * max_total,
         "C2": a2.single_accuracy() == 1.0,
         "C3": a1.single_accuracy() <= 0.8 and two_judgments_each(a1),
         "C4": a1.preferred_fall() >= 0.2,
@@ -127,7 +156,7 @@ def decide(best: dict[int, int], max_total: int, fps: dict, basins: dict, dynami
         "C8": any(regions(b) >= 3 for b in basins.get(agent1, {}).values()),
         "C9": a1.default_crashes >= 1,
         "C10": a2.default_crashes == 0,
-        "C11": same_share(d2["after"]) >= SAME_SHARE or same_share(d2["whole"]) >= SAME_SHARE,
+        "C11": same_share(after) >= SAME_SHARE or same_share(d2["whole"]) >= SAME_SHARE,
         "C12": best[agent1] <= 0.8 * max_total,
         "C13": motor_class(dynamics[agent1]["motor"])[0] == "periodic" and
                motor_class(d2["motor"])[0] == "fixed",

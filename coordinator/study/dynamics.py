@@ -21,6 +21,9 @@ FIXED_STD = 0.005  # a fixed point: every output's standard deviation over the w
 PERIODS = range(2, 11)  # the periods tried
 PERIOD_TOL = 0.05  # |o(t) - o(t - p)| at most this fraction of the largest output range
 NEVER = -1  # "after first sight" of an episode that never perceives its token: unlike any other
+FIRST_STEPS = 6  # C11 (readings rules): the motor choices of this many steps from first sight; the
+# shortest climb from first sight to the crossbar's top row in the 3-wide, climb-60 mazes (a token
+# at Position 1, rows 5-6, is first in view from row 7; six moves up reach row 1)
 
 
 def _id(a) -> int:
@@ -36,14 +39,16 @@ def _first_sight(positions: np.ndarray, cells) -> int | None:
 
 
 def agent_dynamics(genome: np.ndarray, spec) -> dict:
-    """motor: (t_max, 3) default-condition outputs (NaN past the episode's end); after, whole:
-    (P,) ids of task 1's motor choices from first sight to the end and of its whole trajectory
-    at each Position (equal ids: equal sequences)."""
+    """motor: (t_max, 3) default-condition outputs (NaN past the episode's end); after, first,
+    whole: (P,) ids of task 1's motor choices from first sight to the end, of those in the
+    FIRST_STEPS steps from first sight, and of its whole trajectory, at each Position (equal ids:
+    equal sequences)."""
     maze, params = spec.maze.load(), spec.model
     d = trace_episode(genome, NO_TOKEN, NO_TOKEN, maze=maze, params=params)
     motor = np.full((params.t_max, 3), np.nan)
     motor[:d["steps"]] = d["motor"]
     after = np.zeros(maze.positions, np.int64)
+    first = np.zeros(maze.positions, np.int64)
     whole = np.zeros(maze.positions, np.int64)
     for k, p in enumerate(range(1, maze.positions + 1)):
         e = trace_episode(genome, p, NO_TOKEN, maze=maze, params=params)
@@ -51,8 +56,9 @@ def agent_dynamics(genome: np.ndarray, spec) -> dict:
         choices = np.argmax(np.asarray(e["motor"], np.float64).reshape(-1, 3), axis=1).astype(np.int8)
         t = _first_sight(pos, maze.token_cells("L", p))
         after[k] = NEVER - k if t is None else _id(choices[t:])
+        first[k] = NEVER - k if t is None else _id(choices[t:t + FIRST_STEPS])
         whole[k] = _id(pos)
-    return {"motor": motor, "after": after, "whole": whole}
+    return {"motor": motor, "after": after, "first": first, "whole": whole}
 
 
 def motor_class(motor: np.ndarray) -> tuple[str, int]:

@@ -232,7 +232,8 @@ def load_fingerprints(path: Path) -> dict | None:
                for k, g in enumerate(d["generations"])}
         pairs = [tuple(int(v) for v in ab) for ab in d["basin_pairs"]]
         basins = {int(g): {ab: d["basins"][k, j] for j, ab in enumerate(pairs)} for k, g in enumerate(d["basin_gens"])}
-        dynamics = {int(g): {"motor": d["dyn_motor"][k], "after": d["dyn_after"][k], "whole": d["dyn_whole"][k]}
+        dynamics = {int(g): {"motor": d["dyn_motor"][k], "after": d["dyn_after"][k], "whole": d["dyn_whole"][k],
+                             "first": d["dyn_first"][k] if "dyn_first" in d else None}  # older files lack it
                     for k, g in enumerate(d["dyn_gens"])}
         return {"spec_hash": str(d["spec_hash"]), "fingerprints": fps, "agent1": int(d["agent1"]),
                 "agent1_alt": int(d["agent1_alt"]), "agent2": int(d["agent2"]), "basins": basins,

@@ -15,7 +15,7 @@ from ..ga.rundir import read_history
 from common.model.mazecheck import check_maze
 from common.ops import write_csv
 
-from .claims import AGENT1_CLAIMS, CLAIMS, IDS, decide, verdict, wilson
+from .claims import AGENT1_CLAIMS, CLAIMS, IDS, claims_of, decide, verdict, wilson
 from .fingerprint import CLASS_RULES, CLASSES, load_fingerprints
 from .spec import StudySpec, second_agent1
 
@@ -55,8 +55,8 @@ def judge(r: dict, max_total: int) -> dict[tuple[str, str], bool]:
     """Every claim of one run, keyed like `claim_columns`."""
     best = dict(zip(r["history"]["generation"].astype(int), r["history"]["best_total"].astype(int)))
     args = (best, max_total, r["fingerprints"], r["basins"], r["dynamics"])
-    one = decide(*args, r["agent1"], r["agent2"])
-    two = decide(*args, r["agent1_alt"], r["agent2"])
+    one = decide(*args, r["agent1"], r["agent2"], r["rules"])
+    two = decide(*args, r["agent1_alt"], r["agent2"], r["rules"])
     return {**{(c, r["rule1"] if c in AGENT1_CLAIMS else "-"): v for c, v in one.items()},
             **{(c, r["rule2"]): two[c] for c in AGENT1_CLAIMS}}
 
@@ -68,7 +68,7 @@ def write_study(study: StudySpec, out: Path) -> Path:
     rule1, rule2 = str(study.agent1), str(second_agent1(study.agent1))
     metrics, per_run = [], []
     for r in runs:
-        r["rule1"], r["rule2"] = rule1, rule2
+        r["rule1"], r["rule2"], r["rules"] = rule1, rule2, study.rules
         best = dict(zip(r["history"]["generation"].astype(int), r["history"]["best_total"].astype(int)))
         for g, fp in sorted(r["fingerprints"].items()):
             agent = "+".join(a for a, ag in (("agent1", r["agent1"]), ("agent1_alt", r["agent1_alt"]),
@@ -111,11 +111,12 @@ def write_study(study: StudySpec, out: Path) -> Path:
                 f"{row[3]} of {row[4]} runs ({row[5] or '-'}; 95 % CI {row[6]}..{row[7]}): {row[8]}") for row in table]
     numbers += [("verdict words (stated before the numbers)", "reproduced: the interval's lower end is above 0.5; "
                  "not reproduced: its upper end is below 0.5; undecided otherwise")]
-    numbers += [(f"rule {c.id}", c.rule) for c in CLAIMS]
+    numbers += [(f"rule {c.id}", c.rule) for c in claims_of(study.rules)]
     numbers += [("strategy classes", "always-left / always-right / no-judgment: one judgment for all single-token "
                  f"conditions; partial: single-token accuracy below {CLASS_RULES['discriminates']}; discriminating: "
                  f"follows-first-token (at least {CLASS_RULES['follows-first-token']} of unequal task-3 pairs judged by "
                  f"the token met first), any-L-left (task-3 P(left) at least {CLASS_RULES['any-L-left']}), other")]
+    numbers += [("rule set", f"{study.rules} (coordinator/study/claims.py: RULE_SETS)")]
     numbers += [("agents", f"Agent 1: {rule1} (and, for the Agent-1 claims, {rule2}); Agent 2: {study.agent2}"),
                 ("runs finished", f"{len(runs)} of {len(study.runs())}"),
                 ("the choice rule's cell (docs/REPLICATION.md)", chosen or "none")]

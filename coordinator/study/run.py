@@ -143,6 +143,7 @@ class StudyRun:
                   "basin_pairs": np.array(self.basin.pairs, dtype=np.int64).reshape(-1, 2),
                   "dyn_gens": np.array(dyn_gens, dtype=np.int64), "dyn_motor": np.stack([d["motor"] for d in dyn]),
                   "dyn_after": np.stack([d["after"] for d in dyn]), "dyn_whole": np.stack([d["whole"] for d in dyn]),
+                  "dyn_first": np.stack([d["first"] for d in dyn]),
                   "agent1": np.int64(self.agents[0]), "agent1_alt": np.int64(self.agents[1]),
                   "agent2": np.int64(self.agents[2]), "spec_hash": np.array(self.spec.hash())}
         atomic_write(self.path / FINGERPRINTS, lambda fh: np.savez(fh, **arrays))

@@ -29,6 +29,7 @@ from common.settings import SettingsError, check, fields, from_mapping, load_tom
 from common.wire.keys import check_chunk
 
 from ..spec import MAX_GENERATIONS, RunSpec
+from .claims import RULE_SETS
 
 CELL_KEYS = {"name", "seeds"}
 MAX_SEEDS = 10_000
@@ -123,6 +124,8 @@ class StudyOptions:
 
     fingerprint_every: int = setting(10, "fingerprint the best genome of every N-th generation (and of the last)",
                                      lo=1, hi=MAX_GENERATIONS, flag=False)
+    rules: str = setting(RULE_SETS[0], "the rules the claims are judged by (coordinator/study/claims.py: RULE_SETS; "
+                         "docs/REPLICATION.md)", choices=RULE_SETS, flag=False)
 
     def __post_init__(self):
         check(self)
@@ -160,6 +163,7 @@ class StudySpec:
     agent1: AgentRule
     agent2: AgentRule
     fingerprint_every: int
+    rules: str = RULE_SETS[0]
 
     def runs(self) -> list[tuple[Cell, int]]:
         """Every (cell, seed), seeds first: the first seeds of every cell finish first."""
@@ -222,4 +226,4 @@ def parse_study(data: dict, where: str = "study") -> StudySpec:
         if cseeds is None:
             raise SettingsError(f"{cw}: no seeds (give seeds at the top or in the cell)")
         cells.append(Cell(cname, spec, cseeds))
-    return StudySpec(name, tuple(cells), a1, a2, options.fingerprint_every)
+    return StudySpec(name, tuple(cells), a1, a2, options.fingerprint_every, options.rules)
