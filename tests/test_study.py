@@ -365,3 +365,33 @@ def test_the_choice_rule_of_the_full_study():
     assert choose_cell([row("a", 1, 5, 4, "2000"), row("b", 1, 5, 4, "3500")]) == "b"  # then closest to 2900
     assert choose_cell([row("a", 1, 5, 4, "3000"), row("b", 1, 5, 4, "2800")]) == "a"  # then the first listed
     assert choose_cell([row("default", 0, 9, 9, "2900")]) is None
+
+
+def test_a_run_fingerprinted_before_first_sight_choices_gets_them_and_nothing_else(tmp_path):
+    """The kept full-study runs were fingerprinted before `dyn_first` existed: a study that
+    judges them by the readings rules adds it from their agents' genomes, once."""
+    import shutil
+
+    from common.model.genome import load_genome
+    from coordinator.ga.run import Writer
+    from coordinator.study.run import StudyRun
+    from coordinator.study.spec import load_study
+
+    study = load_study(ROOT / "studies/reconstruction-full.toml")
+    cell = study.cells[0]
+    runs = tmp_path / "runs"
+    shutil.copytree(ROOT / "docs/study/reconstruction-full/runs/s3c60-bar-3", runs / "s3c60-bar-3")
+    before = dict(np.load(runs / "s3c60-bar-3/fingerprints.npz"))
+    assert "dyn_first" not in before
+    r = StudyRun(study, cell, 3, runs, Writer())
+    assert r.finished()
+    r.complete_dynamics()
+    after = dict(np.load(runs / "s3c60-bar-3/fingerprints.npz"))
+    assert set(after) - set(before) == {"dyn_first"}
+    assert all(np.array_equal(before[k], after[k], equal_nan=before[k].dtype.kind == "f") for k in before)
+    g2 = int(after["agent2"])
+    k = list(after["dyn_gens"]).index(g2)
+    want = agent_dynamics(load_genome(runs / f"s3c60-bar-3/best/gen_{g2:05d}.npz"), cell.run_spec(3))["first"]
+    assert np.array_equal(after["dyn_first"][k], want)
+    r.complete_dynamics()  # once: a second call changes nothing
+    assert np.array_equal(np.load(runs / "s3c60-bar-3/fingerprints.npz")["dyn_first"], after["dyn_first"])

@@ -65,6 +65,20 @@ class StudyRun:
         saved = load_fingerprints(self.path)
         return saved is not None and saved["spec_hash"] == self.spec.hash()
 
+    def complete_dynamics(self) -> None:
+        """A finished run fingerprinted before Agent 2's first-sight choices were kept
+        (`dyn_first`, rule C11 of the readings rules): compute them for its agents from their
+        best genomes (a few traced episodes) and add them to its file; nothing else changes."""
+        path = self.path / FINGERPRINTS
+        with np.load(path, allow_pickle=False) as z:
+            if "dyn_first" in z.files:
+                return
+            arrays = {k: z[k] for k in z.files}
+        rd = RunDir.open(self.path)
+        first = [agent_dynamics(load_genome(rd.best_path(int(g))), self.spec)["first"] for g in arrays["dyn_gens"]]
+        arrays["dyn_first"] = np.stack(first)
+        atomic_write(path, lambda fh: np.savez(fh, **arrays))
+
     def generations_done(self) -> int:
         if self.ga is not None:
             return self.ga.state.generation - 1
@@ -196,6 +210,9 @@ def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: in
     writer = Writer()
     todo = [StudyRun(study, c, s, runs_dir, writer) for c, s in study.runs()]
     pending = [r for r in todo if not r.finished()]
+    for r in todo:
+        if r not in pending:
+            r.complete_dynamics()
     workers = transport.pool.local_workers()
     k = concurrency or max(2, 2 + workers // 16)
     total_gens = sum(r.spec.ga.generations for r in todo)
