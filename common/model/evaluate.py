@@ -52,13 +52,16 @@ class EpisodeResults:
     steps: np.ndarray
     crashes: np.ndarray
     perceived: np.ndarray  # int8: SEEN_L | SEEN_R
-    agent_steps: int
+    agent_steps: int  # the episodes' steps
+    simulated: int = 0  # the agent-steps computed: fewer where episodes shared a prefix
 
 
 def evaluate_episodes(genomes, genome_index, left, right, x0=None, maze: Maze | kernel.MazeArrays | None = None,
-                     params: ModelParams = ModelParams()) -> EpisodeResults:
+                     params: ModelParams = ModelParams(), share: bool = True) -> EpisodeResults:
     """Run the given episodes: episode e uses genome genomes[genome_index[e]], token L at
-    Position left[e] and token R at right[e] (0 = absent), initial inputs x0[e] (default 0.5)."""
+    Position left[e] and token R at right[e] (0 = absent), initial inputs x0[e] (default 0.5).
+    Consecutive episodes of one genome and one initial input share their steps before a token
+    is in view (`share`; the outcomes are the same either way)."""
     genomes = check_genomes(genomes, "genomes")
     gi = np.array(genome_index, dtype=np.int64).reshape(-1)
     n = gi.shape[0]
@@ -74,8 +77,8 @@ def evaluate_episodes(genomes, genome_index, left, right, x0=None, maze: Maze | 
     if not np.isfinite(x0).all():
         raise ValueError("initial inputs must be finite")
     out = kernel.outcomes(n)
-    total = kernel.run_episodes(genomes, kernel.Episodes(gi, lp, rp, x0), n, m, _net(params), out)
-    return EpisodeResults(out.judgment, out.steps, out.crashes, out.perceived, int(total))
+    total, simulated = kernel.run_episodes(genomes, kernel.Episodes(gi, lp, rp, x0), n, m, _net(params), out, share)
+    return EpisodeResults(out.judgment, out.steps, out.crashes, out.perceived, int(total), int(simulated))
 
 
 def trace_episode(genome, left: int = NO_TOKEN, right: int = NO_TOKEN, x0=None,
@@ -164,10 +167,24 @@ def _positions(raw, key: str, shape: int) -> np.ndarray:
     return np.array(pairs, dtype=np.int64).reshape(-1, 2)
 
 
+@dataclass
+class PopulationScores:
+    scores: np.ndarray  # int64 (N, 4): task1, task2, task3, total
+    agent_steps: int  # the episodes' steps
+    simulated: int  # the agent-steps computed: a genome's trials share their steps before a token is in view
+
+
 def evaluate_population(genomes, arrangements: dict, maze: Maze | kernel.MazeArrays | None = None,
-                        params: ModelParams = ModelParams()) -> tuple[np.ndarray, int]:
+                        params: ModelParams = ModelParams(), share: bool = True) -> tuple[np.ndarray, int]:
     """Scores of every genome on the three tasks: int64 (N, 4) = task1, task2, task3, total,
-    and the agent-steps simulated.  Task 3 runs only for genomes through the gate."""
+    and the agent-steps of the episodes.  Task 3 runs only for genomes through the gate."""
+    r = score_population(genomes, arrangements, maze, params, share)
+    return r.scores, r.agent_steps
+
+
+def score_population(genomes, arrangements: dict, maze: Maze | kernel.MazeArrays | None = None,
+                     params: ModelParams = ModelParams(), share: bool = True) -> PopulationScores:
+    """`evaluate_population` with the agent-steps simulated too."""
     genomes = check_genomes(genomes, "genomes")
     m = _m(maze)
     n = genomes.shape[0]
@@ -181,7 +198,7 @@ def evaluate_population(genomes, arrangements: dict, maze: Maze | kernel.MazeArr
         raise ValueError("tasks 1 and 2 need at least one arrangement")
     scores = np.zeros((n, 4), dtype=np.int64)
     if n == 0:
-        return scores, 0
+        return PopulationScores(scores, 0, 0)
     # tasks 1 and 2 of every genome; the kernel appends task 3 for genomes through the gate
     cap = n * (k12 + k3)
     gi = np.zeros(cap, dtype=np.int64)
@@ -194,7 +211,8 @@ def evaluate_population(genomes, arrangements: dict, maze: Maze | kernel.MazeArr
     gate = kernel.Gate(k1, k2, np.ascontiguousarray(t3[:, :, 0]), np.ascontiguousarray(t3[:, :, 1]), _points(params),
                        GATES.index(params.gate))
     task_scores = np.zeros((n, 3), dtype=np.int64)
-    total, _ = kernel.run_population(genomes, eps, m, _net(params), gate, kernel.outcomes(cap), task_scores)
+    total, _, simulated = kernel.run_population(genomes, eps, m, _net(params), gate, kernel.outcomes(cap), task_scores,
+                                                share)
     scores[:, :3] = task_scores
     scores[:, 3] = totals(task_scores)
-    return scores, int(total)
+    return PopulationScores(scores, int(total), int(simulated))

@@ -29,7 +29,7 @@ import numpy as np
 from .jit import njit, simd_bits
 from ._step import CODE0, GENOME0, LANES, O0, ROWS, X0, lanes_step
 from .constants import LEFT, NONE, RIGHT, SEEN_L, SEEN_R
-from .genome import GENOME_LEN, N_IN
+from .genome import GENOME_LEN, N_IN, N_SENS
 
 
 class MazeArrays(NamedTuple):
@@ -104,19 +104,22 @@ _NO_TRACE = Trace(np.zeros((0, 2), dtype=np.int64), np.zeros((0, 3)))
 
 # ------------------------------------------------------------------------------ entry points
 
-def run_episodes(genomes: np.ndarray, eps: Episodes, n: int, maze: MazeArrays, net: Net, out: Outcomes) -> int:
-    """Episodes 0..n-1 of `eps` into `out`; returns the agent-steps simulated."""
-    steps, _ = _run(genomes, eps, n, maze, net, out, _NO_GATE, _NO_SCORES, _NO_TRACE)
-    return steps
+def run_episodes(genomes: np.ndarray, eps: Episodes, n: int, maze: MazeArrays, net: Net, out: Outcomes,
+                 share: bool = True) -> tuple[int, int]:
+    """Episodes 0..n-1 of `eps` into `out`; returns (agent-steps of the episodes, agent-steps
+    simulated: fewer where consecutive episodes of one genome and initial input share a prefix)."""
+    steps, _, simulated = _run(genomes, eps, n, maze, net, out, _NO_GATE, _NO_SCORES, _NO_TRACE, share)
+    return steps, simulated
 
 
 def run_population(genomes: np.ndarray, eps: Episodes, maze: MazeArrays, net: Net, gate: Gate,
-                   out: Outcomes, scores: np.ndarray) -> tuple[int, int]:
+                   out: Outcomes, scores: np.ndarray, share: bool = True) -> tuple[int, int, int]:
     """Tasks 1 and 2 of every genome (the first len(genomes) * (k1 + k2) episodes of `eps`),
     then task 3 for the genomes through the gate, all in one batch with one tail.  Adds each
-    genome's task scores to `scores` (N, 3).  Returns (agent-steps, episodes run)."""
+    genome's task scores to `scores` (N, 3).  Returns (agent-steps of the episodes, episodes
+    run, agent-steps simulated)."""
     n = genomes.shape[0] * (gate.k1 + gate.k2)
-    return _run(genomes, eps, n, maze, net, out, gate, scores, _NO_TRACE)
+    return _run(genomes, eps, n, maze, net, out, gate, scores, _NO_TRACE, share)
 
 
 def run_traced(genome: np.ndarray, left: int, right: int, x0: np.ndarray, maze: MazeArrays, net: Net,
@@ -126,7 +129,7 @@ def run_traced(genome: np.ndarray, left: int, right: int, x0: np.ndarray, maze: 
     eps = Episodes(np.zeros(1, np.int64), np.array([left], np.int64), np.array([right], np.int64),
                    np.ascontiguousarray(x0, dtype=np.float64).reshape(1, N_IN))
     out = outcomes(1)
-    _run(genome.reshape(1, GENOME_LEN), eps, 1, maze, net, out, _NO_GATE, _NO_SCORES, trace)
+    _run(genome.reshape(1, GENOME_LEN), eps, 1, maze, net, out, _NO_GATE, _NO_SCORES, trace, False)
     return int(out.judgment[0]), int(out.steps[0]), int(out.crashes[0]), int(out.perceived[0])
 
 
@@ -232,9 +235,49 @@ def _zeros_aligned(n):
     return buf[skip:skip + n]
 
 
+class Lanes(NamedTuple):
+    """Per lane: the agent's cell, its counts so far, its sensor code, its episode, its
+    episode's token cells and, for a trunk, its group and how many of its trials have not
+    branched yet."""
+
+    pos_r: np.ndarray
+    pos_c: np.ndarray
+    steps: np.ndarray
+    crashes: np.ndarray
+    refused: np.ndarray  # the lane's last move was refused
+    seen: np.ndarray
+    code: np.ndarray
+    episode: np.ndarray
+    ntok: np.ndarray
+    tok_r: np.ndarray  # (2 * cells of a token, L)
+    tok_c: np.ndarray
+    tok_t: np.ndarray
+    trunk: np.ndarray  # the lane's group if it runs the group's trunk, else -1
+    pend: np.ndarray  # a trunk's trials not branched yet
+
+
+class Share(NamedTuple):
+    """The trunks of a batch (docs/MODEL.md section 11, "Shared prefixes"): group k holds episodes
+    start[k]..end[k]-1, consecutive ones of one genome and one initial input; `lo`, `hi` are each
+    episode's token rows; `branched` marks an episode whose trunk has handed it on; the queue of
+    branches waiting for a lane holds each one's episode and the trunk's state where it branched."""
+
+    start: np.ndarray
+    end: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    branched: np.ndarray
+    snap_x: np.ndarray  # (slots, SNAP): inputs x, then the plastic rows of W1
+    snap_i: np.ndarray  # (slots, 6): episode, row, column, steps, crashes, refused
+    ctr: np.ndarray  # queue head, queue length, next group, groups
+
+
+SNAP = N_IN + N_SENS * N_IN  # what a trunk's step changes in the state: x and W1's plastic rows
+_HEAD, _QUEUED, _NEXT, _GROUPS = 0, 1, 2, 3
+
+
 @njit(inline="always")
-def _load(lane, e, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, refused, seen, episode, ntok, tok_r, tok_c,
-          tok_t):
+def _load(lane, e, st, genomes, eps, maze, ln):
     """Start episode e in `lane`: fresh genome weights, initial input, start cell, tokens."""
     L = LANES
     g = genomes[eps.genome[e]]
@@ -242,14 +285,130 @@ def _load(lane, e, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, refused
         st[(GENOME0 + q) * L + lane] = g[q]
     for j in range(N_IN):
         st[(X0 + j) * L + lane] = eps.x0[e, j]
-    pos_r[lane] = maze.start_r
-    pos_c[lane] = maze.start_c
-    steps[lane] = 0
-    crashes[lane] = 0
-    refused[lane] = 0
-    seen[lane] = 0
-    episode[lane] = e
-    ntok[lane] = _place_tokens(eps.left[e], eps.right[e], maze, tok_r, tok_c, tok_t, lane)
+    ln.pos_r[lane] = maze.start_r
+    ln.pos_c[lane] = maze.start_c
+    ln.steps[lane] = 0
+    ln.crashes[lane] = 0
+    ln.refused[lane] = 0
+    ln.seen[lane] = 0
+    ln.episode[lane] = e
+    ln.trunk[lane] = -1
+    ln.ntok[lane] = _place_tokens(eps.left[e], eps.right[e], maze, ln.tok_r, ln.tok_c, ln.tok_t, lane)
+
+
+@njit(inline="always")
+def _token_rows(left, right, maze):
+    """(top row, bottom row) of an episode's token cells; (1, 0) when it has none."""
+    lo = 1 << 40
+    hi = -1
+    for t in range(2):
+        p = left if t == 0 else right
+        if p > 0:
+            for k in range(maze.tok_cnt[t]):
+                r = maze.anchor_r + p - 1 + maze.tok_off[t, k, 0]
+                lo = min(lo, r)
+                hi = max(hi, r)
+    return (1, 0) if hi < 0 else (lo, hi)
+
+
+@njit(inline="always")
+def _in_view(e, r, c, eps, maze):
+    """Whether a cell of episode e's tokens is in the window around (r, c)."""
+    for t in range(2):
+        p = eps.left[e] if t == 0 else eps.right[e]
+        if p > 0:
+            for k in range(maze.tok_cnt[t]):
+                dr = maze.anchor_r + p - 1 + maze.tok_off[t, k, 0] - r
+                dc = maze.anchor_c + maze.tok_off[t, k, 1] - c
+                if -1 <= dr <= 1 and -1 <= dc <= 1:
+                    return True
+    return False
+
+
+@njit(inline="always")
+def _add_group(sh, eps, maze, start, end):
+    """Episodes start..end-1 (one genome, one initial input) as the next group."""
+    k = sh.ctr[_GROUPS]
+    sh.start[k] = start
+    sh.end[k] = end
+    sh.ctr[_GROUPS] = k + 1
+    for e in range(start, end):
+        sh.lo[e], sh.hi[e] = _token_rows(eps.left[e], eps.right[e], maze)
+        sh.branched[e] = 0
+
+
+@njit(inline="always")
+def _same_start(eps, a, b):
+    """Episodes a and b start alike: the same genome and the same initial inputs."""
+    if eps.genome[a] != eps.genome[b]:
+        return False
+    for j in range(N_IN):
+        if eps.x0[a, j] != eps.x0[b, j]:
+            return False
+    return True
+
+
+@njit(inline="always")
+def _take(lane, st, genomes, eps, maze, ln, sh):
+    """Load the next work into `lane`: a waiting branch first, else the next group (its one
+    episode, or its trunk: no tokens, every episode of the group pending).  False if none."""
+    L = LANES
+    if sh.ctr[_QUEUED] > 0:
+        slot = sh.ctr[_HEAD]
+        sh.ctr[_HEAD] = (slot + 1) % sh.snap_i.shape[0]
+        sh.ctr[_QUEUED] -= 1
+        e = sh.snap_i[slot, 0]
+        _load(lane, e, st, genomes, eps, maze, ln)
+        for j in range(N_IN):
+            st[(X0 + j) * L + lane] = sh.snap_x[slot, j]
+        for q in range(N_SENS * N_IN):
+            st[(GENOME0 + q) * L + lane] = sh.snap_x[slot, N_IN + q]
+        ln.pos_r[lane] = sh.snap_i[slot, 1]
+        ln.pos_c[lane] = sh.snap_i[slot, 2]
+        ln.steps[lane] = sh.snap_i[slot, 3]
+        ln.crashes[lane] = sh.snap_i[slot, 4]
+        ln.refused[lane] = sh.snap_i[slot, 5]
+        return True
+    k = sh.ctr[_NEXT]
+    if k >= sh.ctr[_GROUPS]:
+        return False
+    sh.ctr[_NEXT] = k + 1
+    _load(lane, sh.start[k], st, genomes, eps, maze, ln)
+    size = sh.end[k] - sh.start[k]
+    if size > 1:
+        ln.ntok[lane] = 0
+        ln.trunk[lane] = k
+        ln.pend[lane] = size
+    return True
+
+
+@njit(inline="always")
+def _branch_off(lane, st, eps, maze, ln, sh):
+    """A trunk at the start of a step: each of its pending episodes whose token is now in the
+    window branches off (the trunk's state queued with it).  Returns the episodes still pending."""
+    L = LANES
+    k = ln.trunk[lane]
+    r = ln.pos_r[lane]
+    c = ln.pos_c[lane]
+    for e in range(sh.start[k], sh.end[k]):
+        if sh.branched[e] or sh.hi[e] < r - 1 or sh.lo[e] > r + 1 or not _in_view(e, r, c, eps, maze):
+            continue
+        sh.branched[e] = 1
+        ln.pend[lane] -= 1
+        slots = sh.snap_i.shape[0]
+        slot = (sh.ctr[_HEAD] + sh.ctr[_QUEUED]) % slots
+        sh.ctr[_QUEUED] += 1
+        for j in range(N_IN):
+            sh.snap_x[slot, j] = st[(X0 + j) * L + lane]
+        for q in range(N_SENS * N_IN):
+            sh.snap_x[slot, N_IN + q] = st[(GENOME0 + q) * L + lane]
+        sh.snap_i[slot, 0] = e
+        sh.snap_i[slot, 1] = r
+        sh.snap_i[slot, 2] = c
+        sh.snap_i[slot, 3] = ln.steps[lane]
+        sh.snap_i[slot, 4] = ln.crashes[lane]
+        sh.snap_i[slot, 5] = ln.refused[lane]
+    return ln.pend[lane]
 
 
 @njit(inline="always")
@@ -324,32 +483,29 @@ def _score(e, judg, seen, crashes, eps, gate, scores, left_todo, arrived, first3
 
 
 @njit(inline="always")
-def _fill_hole(lane, last, st, pos_r, pos_c, steps, crashes, refused, seen, code, episode, ntok, tok_r, tok_c, tok_t):
+def _fill_hole(lane, last, st, ln):
     """Lane `last` (not moved yet this step) moves into the idle `lane`."""
     L = LANES
     for q in range(ROWS):
         st[q * L + lane] = st[q * L + last]
-    for q in range(tok_r.shape[0]):
-        tok_r[q, lane] = tok_r[q, last]
-        tok_c[q, lane] = tok_c[q, last]
-        tok_t[q, lane] = tok_t[q, last]
-    pos_r[lane] = pos_r[last]
-    pos_c[lane] = pos_c[last]
-    steps[lane] = steps[last]
-    crashes[lane] = crashes[last]
-    refused[lane] = refused[last]
-    seen[lane] = seen[last]
-    code[lane] = code[last]
-    episode[lane] = episode[last]
-    ntok[lane] = ntok[last]
+    for q in range(ln.tok_r.shape[0]):
+        ln.tok_r[q, lane] = ln.tok_r[q, last]
+        ln.tok_c[q, lane] = ln.tok_c[q, last]
+        ln.tok_t[q, lane] = ln.tok_t[q, last]
+    for a in (ln.pos_r, ln.pos_c, ln.steps, ln.crashes, ln.refused, ln.seen, ln.code, ln.episode, ln.ntok, ln.trunk,
+              ln.pend):
+        a[lane] = a[last]
 
 
 @njit(cache=True, error_model="numpy", nogil=True)  # nogil: a worker's other thread keeps watch meanwhile
-def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
-    """Run episodes 0..n_ep-1 (and, with a gate, the task-3 episodes it appends).
-    Returns (agent-steps simulated, episodes run)."""
+def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace, share):
+    """Run episodes 0..n_ep-1 (and, with a gate, the task-3 episodes it appends).  With `share`,
+    consecutive episodes of one genome and one initial input run their shared prefix once: their
+    trunk (the episode without tokens) runs until each one's token first enters the window, and
+    the episode goes on from a copy of the trunk's state there (or takes the trunk's outcome, its
+    token never seen).  Returns (agent-steps of the episodes, episodes run, agent-steps simulated)."""
     if n_ep == 0:
-        return 0, 0
+        return 0, 0, 0
     L = LANES
     k12 = gate.k1 + gate.k2
     n_gen = 0 if k12 == 0 else n_ep // k12  # genomes whose task-3 trials may be appended
@@ -357,41 +513,67 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
     left_todo = np.full(n_gen, k12, dtype=np.int64)
     arrived = np.zeros(n_gen, dtype=np.int64)
     record = trace.pos.shape[0] > 0  # one episode, recorded step by step
-    # the lanes' state: the flat network state (codegen.py) and, per lane, the agent's cell, its
-    # counts so far, its sensor code, its episode and its episode's token cells
+    # the lanes' state: the flat network state (codegen.py) and the per-lane arrays
     st = _zeros_aligned(ROWS * L)
     ntok_max = 2 * maze.tok_off.shape[1]
-    pos_r = np.zeros(L, dtype=np.int64)
-    pos_c = np.zeros(L, dtype=np.int64)
-    steps = np.zeros(L, dtype=np.int64)
-    crashes = np.zeros(L, dtype=np.int64)
-    refused = np.zeros(L, dtype=np.int64)  # the lane's last move was refused
-    seen = np.zeros(L, dtype=np.int64)
-    code = np.zeros(L, dtype=np.int64)
-    episode = np.zeros(L, dtype=np.int64)
-    ntok = np.zeros(L, dtype=np.int64)
-    tok_r = np.zeros((ntok_max, L), dtype=np.int64)
-    tok_c = np.zeros((ntok_max, L), dtype=np.int64)
-    tok_t = np.zeros((ntok_max, L), dtype=np.int64)
-    total_steps = 0
-    next_ep = 0
+    z = np.zeros
+    ln = Lanes(z(L, np.int64), z(L, np.int64), z(L, np.int64), z(L, np.int64), z(L, np.int64), z(L, np.int64),
+               z(L, np.int64), z(L, np.int64), z(L, np.int64), z((ntok_max, L), np.int64),
+               z((ntok_max, L), np.int64), z((ntok_max, L), np.int64), np.full(L, -1, np.int64), z(L, np.int64))
+    pos_r, pos_c, steps, crashes, refused, seen, code = ln.pos_r, ln.pos_c, ln.steps, ln.crashes, ln.refused, \
+        ln.seen, ln.code
+    # the groups: consecutive episodes of one genome and initial input (one each without sharing);
+    # a genome's task-3 episodes, appended through the gate, are one more group
+    cap = eps.genome.shape[0]
+    n_groups = cap + 1
+    sh_start = z(n_groups, np.int64)
+    sh_end = z(n_groups, np.int64)
+    sh_lo = z(cap, np.int64)
+    sh_hi = z(cap, np.int64)
+    ctr = z(4, np.int64)
+    biggest = gate.left3.shape[1] if k12 > 0 else 1
+    a = 0
+    for e in range(1, n_ep + 1):
+        if e == n_ep or not share or record or not _same_start(eps, a, e):
+            biggest = max(biggest, e - a)
+            a = e
+    slots = L * biggest if share else 1
+    sh = Share(sh_start, sh_end, sh_lo, sh_hi, z(cap, np.int8), z((slots, SNAP)), z((slots, 6), np.int64), ctr)
+    a = 0
+    for e in range(1, n_ep + 1):
+        if e == n_ep or not share or record or not _same_start(eps, a, e):
+            _add_group(sh, eps, maze, a, e)
+            a = e
+    total_steps = 0  # lane-steps simulated
+    episode_steps = 0  # the episodes' own steps
     n = 0  # live lanes are 0..n-1
     while True:
-        # fill idle lanes (at the start, and when task-3 trials were added after lanes idled)
-        while n < L and next_ep < n_ep:
-            _load(n, next_ep, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, refused, seen, episode, ntok,
-                  tok_r, tok_c, tok_t)
-            n += 1
-            next_ep += 1
+        # fill idle lanes; a trunk whose tokens come into view hands those episodes on, and a
+        # trunk with none pending frees its lane
+        lane = 0
+        while True:
+            if lane == n:
+                if n < L and _take(lane, st, genomes, eps, maze, ln, sh):
+                    n += 1
+                else:
+                    break
+            if ln.trunk[lane] >= 0 and _branch_off(lane, st, eps, maze, ln, sh) == 0:
+                if _take(lane, st, genomes, eps, maze, ln, sh):
+                    continue
+                n -= 1
+                if lane < n:
+                    _fill_hole(lane, n, st, ln)
+                continue
+            lane += 1
         if n == 0:
             break
         if record and steps[0] == 0:
             trace.pos[0, 0] = pos_r[0]
             trace.pos[0, 1] = pos_c[0]
-        _sense(n, st, maze.wallcode, pos_r, pos_c, code, seen, ntok, tok_r, tok_c, tok_t)
+        _sense(n, st, maze.wallcode, pos_r, pos_c, code, seen, ln.ntok, ln.tok_r, ln.tok_c, ln.tok_t)
         # 2-5, 7: the network, all lanes at once
         # live lanes are packed: the idle tail is skipped in whole vectors (a partial vector would
-        # run scalar); idle lanes compute on stale state that _load overwrites before any use
+        # run scalar); idle lanes compute on stale state that _take overwrites before any use
         lanes_step(st, (n + VEC - 1) // VEC * VEC, net.beta, net.mu)
         total_steps += n
         # 6, 8: move, end of episode
@@ -408,17 +590,27 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace):
             if judg == NONE and steps[lane] < net.t_max:
                 lane += 1
                 continue
-            e = episode[lane]
-            _finish(out, e, judg, steps[lane], crashes[lane], seen[lane])
-            n_ep = _score(e, judg, seen[lane], crashes[lane], eps, gate, scores, left_todo, arrived, first3, n_ep)
-            if next_ep < n_ep:
-                _load(lane, next_ep, st, genomes, eps, maze, pos_r, pos_c, steps, crashes, refused, seen, episode, ntok,
-                      tok_r, tok_c, tok_t)
-                next_ep += 1
+            k = ln.trunk[lane]
+            first_e = ln.episode[lane] if k < 0 else sh.start[k]
+            last_e = ln.episode[lane] + 1 if k < 0 else sh.end[k]
+            for e in range(first_e, last_e):  # the episode, or a trunk's episodes that never saw a token
+                if k >= 0 and sh.branched[e]:
+                    continue
+                sn = seen[lane] if k < 0 else 0
+                _finish(out, e, judg, steps[lane], crashes[lane], sn)
+                episode_steps += steps[lane]
+                appended = _score(e, judg, sn, crashes[lane], eps, gate, scores, left_todo, arrived, first3, n_ep)
+                if appended > n_ep:
+                    if share:
+                        _add_group(sh, eps, maze, n_ep, appended)
+                    else:
+                        for q in range(n_ep, appended):
+                            _add_group(sh, eps, maze, q, q + 1)
+                    n_ep = appended
+            if _take(lane, st, genomes, eps, maze, ln, sh):
                 lane += 1
                 continue
             n -= 1
             if lane < n:
-                _fill_hole(lane, n, st, pos_r, pos_c, steps, crashes, refused, seen, code, episode, ntok, tok_r, tok_c,
-                           tok_t)
-    return total_steps, n_ep
+                _fill_hole(lane, n, st, ln)
+    return episode_steps, n_ep, total_steps
