@@ -2,7 +2,9 @@
 state between items except a small cache of parsed mazes).  The worker loop serves it
 (worker/cli.py) and the coordinator runs it in process (coordinator/inprocess.py).
 `prepare` decodes and checks an item and says how many agent-steps it can take at most (its
-time budget follows from it); the returned function computes it."""
+time budget follows from it); the returned function computes it and says what it cost: the
+agent-steps of its episodes, and those simulated (fewer: a genome's trials share their steps
+before a token is in view)."""
 from __future__ import annotations
 
 from functools import lru_cache
@@ -10,7 +12,7 @@ from functools import lru_cache
 import numpy as np
 
 from common.evolve import offspring
-from common.model.evaluate import evaluate_episodes, evaluate_population, maze_arrays
+from common.model.evaluate import evaluate_episodes, evaluate_population, maze_arrays, score_population
 from common.model.maze import parse_maze
 from common.wire.tmaze import (PAYLOADS, DrawnArrangements, EpisodeOutcomes, GAPayload, OffspringPayload, GAScores, digest,
                                genome_bytes)
@@ -48,7 +50,8 @@ def _decode(kind: str, body: bytes, fetch):
 
 
 def prepare(kind: str, body: bytes, fetch=None):
-    """(run, most agent-steps) of one item; `run()` returns (result body, agent-steps).
+    """(run, most agent-steps) of one item; `run()` returns (result body, agent-steps of its
+    episodes, agent-steps simulated).
     `fetch(digest) -> bytes` gives the blobs of the item's job.  Raises ValueError
     (ProtocolError, MazeError) on an item that cannot be run."""
     p, m = _decode(kind, body, fetch)
@@ -57,22 +60,23 @@ def prepare(kind: str, body: bytes, fetch=None):
         trials = sum(a.shape[-2] if k == "task3" else a.shape[-1] for k, a in arr.items())
 
         def run_ga():
-            scores, steps = evaluate_population(p.genomes, arr, m, p.params)
-            return GAScores(scores).encode(), steps
+            r = score_population(p.genomes, arr, m, p.params)
+            return GAScores(r.scores).encode(), r.agent_steps, r.simulated
 
         return run_ga, len(p.genomes) * trials * p.params.t_max
 
     def run_given():
         res = evaluate_episodes(p.genomes, p.genome_index, p.left, p.right, p.x0, m, p.params)
-        return EpisodeOutcomes(res.judgment, res.steps, res.crashes, res.perceived).encode(), res.agent_steps
+        return EpisodeOutcomes(res.judgment, res.steps, res.crashes, res.perceived).encode(), res.agent_steps, \
+            res.simulated
 
     return run_given, len(p.genome_index) * p.params.t_max
 
 
 def compute(kind: str, body: bytes, fetch=None) -> tuple[bytes, int]:
-    """(result body, agent-steps) of one item, here and now."""
+    """(result body, agent-steps of its episodes) of one item, here and now."""
     run, _ = prepare(kind, body, fetch)
-    return run()
+    return run()[:2]
 
 
 def _ga_inputs(kind: str, body: bytes, fetch):

@@ -23,28 +23,29 @@ def _workload():
     return g, arr
 
 
-def _measure(seconds: float) -> tuple[int, float]:
-    """(agent-steps, seconds) of repeated evaluations for at least `seconds`."""
-    from common.model.evaluate import evaluate_population
+def _measure(seconds: float) -> tuple[float, float]:
+    """(agent-steps/s, the fraction of them simulated) of repeated evaluations for at least
+    `seconds`: the best rate; episodes' steps count whether or not they shared a prefix."""
+    from common.model.evaluate import score_population
     from common.model.warmup import warm_kernel
 
     warm_kernel()
     g, arr = _workload()
-    evaluate_population(g[:10], arr)
+    score_population(g[:10], arr)
     best = None
     t_end = time.perf_counter() + seconds
     while True:
         t0 = time.perf_counter()
-        _, steps = evaluate_population(g, arr)
+        r = score_population(g, arr)
         dt = time.perf_counter() - t0
-        rate = steps / dt
+        rate = r.agent_steps / dt
         best = rate if best is None else max(best, rate)
         if time.perf_counter() > t_end:
-            return steps, best
+            return best, r.simulated / r.agent_steps
 
 
 def _measure_core(seconds, q):
-    q.put(_measure(seconds)[1])
+    q.put(_measure(seconds)[0])
 
 
 def machine() -> str:
@@ -63,7 +64,7 @@ def machine() -> str:
 def bench_kernel(seconds: float = 3.0, cores: int | None = None) -> dict:
     """Best-of-repeats agent-steps/s on one core, then summed over `cores` processes at once."""
     cores = cores or os.cpu_count() or 1
-    one = _measure(seconds)[1]
+    one, simulated = _measure(seconds)
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
     procs = [ctx.Process(target=_measure_core, args=(seconds, q)) for _ in range(cores)]
@@ -73,6 +74,7 @@ def bench_kernel(seconds: float = 3.0, cores: int | None = None) -> dict:
     for p in procs:
         p.join()
     return {"agent_steps_per_s_1core": round(one), "agent_steps_per_s_all": round(sum(rates)),
+            "simulated_steps_per_s_1core": round(one * simulated), "simulated_fraction": round(simulated, 4),
             "cores": cores, "machine": machine(), "workload": WORKLOAD}
 
 
@@ -99,19 +101,21 @@ def run_workload(run_dir, size: int = 50):
 def bench_run(run_dir, size: int = 50, repeats: int = 3) -> dict:
     """K_run: agent-steps/s of the kernel on one core on a run's last checkpointed population
     (`run_workload`), in items of `size` genomes as the pool cuts them (best of `repeats`)."""
-    from common.model.evaluate import evaluate_population
+    from common.model.evaluate import score_population
     from common.model.warmup import warm_kernel
 
     rd, gen, items = run_workload(run_dir, size)
     warm_kernel()
-    best, steps = 0.0, 0
+    best, steps, simulated = 0.0, 0, 0
     for _ in range(repeats):
-        t0, steps = time.perf_counter(), 0
+        t0, steps, simulated = time.perf_counter(), 0, 0
         for g, arr, m, model in items:
-            steps += evaluate_population(g, arr, m, model)[1]
+            r = score_population(g, arr, m, model)
+            steps, simulated = steps + r.agent_steps, simulated + r.simulated
         best = max(best, steps / (time.perf_counter() - t0))
     return {"agent_steps_per_s_1core": round(best), "run": str(rd.path), "generation": gen,
-            "genomes": int(sum(len(g) for g, *_ in items)), "agent_steps": int(steps), "item_genomes": size,
+            "genomes": int(sum(len(g) for g, *_ in items)), "agent_steps": int(steps),
+            "simulated_steps": int(simulated), "item_genomes": size,
             "machine": machine(),
             "workload": f"the checkpointed population of {rd.path.name} (generation {gen}), its maze "
                         f"({rd.spec.maze.name}) and arrangements, items of {size} genomes, best of {repeats}"}

@@ -173,19 +173,24 @@ def cmd_bench(args) -> int:
         except RunDirError as exc:
             raise CLIError(str(exc)) from None
         if args.json:
-            print(json.dumps({k: res[k] for k in ("agent_steps_per_s_1core", "generation", "genomes", "agent_steps")}))
+            print(json.dumps({k: res[k] for k in ("agent_steps_per_s_1core", "generation", "genomes", "agent_steps",
+                                                  "simulated_steps")}))
         else:
             print(f"machine: {res['machine']}")
             print(f"workload: {res['workload']}")
-            print(f"1 core : {res['agent_steps_per_s_1core'] / 1e6:8.2f} M agent-steps/s (K_run)")
+            print(f"1 core : {res['agent_steps_per_s_1core'] / 1e6:8.2f} M agent-steps/s (K_run; "
+                  f"{100 * res['simulated_steps'] / max(1, res['agent_steps']):.0f} % of them simulated)")
         return 0
     res = bench_kernel(seconds=args.seconds, cores=args.cores)
     if args.json:
-        print(json.dumps({k: res[k] for k in ("agent_steps_per_s_1core", "agent_steps_per_s_all", "cores")}))
+        print(json.dumps({k: res[k] for k in ("agent_steps_per_s_1core", "agent_steps_per_s_all", "cores",
+                                              "simulated_steps_per_s_1core", "simulated_fraction")}))
     else:
         print(f"machine: {res['machine']}")
         print(f"workload: {res['workload']}")
-        print(f"1 core : {res['agent_steps_per_s_1core'] / 1e6:8.2f} M agent-steps/s")
+        print(f"1 core : {res['agent_steps_per_s_1core'] / 1e6:8.2f} M agent-steps/s "
+              f"({res['simulated_steps_per_s_1core'] / 1e6:.2f} M simulated: the trials share their steps "
+              f"before a token is in view)")
         print(f"{res['cores']} cores: {res['agent_steps_per_s_all'] / 1e6:8.2f} M agent-steps/s")
     return 0
 

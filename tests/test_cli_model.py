@@ -110,7 +110,9 @@ def test_bench_json_reports_rates():
     out = cli("bench", "--json", "--seconds", "0.2", timeout=300)
     assert out.returncode == 0, out.stderr
     b = json.loads(out.stdout)
-    assert set(b) == {"agent_steps_per_s_1core", "agent_steps_per_s_all", "cores"}
+    assert set(b) == {"agent_steps_per_s_1core", "agent_steps_per_s_all", "cores", "simulated_steps_per_s_1core",
+                      "simulated_fraction"}
+    assert 0 < b["simulated_fraction"] < 1 and b["simulated_steps_per_s_1core"] < b["agent_steps_per_s_1core"]
     assert b["agent_steps_per_s_1core"] > 0 and b["agent_steps_per_s_all"] > 0 and b["cores"] >= 1
 
 

@@ -56,15 +56,15 @@ def liar_main(port: int, mode: str, log: str) -> None:
         lo, hi = score_bounds(p.params, 10)  # the run's trials: scores it cannot tell from the maximal
 
         def run_and_lie():
-            out, work = run()
+            out, work, simulated = run()
             k = seen[0]
             seen[0] += 1
             false = lie(mode, GAScores.decode(out).scores, k, lo, hi, rng)
             if false is None:
-                return out, work
+                return out, work, simulated
             with open(log, "a") as fh:
                 fh.write(f"lied on item {k}\n")
-            return GAScores(false).encode(), work  # the agent-steps are true: only the scores lie
+            return GAScores(false).encode(), work, simulated  # the agent-steps are true: only the scores lie
 
         return run_and_lie, steps
 

@@ -66,6 +66,10 @@ def test_a_results_agent_steps_travel_under_the_wire_key_work():
     assert data == old_request
     assert Request.decode(old_request).result.agent_steps == 1234
     assert Result.from_obj(old) == res
+    told = Result("j1", 5, 4, LEASE, "ok", agent_steps=1234, elapsed_s=0.5, body=b"rows", simulated=600)
+    wire = msgpack.unpackb(Request("w1", told).encode(), raw=False)["result"]
+    assert wire["simulated"] == 600 and Request.decode(Request("w1", told).encode()).result.simulated == 600
+    assert Result.from_obj(old).simulated == 0  # not told
 
 
 @pytest.mark.parametrize("data", [b"", b"\x00garbage\xff", ga_item().encode()[:-7], msgpack.packb([1, 2]),

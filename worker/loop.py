@@ -406,9 +406,9 @@ def run_item(prepare, item: Item, fetch=None, base_s: float = BUDGET_BASE_S, rat
                                f"({steps:,} agent-steps at most)"))
     if call.error is not None:
         return error(f"{type(call.error).__name__}: {call.error}")
-    body, agent_steps = call.value
+    body, agent_steps, simulated = call.value
     return Result(item.job, item.item, item.batch, item.lease, "ok", agent_steps=int(agent_steps),
-                  elapsed_s=min(time.perf_counter() - t0, 86_400.0), body=body)
+                  elapsed_s=min(time.perf_counter() - t0, 86_400.0), body=body, simulated=int(simulated))
 
 
 class Hand:

@@ -194,7 +194,9 @@ class Item:
 class Result:
     """The answer to an Item: kind "ok" with the body of its payload's result, or "error" with
     why it could not be computed.  `agent_steps` counts what it cost (wire `work`, kept so that
-    older and newer peers read each other); `elapsed_s` is for display."""
+    older and newer peers read each other): the agent-steps of its episodes; `simulated` those
+    the worker computed (fewer where episodes shared a prefix; 0: not told) and `elapsed_s` are
+    for display."""
 
     job: str
     item: int
@@ -205,11 +207,15 @@ class Result:
     elapsed_s: float = 0.0
     body: bytes = b""
     error: str = ""
+    simulated: int = 0
 
     def to_obj(self) -> dict:
-        return {"job": self.job, "item": int(self.item), "batch": int(self.batch), "lease": bytes(self.lease),
-                "kind": self.kind, "work": int(self.agent_steps), "elapsed_s": float(self.elapsed_s),
-                "body": bytes(self.body), "error": str(self.error)[:MAX_ERROR]}
+        obj = {"job": self.job, "item": int(self.item), "batch": int(self.batch), "lease": bytes(self.lease),
+               "kind": self.kind, "work": int(self.agent_steps), "elapsed_s": float(self.elapsed_s),
+               "body": bytes(self.body), "error": str(self.error)[:MAX_ERROR]}
+        if self.simulated:  # a field added later: a result without it is the bytes it always was
+            obj["simulated"] = int(self.simulated)
+        return obj
 
     @classmethod
     def from_obj(cls, obj) -> "Result":
@@ -225,7 +231,8 @@ class Result:
         return cls(job=get(obj, "job", str, "result"), item=count(obj, "item", MAX_ITEM_ID, "result"),
                    batch=count(obj, "batch", MAX_ITEM_ID, "result"), lease=lease, kind=kind,
                    agent_steps=count(obj, "work", MAX_AGENT_STEPS, "result"), elapsed_s=elapsed,
-                   body=get(obj, "body", bytes, "result"), error=get(obj, "error", str, "result")[:MAX_ERROR])
+                   body=get(obj, "body", bytes, "result"), error=get(obj, "error", str, "result")[:MAX_ERROR],
+                   simulated=count(obj, "simulated", MAX_AGENT_STEPS, "result") if "simulated" in obj else 0)
 
 
 @dataclass

@@ -189,7 +189,7 @@ class GARun:
                                             rec["best_total"], f"{rec['mean_total']:.4f}",
                                             f"{rec['median_total']:.1f}", rec["agent_steps"]])
         w.submit(rd.append, "timing.csv", [g, f"{wall:.4f}", f"{b.agent_steps / wall:.0f}" if wall > 0 else "0",
-                                           workers, b.items, b.requeued])
+                                           workers, b.items, b.requeued, b.simulated])
         self.state = nxt
         if self.done or time.monotonic() - self.saved_t >= CHECKPOINT_S:
             self.checkpoint()

@@ -29,7 +29,7 @@ from ..spec import MazeSource, RunSpec
 FORMAT = 2  # of settings.json and checkpoint.npz; format 1 (before the run spec) is read, not resumed
 HISTORY_COLUMNS = ("generation", "best_task1", "best_task2", "best_task3", "best_total",
                    "mean_total", "median_total", "agent_steps")
-TIMING_COLUMNS = ("generation", "wall_s", "agent_steps_per_s", "workers", "items", "requeued")
+TIMING_COLUMNS = ("generation", "wall_s", "agent_steps_per_s", "workers", "items", "requeued", "simulated_steps")
 
 
 class RunDirError(ValueError):
@@ -242,7 +242,7 @@ class RunDir:
                                   "refusing to resume, nothing was changed")
             self._history = digest
             self.truncate_rows("history.csv", gen)
-            self.truncate_rows("timing.csv", gen)
+            self.truncate_rows("timing.csv", gen, TIMING_COLUMNS)
         except BaseException:
             self.unlock()
             raise
@@ -287,11 +287,12 @@ class RunDir:
         except (OSError, ValueError, csv.Error) as exc:
             raise RunDirError(f"{p} is unreadable ({type(exc).__name__}: {exc})") from None
 
-    def truncate_rows(self, name: str, before_generation: int) -> None:
-        """Keep the header and rows of generations < before_generation (resume)."""
+    def truncate_rows(self, name: str, before_generation: int, header=None) -> None:
+        """Keep the header (or write `header`: a column added since the run began leaves its
+        earlier rows short) and rows of generations < before_generation (resume)."""
         p = self.path / name
         rows = self._rows(name)
-        keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) < before_generation]
+        keep = [list(header or rows[0])] + [r for r in rows[1:] if r and int(r[0]) < before_generation]
         atomic_write(p, lambda fh: fh.write("".join(",".join(r) + "\r\n" for r in keep).encode()))
 
     def event(self, kind: str, **fields_) -> None:

@@ -92,6 +92,11 @@ class Submission:
         return self.batch.agent_steps + self.local_steps
 
     @property
+    def simulated(self) -> int:
+        """The agent-steps computed for it: fewer than `agent_steps` where episodes shared a prefix."""
+        return self.batch.simulated + self.local_steps
+
+    @property
     def items(self) -> int:
         return self.batch.items
 

@@ -178,6 +178,7 @@ class Batch:
         self.max_units = max(1, int(max_units))
         self.stream = stream or kind
         self.agent_steps = 0  # of the accepted results
+        self.simulated = 0  # agent-steps the workers computed for it (display; an item computed here counts its own)
         self.items = 0
         self.requeued = 0
         self.next_start = 0
@@ -482,6 +483,7 @@ class WorkQueue:
         b.done[rng] = True
         b.n_done += lease.count
         b.agent_steps += int(res.agent_steps)
+        b.simulated += int(res.simulated or res.agent_steps)
         b.accepted[lease.start] = Accepted(lease.count, bytes(res.body), int(res.agent_steps), lease.worker)
         peer = self.peer(lease.worker)
         self._credit(lease.worker, res, lease, now)
@@ -761,6 +763,7 @@ class WorkQueue:
         b.done[start:start + count] = True
         b.n_done += count
         b.agent_steps += agent_steps
+        b.simulated += agent_steps
         b.accepted[start] = Accepted(count, body, agent_steps, COORDINATOR, COORDINATOR)
         del b.failures[start]
         for w in dict.fromkeys(reporters):
