@@ -65,7 +65,9 @@ def _terminate(signum, frame):
 def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, _terminate)
     args = parse(argv)
-    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    detail = args.log_level in ("DEBUG", "INFO")  # a user's terminal gets plain lines; a debug log, times and levels
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s" if detail
+                        else "%(name)s: %(message)s")
     try:
         return args.func(args)
     except CLIError as exc:

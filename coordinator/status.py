@@ -14,6 +14,7 @@ import logging
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 from common.settings import add_flags, check, setting, to_mapping
 from common.wire import keys
@@ -107,9 +108,46 @@ class StatusSettings:
         check(self)
 
 
+def endpoints_of(path: Path) -> list[str]:
+    """The endpoints a run's (or a study's) pool told its local workers, from its events.jsonl
+    (the last `pool` event), or [] if it has none."""
+    try:
+        lines = (Path(path) / "events.jsonl").read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError):
+        return []
+    for line in reversed(lines):
+        try:
+            ev = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(ev, dict) and ev.get("event") == "pool" and isinstance(ev.get("endpoints"), list):
+            return [str(e) for e in ev["endpoints"]]
+    return []
+
+
+def running_here(roots=(Path("runs"), Path("studies"))) -> list[Path]:
+    """Run and study directories under `roots` whose coordinator is running now (its lock held)."""
+    from .ga.rundir import RunDir
+
+    def running(p: Path) -> bool:  # a run holds its own lock; a study's runs hold theirs
+        return RunDir.in_use(p) or (p / "runs").is_dir() and any(RunDir.in_use(r) for r in (p / "runs").iterdir())
+
+    return [p for root in roots if root.is_dir() for p in sorted(root.iterdir()) if p.is_dir() and running(p)]
+
+
 def validate(args) -> None:
     """Every argument of `coordinator status` (coordinator/argcheck.py); the Zenoh config as args._cfg."""
     vars(args).update(to_mapping(settings_from_args(StatusSettings, args)))
+    if args.dirs and (args.connect or args.listen):
+        raise UsageError("give run directories or --connect/--listen, not both")
+    if not args.connect and not args.listen and not args.zenoh_config:
+        dirs = [Path(d) for d in args.dirs] or running_here()
+        for d in args.dirs:
+            if not (Path(d) / "events.jsonl").is_file():
+                raise CLIError(f"{d} is not a run or study directory (no events.jsonl)")
+        args.connect = list(dict.fromkeys(e for d in dirs for e in endpoints_of(d)))
+        if args.dirs and not args.connect:
+            raise CLIError(f"{', '.join(args.dirs)}: no pool endpoint recorded (has its coordinator started?)")
     connect_by_default(args)
     try:
         keys.check_ns(args.namespace)
@@ -125,6 +163,14 @@ def validate(args) -> None:
     args._cfg = cfg
 
 
+def _reason(exc: Exception) -> str:
+    """zenoh's error text without the Rust source location it carries ("... at /home/.../x.rs:12.")."""
+    import re
+
+    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return re.sub(r"\s+at\s+\S+\.rs:\d+\.?", "", text).strip().rstrip(".") or type(exc).__name__
+
+
 def cmd_status(args) -> int:
     import zenoh
 
@@ -133,7 +179,7 @@ def cmd_status(args) -> int:
         session = zenoh.open(cfg)
     except Exception as exc:
         raise CLIError(f"cannot reach the Zenoh network at {', '.join(args.connect) or 'the configured endpoints'} "
-                       f"({type(exc).__name__}: {exc})") from None
+                       f"({_reason(exc)}); is its coordinator running?") from None
     with session:
         try:
             while True:
@@ -151,7 +197,11 @@ def cmd_status(args) -> int:
 
 
 def add_commands(sub) -> None:
-    s = sub.add_parser("status", help="the jobs and workers on the Zenoh network")
+    s = sub.add_parser("status", help="the jobs and workers on the Zenoh network",
+                       description="The jobs and workers on a Zenoh network: that of the run or study directories "
+                                   "given, else of the runs and studies running here (under ./runs and ./studies), "
+                                   "else --connect's (default tcp/127.0.0.1:7447).")
+    s.add_argument("dirs", nargs="*", metavar="DIR", help="run or study directories: their pool's endpoints")
     add_flags(s, StatusSettings)
     add_zenoh_args(s, default_mode="client")
     s.set_defaults(func=cmd_status, _validate=validate, _parser=s)

@@ -167,7 +167,7 @@ def test_a_resumed_run_logs_its_first_generation_and_counts_its_pace_from_it():
     for g in range(31, 52):
         clock.t += 1.0
         d.generation(gen(g))
-    assert out.getvalue().splitlines() == ["gen 31/100  best 10  mean 4.2  1.00 gen/s  2 workers  ETA 1m09s",
+    assert out.getvalue().splitlines() == ["gen 31/100  best 10  mean 4.2  - gen/s  2 workers  ETA ?",
                                            "gen 50/100  best 10  mean 4.2  1.00 gen/s  2 workers  ETA 0m50s"]
 
 
@@ -193,8 +193,30 @@ def test_a_run_redraws_its_line_on_a_terminal():
         clock.t += 1.0
         d.generation(gen(g))
     d.close()
-    assert out.getvalue() == ("gen 1/10  best 10  mean 4.2  1.00 gen/s  2 workers  ETA 0m09s\x1b[K\r"
+    assert out.getvalue() == ("gen 1/10  best 10  mean 4.2  - gen/s  2 workers  ETA ?\x1b[K\r"
                               "gen 2/10  best 10  mean 4.2  1.00 gen/s  2 workers  ETA 0m08s\x1b[K\n")
+
+
+def test_a_run_says_first_where_it_writes_where_its_pool_listens_and_its_pace_starts_with_the_work():
+    """The workers' start (a compile, minutes on a busy machine) is not in the ETA: the pace
+    counts from the first generation's end."""
+    from pathlib import Path
+
+    from coordinator.ga.run import Display
+
+    p, clock, out = display(tty=False, plain_s=math.inf)
+    d = Display(False, False, 10, progress=p)
+    d.start(Path("runs/tmaze-1"), ["tcp/127.0.0.1:4321"], 2)
+    clock.t += 300.0  # compiling
+    d.generation(gen(1))
+    for g in range(2, 11):
+        clock.t += 1.0
+        d.generation(gen(g))
+    lines = out.getvalue().splitlines()
+    assert lines[0] == ("run runs/tmaze-1: pool at tcp/127.0.0.1:4321, 2 local workers; "
+                        "`coordinator status runs/tmaze-1` shows it")
+    assert lines[1].endswith("- gen/s  2 workers  ETA ?") and lines[-1].startswith("gen 10/10")
+    assert "1.00 gen/s" in lines[-1]
 
 
 class Slot:

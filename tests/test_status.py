@@ -109,6 +109,33 @@ def test_status_lists_the_run_its_generation_and_both_workers(procs, tmp_path):
     assert out.returncode == 2 and "cannot reach the Zenoh network" in out.stderr and "Traceback" not in out.stderr
 
 
+def test_status_finds_a_running_run_by_its_directory_or_by_looking_here(procs, tmp_path):
+    """A run made with no endpoint given listens on a free port: `status RUN_DIR` and a plain
+    `status` in the directory the run writes under find it; a dead endpoint is one plain line."""
+    c = procs.coordinator(tmp_path / "runs", *LONG, "--workers", "1")
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 2)
+    run = tmp_path / "runs" / "st-4"
+    assert (run / ".lock").exists()
+
+    def ask(*args, cwd=ROOT):
+        return subprocess.run([sys.executable, "-m", "coordinator", "status", "--json", *args], capture_output=True,
+                              text=True, timeout=60, cwd=cwd, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+
+    by_dir = ask(str(run))
+    assert by_dir.returncode == 0, by_dir.stderr
+    assert [j["name"] for j in json.loads(by_dir.stdout)["jobs"]] == ["st"]
+    here = ask(cwd=tmp_path)
+    assert here.returncode == 0, here.stderr
+    assert [j["name"] for j in json.loads(here.stdout)["jobs"]] == ["st"]
+    c.stop()
+    assert not (run / ".lock").exists()  # its lock goes with it
+    dead = ask(str(run), "--connect-timeout", "1")
+    assert dead.returncode == 2 and "cannot reach the Zenoh network at tcp/127.0.0.1:" in dead.stderr
+    assert ".rs:" not in dead.stderr and len(dead.stderr.splitlines()) == 1
+    nothing = ask(str(tmp_path))
+    assert nothing.returncode == 2 and "not a run or study directory" in nothing.stderr
+
+
 def test_a_study_and_a_sweep_answer_too(procs, tmp_path):
     port = free_port()
     toml = tmp_path / "s.toml"

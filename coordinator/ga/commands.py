@@ -65,11 +65,17 @@ def cmd_run(args) -> int:
     if not hasattr(args, "_transport"):
         validate(args)
     spec, tr = args._spec, args._transport
+    run_dir = Path(args.resume) if args.resume else Path(args.out) / spec.run_name
     try:
         summary = run(spec, tr, out=Path(args.out), resume=Path(args.resume) if args.resume else None,
                       quiet=args.quiet, jsonl=args.jsonl, stop_after=args.stop_after)
     except RUN_ERRORS as exc:
         raise CLIError(str(exc)) from None
+    except KeyboardInterrupt:
+        if (run_dir / "checkpoint.npz").exists():
+            print(f"coordinator run: interrupted; go on with: coordinator run --resume {run_dir}", file=sys.stderr)
+            return 130
+        raise
     if args.jsonl:
         print(json.dumps({"summary": summary}), flush=True)
     else:

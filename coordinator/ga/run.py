@@ -83,22 +83,30 @@ class Display:
         self.t0 = self.progress.clock()
         self.first_gen = None
 
+    def start(self, path: Path, endpoints: list[str], local: int) -> None:
+        """Where the run writes, where its pool listens, and how to watch it: once, first."""
+        if self.quiet:
+            return
+        where = ", ".join(endpoints) or "the configured endpoints"
+        self.progress.show([f"run {path}: pool at {where}, {local} local workers; "
+                            f"`coordinator status {path}` shows it"], final=True)
+
     def generation(self, rec: dict) -> None:
         if self.jsonl:
             print(json.dumps(rec), flush=True)
         if self.quiet:
             return
         g = rec["generation"]
-        if self.first_gen is None:
-            self.first_gen = g
-        done = g - self.first_gen + 1
         now = self.progress.clock()
+        if self.first_gen is None:  # the pace counts from the first generation's end: not the workers' start
+            self.first_gen, self.t0 = g, now
+        done = g - self.first_gen
         el = now - self.t0
-        rate = done / el if el > 0 else 0.0
-        eta = eta_s(self.t0, self.first_gen - 1, g, self.total, now)
+        rate = f"{done / el:.2f} gen/s" if done and el > 0 else "- gen/s"
+        eta = eta_s(self.t0, self.first_gen, g, self.total, now)
         line = (f"gen {g}/{self.total}  best {rec['best_total']}  mean {rec['mean_total']:.1f}  "
-                f"{rate:.2f} gen/s  {rec['workers']} workers  ETA {fmt_duration(eta)}")
-        self.progress.show([line], force=g % 50 == 0 or g == self.total or done == 1)
+                f"{rate}  {rec['workers']} workers  ETA {fmt_duration(eta)}")
+        self.progress.show([line], force=g % 50 == 0 or g == self.total or done == 0)
 
     def close(self):
         self.progress.close()
@@ -213,7 +221,11 @@ def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: P
         RunDir.free(out, spec)  # fail before the pool opens
     early: list = []  # pool events before the run directory exists
 
+    endpoints: list[str] = []
+
     def event(kind, **kw):
+        if kind == "pool":
+            endpoints[:] = kw.get("endpoints", [])
         if r is None:
             early.append((kind, kw))
         else:
@@ -236,6 +248,7 @@ def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: P
     try:
         with open_pool(transport, job, events=event, log_path=ready) as server:
             rd = r.rd
+            display.start(rd.path, endpoints, server.local_workers)
             queue, client = server.queue, pool_client(server)
             gen0 = r.state.generation - 1
             server.describe = lambda: {"kind": "run", "name": spec.ga.name, "seed": spec.ga.seed,

@@ -91,8 +91,24 @@ class RunDir:
 
     def unlock(self) -> None:
         if self._lock is not None:
+            (self.path / ".lock").unlink(missing_ok=True)  # while held: a finished run leaves no lock file
             self._lock.close()  # closing the file releases the lock
             self._lock = None
+
+    @staticmethod
+    def in_use(path: Path) -> bool:
+        """Whether a coordinator holds the lock of run (or study) directory `path` now."""
+        try:
+            fh = open(Path(path) / ".lock", "r")
+        except OSError:
+            return False
+        with fh:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except OSError:
+                return True
+            fcntl.flock(fh, fcntl.LOCK_UN)
+            return False
 
     # ------------------------------------------------------------ create / open
     @staticmethod

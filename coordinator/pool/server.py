@@ -93,6 +93,9 @@ def _rate(recent: deque, now: float, since: float) -> float:
     return sum(w for _, w in recent) / span
 
 
+STARTING_NOTICE_S = 30.0  # the local workers' start is told once, within this long of the wait's start
+
+
 class PoolServer:
     def __init__(self, session: zenoh.Session, ns: str, queue: WorkQueue, events=None):
         self.session = session
@@ -464,9 +467,12 @@ class PoolServer:
 
     def _no_workers(self, waited_s: float, t_start: float) -> None:
         """The warning of a wait that has heard no worker for `waited_s` seconds."""
-        if self.local_workers and not self.heard:  # ours, not heard from yet
-            log.warning("%d local worker processes starting for %.0f s (the first start on a machine "
-                        "compiles the kernel, about 20 s)", self.local_workers, time.monotonic() - t_start)
+        if self.local_workers and not self.heard:  # ours, not heard from yet: said once, then every 5 minutes
+            started = time.monotonic() - t_start
+            if started < STARTING_NOTICE_S or int(started // 300) > int((started - 30) // 300):
+                log.warning("the %d local workers are starting (%.0f s so far): on a machine's first start, and after "
+                            "an update of the model's code, numba compiles the kernel once and caches it on disk, "
+                            "which takes a minute or two (more on a busy machine)", self.local_workers, started)
         else:
             log.warning("no worker connected to %s for %.0f s; waiting (start `worker --connect ...`)",
                         self.ns, waited_s)
