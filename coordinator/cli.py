@@ -12,6 +12,17 @@ from common.ops import LOG_LEVELS
 from .errors import CLIError, UsageError
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser whose error is two lines: a short usage (the full one of `run` is
+    fourteen) and the error; --help still lists everything."""
+
+    def error(self, message):
+        positionals = [a.metavar or a.dest for a in self._actions
+                       if not a.option_strings and not isinstance(a, argparse._SubParsersAction)]
+        usage = " ".join([self.prog, *map(str, positionals), "[options]"])
+        self.exit(2, f"usage: {usage}  (all options: {self.prog} --help)\n{self.prog}: error: {message}\n")
+
+
 def parser() -> argparse.ArgumentParser:
     from . import model_commands, status
     from .analysis import commands as analysis
@@ -21,7 +32,7 @@ def parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(prog="coordinator", description=__doc__)
     p.add_argument("--log-level", default="WARNING", choices=LOG_LEVELS)
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
     ga.add_commands(sub)
     model_commands.add_commands(sub)
     analysis.add_commands(sub)

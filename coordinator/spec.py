@@ -138,12 +138,13 @@ class RunSpec:
     maze: MazeSource = field(default_factory=MazeSource.default)
 
     # ------------------------------------------------------------------ building
-    def with_flat(self, values: dict, where: str = "settings") -> "RunSpec":
-        """This spec with flat keys changed (`seed`, `t_max`, `maze` = a file, ...)."""
+    def with_flat(self, values: dict, where: str = "settings", also_known=()) -> "RunSpec":
+        """This spec with flat keys changed (`seed`, `t_max`, `maze` = a file, ...); an unknown
+        key's error lists the known ones, with `also_known` (keys the caller takes itself)."""
         unknown = sorted(k for k in values if _owner(k) is None)
         if unknown:
             raise SettingsError(f"unknown {where}: {', '.join(map(str, unknown))} "
-                                f"(known: {', '.join(flat_keys())})")
+                                f"(known: {', '.join([*flat_keys(), *also_known])})")
         parts = {g: to_mapping(getattr(self, g)) for g in _GROUPS}
         maze = self.maze
         for k, v in values.items():

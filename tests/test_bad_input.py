@@ -43,6 +43,7 @@ BASE = {
     "analyze": ["analyze", "{run}", "--out", "{d}/out"],
     "study": ["study", "{study}", "--out", "{d}/out"],
     "status": ["status"],
+    "landscape": ["landscape", "--genomes", "10", "--in-process"],
 }
 
 # as a user runs them: (command line, text of the error line); one case at least per command
@@ -79,7 +80,11 @@ CASES = [
     (["study", "{badseed}"], "seed = 99999999999999999999 is outside"),
     (["study", "{study}", "--concurrency", "0"], "--concurrency 0 is outside"),
     (["study", "{study}", "--item-seconds", "0"], "--item-seconds 0.0 is outside"),
+    (["landscape", "--genomes", "0"], "--genomes 0 is outside"),
+    (["landscape", "--at", "x"], "--at needs comma-separated whole totals"),
+    (["landscape", "--crashes", "often"], "--crashes must be one of per-step, per-contact"),
     (["status", "--timeout", "-1"], "--timeout -1.0 is outside"),
+    (["status", "{d}"], "is not a run or study directory"),
     (["status", "--timeout", "nan"], "finite"),
     (["status", "--connect-timeout", "1e9"], "--connect-timeout 1000000000.0 is outside"),
     (["worker", "--warn-after", "nan"], "finite"),

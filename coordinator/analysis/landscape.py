@@ -22,7 +22,7 @@ from itertools import product
 import numpy as np
 
 from common.model.constants import CRASH_COUNTS, GATES, LEFT, RIGHT
-from common.model.params import ModelParams
+from common.model.params import MAX_POINTS, MAX_T_MAX, MAX_TRIALS, ModelParams
 from common.settings import check, setting
 from common.wire.tmaze import EpisodesPayload, EpisodeWork, GAWork
 
@@ -35,6 +35,7 @@ from ..spec import MAX_POPULATION, RunSpec, add_spec_flags
 
 QUANTILES = (0.01, 0.1, 0.5, 0.9, 0.99, 0.999)
 AT_LEAST = (3500, 2900)  # the one-sided plateau of today's score; about the paper's Agent 1 (issue 25)
+MAX_TOTAL = 3 * MAX_TRIALS * 2 * MAX_POINTS * MAX_T_MAX  # beyond any score
 CHUNK = 2000  # genomes per episodes batch of the one-sided passes (an item carries its batch's genomes)
 
 # Fig. 6 (a), noise 0, as the paper's text gives it: Positions 0..30 of each task and the judgment
@@ -244,6 +245,8 @@ def _at(v: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(f"--at needs comma-separated whole totals, got {v!r}") from None
     if not vals:
         raise argparse.ArgumentTypeError("--at needs at least one total")
+    if any(abs(x) > MAX_TOTAL for x in vals):
+        raise argparse.ArgumentTypeError(f"--at totals lie within -{MAX_TOTAL}..{MAX_TOTAL}")
     return vals
 
 

@@ -35,7 +35,7 @@ def settings_of(args) -> tuple[RunSpec, PoolSettings]:
     pool = {k: v for k, v in values.items() if k in pool_keys}
     where = f"settings in {args.config}"
     try:
-        spec = RunSpec().with_flat({k: v for k, v in values.items() if k not in pool_keys}, where)
+        spec = RunSpec().with_flat({k: v for k, v in values.items() if k not in pool_keys}, where, sorted(pool_keys))
         spec = spec.with_flat(given_flat(args), "settings")
         from_mapping(PoolSettings, pool, where)  # the file is checked on its own, even where a flag overrides it
         pool = from_mapping(PoolSettings, {**pool, **given(PoolSettings, args)}, where)
