@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from common.model.genome import N_IN
+from common.model.maze import RENDER_LEGEND
 from common.settings import add_flags, check, setting
 
 from .argcheck import limits, settings_from_args, spec_from_flags
@@ -101,6 +102,7 @@ def cmd_maze(args) -> int:
         print(json.dumps(maze.to_json(args.left, args.right)))
     else:
         print("\n".join(maze.render(args.left, args.right)))
+        print(RENDER_LEGEND.replace(", * the path", ""))
     return 0
 
 
@@ -134,6 +136,7 @@ def cmd_trace(args) -> int:
         return 0
     for row in maze.render(args.left, args.right, path=[tuple(p) for p in t["positions"]]):
         print(row)
+    print(RENDER_LEGEND)
     print(f"judgment {t['judgment']}, {t['steps']} steps, {t['crashes']} crashes, "
           f"perceived L={t['perceived']['L']} R={t['perceived']['R']}")
     return 0

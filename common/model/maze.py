@@ -113,13 +113,15 @@ class Maze:
         }
 
     def render(self, left: int = NO_TOKEN, right: int = NO_TOKEN, path=()) -> list[str]:
-        """ASCII drawing: '#' wall, '.' empty, 'L'/'R' token, 'X' both, '*' path, 'S' start."""
+        """ASCII drawing (RENDER_LEGEND): '#' wall, '.' empty, '<' / '>' a left / right arm end (as
+        maze files write them), 'L'/'R' token, 'X' both, '*' path, 'S' start."""
         rows = [["#" if v else "." for v in row] for row in self.grid]
         for r, c in path:
             rows[r][c] = "*"
-        for r, c in self.left_end + self.right_end:
-            if rows[r][c] == ".":
-                rows[r][c] = "="
+        for cells, mark in ((self.left_end, "<"), (self.right_end, ">")):
+            for r, c in cells:
+                if rows[r][c] == ".":
+                    rows[r][c] = mark
         lc = set(self.token_cells("L", left))
         rc = set(self.token_cells("R", right))
         for r, c in lc | rc:
@@ -127,6 +129,9 @@ class Maze:
         sr, sc = self.start
         rows[sr][sc] = "S"
         return ["".join(r) for r in rows]
+
+
+RENDER_LEGEND = "# wall, . free, < > the left and right arm ends, L R tokens (X both), S start, * the path"
 
 
 def validate(maze: Maze) -> None:

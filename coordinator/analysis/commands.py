@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import sys
 import time
 import uuid
@@ -218,7 +219,9 @@ def _inputs(v: str) -> tuple[int, int]:
 
 @contextmanager
 def _runner(args, genomes: dict[str, np.ndarray], spec: RunSpec, out: Path):
-    """A Sweeper in `spec`'s maze and parameters, on the pool (or in-process with --in-process)."""
+    """A Sweeper in `spec`'s maze and parameters, on the pool (or in-process with --in-process).
+    Its cache (`out/.cache`, per condition) lets a stopped sweep started again compute only
+    what is missing; a sweep that ends well removes it."""
     from ..pool.session import open_pool
 
     g = np.stack(list(genomes.values()))
@@ -226,15 +229,18 @@ def _runner(args, genomes: dict[str, np.ndarray], spec: RunSpec, out: Path):
     cache = out / ".cache"
     try:
         if args.in_process:
-            yield Sweeper(g, args.seed, spec, cache_dir=cache, progress=progress)
-            return
-        with open_pool(args._transport, f"sweep-{uuid.uuid4().hex[:8]}", log_path=out / "workers.log") as server:
-            server.describe = lambda: {"kind": "sweep", "name": f"{progress.label or 'sweep'}: {', '.join(genomes)}",
-                                       "seed": args.seed, "done": progress.done, "total": progress.total,
-                                       "unit": "episode", "eta_s": progress.eta()}
-            yield Sweeper(g, args.seed, spec, cache_dir=cache, server=server, progress=progress)
+            yield Sweeper(g, args.seed, spec, cache_dir=cache, progress=progress, names=list(genomes))
+        else:
+            with open_pool(args._transport, f"sweep-{uuid.uuid4().hex[:8]}", log_path=out / "workers.log") as server:
+                server.describe = lambda: {"kind": "sweep", "name": f"{progress.label or 'sweep'}: "
+                                                                   f"{', '.join(genomes)}",
+                                           "seed": args.seed, "done": progress.done, "total": progress.total,
+                                           "unit": "episode", "eta_s": progress.eta()}
+                yield Sweeper(g, args.seed, spec, cache_dir=cache, server=server, progress=progress,
+                              names=list(genomes))
     finally:
         progress.close()  # a stopped sweep's line ended
+    shutil.rmtree(cache, ignore_errors=True)
 
 
 # ------------------------------------------------------------------------------ sweeps

@@ -106,7 +106,9 @@ def write_report(out_dir: Path, figures: Sequence[tuple[str, Path]],
             figs.append(f'<img src="{uri}" alt="{alt}">')
         except FileNotFoundError:
             figs.append(f'<p class="missing">missing figure file: {esc(Path(path).name)}</p>')
-        figs.append(f'<figcaption><span class="num">Figure {i}.</span> {cap}</figcaption>')
+        # a caption naming the paper's figure ("Fig. 5: ...") is numbered by it, not twice
+        num = "" if str(caption).startswith("Fig.") else f'<span class="num">Figure {i}.</span> '
+        figs.append(f'<figcaption>{num}{cap}</figcaption>')
         figs.append("</figure>")
     parts += figs + table if figures_first else table + figs
     parts += ["</body>", "</html>", ""]

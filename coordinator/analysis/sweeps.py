@@ -99,7 +99,7 @@ class Sweeper:
     client: on a PoolServer, or in this process (`server=None`)."""
 
     def __init__(self, genomes: np.ndarray, seed: int = 0, spec: RunSpec = RunSpec(),
-                 cache_dir: Path | None = None, server=None, progress=None):
+                 cache_dir: Path | None = None, server=None, progress=None, names: list[str] | None = None):
         self.genomes = np.ascontiguousarray(genomes, dtype=np.float64)
         self.keys = [genome_key(g) for g in self.genomes]
         self.seed, self.spec = seed, spec
@@ -111,6 +111,7 @@ class Sweeper:
         self.job = server.job if server is not None else f"sweep-{uuid.uuid4().hex[:8]}"
         self.episodes_run = 0
         self.agent_steps = 0
+        self.names = names  # the genomes' names, for the progress line
 
     def judgments(self, conds: list[Condition], label: str = "sweep") -> list[np.ndarray]:
         """The judgments (0 none, 1 left, 2 right) of every episode of every condition."""
@@ -128,7 +129,9 @@ class Sweeper:
                 out[i] = rows["judgment"].copy()
                 self.cache.put(self.keys[conds[i].genome], conds[i], out[i])
 
-            progress = None if self.progress is None else lambda done, n: self.progress(label, done, n)
+            who = {c.genome for c in conds}
+            shown = f"{label}, {self.names[who.pop()]}" if self.names and len(who) == 1 else label
+            progress = None if self.progress is None else lambda done, n: self.progress(shown, done, n)
             sub = self.client.run(work, f"sweep-{label}", parts=sizes, part_done=finished, progress=progress)
             self.agent_steps += sub.agent_steps
             self.episodes_run += len(gi)

@@ -5,6 +5,7 @@ of a resumed study equal those of one never interrupted.
 """
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -162,15 +163,30 @@ def choose_cell(screening: list[list]) -> str | None:
     return r[0]
 
 
+def claim_label(cid: str, rule: str, width: int | None = None) -> str:
+    """A claim's label: its id and text (cut at a word, with an ellipsis, to `width`
+    characters), and the Agent-1 rule it is judged under."""
+    text = next(c.text for c in CLAIMS if c.id == cid)
+    if width is not None and len(text) > width:
+        text = text[:width].rsplit(" ", 1)[0].rstrip(",;:") + "\u2026"
+    return f"{cid} {text}" + ("" if rule == "-" else f" [{rule}]")
+
+
+def _ink(rgba) -> str:
+    """Black or white, whichever reads on a background of colour `rgba`."""
+    r, g, b = rgba[:3]
+    return "black" if 0.299 * r + 0.587 * g + 0.114 * b > 0.5 else "white"
+
+
 def _matrix(study, table, out: Path) -> Path:
     import matplotlib.pyplot as plt
 
     cells = [c.name for c in study.cells]
     cols = claim_columns(study)
-    text = {c.id: c.text for c in CLAIMS}
     frac = np.full((len(cols), len(cells)), np.nan)
+    cmap = plt.get_cmap("RdYlGn")
     with plt.rc_context(F.STYLE):
-        fig, ax = plt.subplots(figsize=(2.6 + 0.62 * len(cells), 0.9 + 0.27 * len(cols)), layout="constrained")
+        fig, ax = plt.subplots(figsize=(3.6 + 0.75 * len(cells), 0.9 + 0.27 * len(cols)), layout="constrained")
         for i, (cid, rule) in enumerate(cols):
             for j, cell in enumerate(cells):
                 row = next(r for r in table if r[0] == cell and r[1] == cid and r[2] == rule)
@@ -178,13 +194,12 @@ def _matrix(study, table, out: Path) -> Path:
                     frac[i, j] = row[3] / row[4]
                     mark = {"reproduced": "R", "not reproduced": "N"}.get(row[8], "?")
                     ax.text(j, i, f"{row[3]}/{row[4]} {mark}", ha="center", va="center", fontsize=6.5,
-                            color="white" if 0.25 < frac[i, j] < 0.75 else "black")
-        ax.imshow(np.ma.masked_invalid(frac), cmap="RdYlGn", vmin=0, vmax=1, aspect="auto")
+                            color=_ink(cmap(frac[i, j])))
+        ax.imshow(np.ma.masked_invalid(frac), cmap=cmap, vmin=0, vmax=1, aspect="auto")
         ax.set_xticks(range(len(cells)))
         ax.set_xticklabels(cells, rotation=40, ha="right", fontsize=7)
         ax.set_yticks(range(len(cols)))
-        ax.set_yticklabels([f"{cid} {text[cid][:38]}" + ("" if rule == "-" else f" [{rule}]") for cid, rule in cols],
-                           fontsize=6.5)
+        ax.set_yticklabels([claim_label(cid, rule, 34) for cid, rule in cols], fontsize=6.5)
         F.save_figure(fig, out, "claims_matrix")
     return out / "claims_matrix.png"
 
@@ -199,7 +214,6 @@ def _forest(study, table, out: Path) -> Path:
         y = 0
         ticks, labels = [], []
         colors = plt.get_cmap("tab10")
-        text = {c.id: c.text for c in CLAIMS}
         cols = claim_columns(study)
         for cid, rule in cols:
             for k, cell in enumerate(cells):
@@ -210,13 +224,13 @@ def _forest(study, table, out: Path) -> Path:
                                 capsize=2, label=cell if (cid, rule) == cols[0] else None)
                 y -= 1
             ticks.append(y + (len(cells) + 1) / 2)
-            labels.append(f"{cid} {text[cid]}" + ("" if rule == "-" else f" [{rule}]"))
+            labels.append(textwrap.fill(claim_label(cid, rule), 52, break_on_hyphens=False))
             y -= 0.6
         ax.axvline(0.5, color="#888888", lw=0.8, ls=":")
         ax.set_yticks(ticks)
         ax.set_yticklabels(labels, fontsize=7.5)
         ax.set_xlim(-0.02, 1.02)
-        ax.set_xlabel("fraction of runs where it holds (Wilson 95 % interval)")
+        ax.set_xlabel("fraction of runs (Wilson 95 % interval)")
         if len(cells) > 1:
             ax.legend(loc="lower right", frameon=False)
         F.save_figure(fig, out, "claims_forest")
@@ -284,10 +298,12 @@ def _firsts(study, runs, out: Path) -> Path:
                    marker="o", ms=3, label=cell.name)
             b.plot(sorted(since), np.arange(1, len(since) + 1) / max(1, len(rs)), drawstyle="steps-post",
                    marker="o", ms=3, label=cell.name)
+        last = max(c.spec.ga.generations for c in study.cells)
         for ax, t in ((a, "first generation at the maximum"), (b, "final strategy from generation")):
             ax.set_xlabel(t)
             ax.set_ylabel("fraction of runs")
             ax.set_ylim(0, 1.05)
+            ax.set_xlim(0, last * 1.02)  # the study's generations, however few points
         a.legend(frameon=False)
         F.save_figure(fig, out, "first_generations")
     return out / "first_generations.png"
