@@ -184,7 +184,20 @@ def images_loaded_in_chromium(page: Path, tmp: Path) -> tuple[int, int]:
                           probe.as_uri()], capture_output=True, text=True, timeout=120)
     m = re.search(r"<title>loaded (\d+) of (\d+)</title>", out.stdout)
     assert m, f"chromium did not run the probe: {out.stderr[-2000:]}"
+    screenshot_in_chromium(page, Path(tmp) / f"{Path(page).stem}.png", chromium, tmp)
     return int(m.group(1)), int(m.group(2))
+
+
+def screenshot_in_chromium(page: Path, png: Path, chromium: str, tmp: Path, width: int = 1280, height: int = 4000):
+    """A screenshot of `page` as headless Chromium draws it, for a reviewer to look at (the
+    tests that load a page keep one under their temporary directory)."""
+    subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                    "--hide-scrollbars", f"--user-data-dir={Path(tmp) / 'profile-shot'}", f"--window-size={width},{height}",
+                    "--virtual-time-budget=5000", f"--screenshot={png}", Path(page).resolve().as_uri()],
+                   capture_output=True, text=True, timeout=120)
+    assert png.is_file() and png.stat().st_size > 10_000, f"no screenshot of {page}"
+    return png
 
 
 def reference_maze(maze, left: int, right: int) -> dict:

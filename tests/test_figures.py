@@ -293,3 +293,84 @@ def test_fig9_plots_the_choice_curve(tmp_path, rng):
     assert len(noisy) == len(LEVELS) - 1
     np.testing.assert_allclose(noisy[-1].get_ydata(), pr[-1])
     assert top.get_xlim() == (-29.5, 29.5) and top.get_ylim() == (-0.03, 1.03)
+
+
+# ----------------------------------------------------------------------------- what a person sees
+
+def texts_outside(fig) -> list[str]:
+    """The texts a reader sees (titles, axis labels, the tick labels of ticks within the axes'
+    limits, annotations, legend entries) that are not wholly inside the figure: clipped in the PNG."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)  # the raster the PNG is made of
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    texts = list(fig.texts)
+    for lg in fig.legends:
+        texts += lg.get_texts()
+    for ax in fig.axes:
+        texts += [ax.title, ax.xaxis.label, ax.yaxis.label, *ax.texts]
+        if ax.get_legend() is not None:
+            texts += ax.get_legend().get_texts()
+        for ticks, labels, (lo, hi) in ((ax.get_xticks(), ax.get_xticklabels(), sorted(ax.get_xlim())),
+                                        (ax.get_yticks(), ax.get_yticklabels(), sorted(ax.get_ylim()))):
+            texts += [lab for t, lab in zip(ticks, labels) if lo - 1e-9 <= t <= hi + 1e-9]
+    w, h = fig.bbox.width, fig.bbox.height
+    out = []
+    for t in texts:
+        if not t.get_visible() or not t.get_text().strip():
+            continue
+        bb = t.get_window_extent(renderer)
+        if bb.x0 < -1 or bb.y0 < -1 or bb.x1 > w + 1 or bb.y1 > h + 1:
+            out.append(t.get_text())
+    return out
+
+
+def test_fig3_shows_every_label_and_its_legend_covers_no_data(tmp_path):
+    """A run's history with both agents marked, the second at the last generation: every text
+    inside the figure, each agent named once, and the legend outside the axes."""
+    g = np.arange(1, 1501)
+    h = {"generation": g, "best_task1": np.full(1500, 1500.0), "best_task2": np.where(g < 1100, 500.0, 1500.0),
+         "best_task3": np.full(1500, 1500.0), "mean_total": np.where(g < 5, -40000.0, 3400.0)}
+    h["best_total"] = h["best_task1"] + h["best_task2"] + h["best_task3"]
+    with F.kept() as figs:
+        F.fig3_history(h, tmp_path, agents={"Agent 1 (gen 100)": 100, "Agent 2 (gen 1500)": 1500})
+    fig = figs[0]
+    assert texts_outside(fig) == []
+    ax = fig.axes[0]
+    notes = [t.get_text() for t in ax.texts]
+    assert notes == ["Agent 1 (gen 100)", "Agent 2 (gen 1500)"]
+    renderer = fig.canvas.get_renderer()  # texts_outside drew it on an Agg canvas
+    (legend,) = fig.legends
+    assert not legend.get_window_extent(renderer).overlaps(ax.get_window_extent(renderer))
+    task1, task3 = (next(ln for ln in ax.lines if ln.get_label().startswith(k)) for k in ("task 1", "task 3"))
+    assert task3.get_linewidth() > task1.get_linewidth() and task3.get_zorder() <= task1.get_zorder()
+
+
+@pytest.mark.parametrize("cells", [1, 6])
+def test_a_studys_claim_figures_show_every_label_whole(tmp_path, cells):
+    """The claims matrix and the forest, for one cell and for several: no text clipped, labels
+    cut only at a word, the ink of a cell readable on its colour."""
+    from coordinator.study import report as R
+    from coordinator.study.claims import AGENT1_CLAIMS, IDS, verdict, wilson
+    from coordinator.study.spec import parse_study
+
+    study = parse_study({"name": "s", "seeds": [1, 2], "cell": [{"name": f"cell-{k}"} for k in range(cells)]})
+    rng = np.random.default_rng(cells)
+    table = []
+    for c in study.cells:
+        for cid, rule in R.claim_columns(study):
+            k = int(rng.integers(0, 3))
+            lo, hi = wilson(k, 2)
+            table.append([c.name, cid, rule, k, 2, f"{k / 2:.3f}", f"{lo:.3f}", f"{hi:.3f}", verdict(k, 2)])
+    with F.kept() as figs:
+        R._matrix(study, table, tmp_path)
+        R._forest(study, table, tmp_path)
+    for fig in figs:
+        assert texts_outside(fig) == []
+    labels = [t.get_text() for t in figs[0].axes[0].get_yticklabels()]
+    assert len(labels) == len(IDS) + len(AGENT1_CLAIMS)
+    for label in labels:
+        body = label.split(" ", 1)[1].split(" [")[0]
+        assert not body.endswith("\u2026") or body[:-1] == body[:-1].rstrip() and " " not in body[-2:]
+    assert R._ink((1.0, 1.0, 0.75, 1)) == "black" and R._ink((0.65, 0.0, 0.15, 1)) == "white"
