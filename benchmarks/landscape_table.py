@@ -33,6 +33,41 @@ def main(folder: str = "docs/study/landscape") -> None:
     secs = sum(r["seconds"] for r in runs)
     steps = sum(r["agent_steps"] for r in runs)
     print(f"\n{len(runs)} landscapes, {steps:,} agent-steps in {secs:.0f} s")
+    print("\n" + screening_cells(runs))
+
+
+def favoured(x: dict) -> bool:
+    """The rule fixed in docs/REPLICATION.md ("Which cells the screening runs"): the paper's
+    Agent 1's best possible score with no crash is above both the best one-sided total and the
+    best total of any random genome."""
+    a1 = x["paper_agent1"]["no_crash"]
+    return a1 > (x["one_sided_best"] if x["one_sided_best"] is not None else float("-inf")) and a1 > x["best"]
+
+
+FOUR = [("each-positive", "per-step"), ("each-positive", "per-contact"), ("each-arrival", "per-step"),
+        ("each-arrival", "per-contact")]
+
+
+def screening_cells(runs: list[dict]) -> str:
+    """The screening's cells by that rule, in its order: the four readings (then sum-positive
+    where favoured) in each maze and initial range where some reading is favoured, bar before
+    side and 0.3 before 1.0, the first 12; if none is, the four in both mazes at 0.3."""
+    order = sorted(runs, key=lambda r: (r["maze"] != "stem3-climb60-bar", r["init_weight"]))
+    lines = []
+    for r in order:
+        fav = [(x["gate"], x["crashes"]) for x in r["readings"] if favoured(x)]
+        lines.append(f"{r['maze']}, initial weights {r['init_weight']:g}: favoured: {', '.join('/'.join(f) for f in fav) or 'none'}")
+    cells = []
+    for r in order:
+        fav = [(x["gate"], x["crashes"]) for x in r["readings"] if favoured(x)]
+        if fav:
+            cells += [(r["maze"], r["init_weight"], g, c) for g, c in FOUR]
+            cells += [(r["maze"], r["init_weight"], g, c) for g, c in fav if g == "sum-positive"]
+    if not cells:
+        lines.append("no reading is favoured anywhere: the four readings in both mazes at initial weights 0.3")
+        cells = [(m, 0.3, g, c) for m in ("stem3-climb60-bar", "stem3-climb60-side") for g, c in FOUR]
+    lines += [f"cell: {m} w{w:g} {g} {c}" for m, w, g, c in cells[:12]]
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
