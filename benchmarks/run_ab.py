@@ -1,11 +1,11 @@
 """Whole runs of two versions of the code, alternating, so that a machine that speeds up or slows
 down during the measurement weighs on both alike (docs/PERFORMANCE.md).
 
-    python benchmarks/run_ab.py --rev f0b0cec [--rev HEAD~3 ...] [--rounds 3] [--generations 60]
+    python benchmarks/run_ab.py --rev f0b0cec [--rev HEAD~3 ...] [--rounds 3] [--generations 60] [--maze NAME]
 
 Each version (`--rev REV`: that commit's packages, exported with `git archive`; the working
 tree is always measured too, as "working tree") runs `coordinator run` with its local workers
-in the built-in maze (defaults otherwise, seed 1), once per round, versions in turn, after a
+in the built-in maze (or --maze's; defaults otherwise, seed 1), once per round, versions in turn, after a
 3-generation run of each that is not counted (numba compiles the kernel once per tree); printed:
 each version's median wall time and agent-steps/s over generations 2..G from its timing.csv,
 and whether every version's history is the same.
@@ -28,10 +28,10 @@ from common.model.maze import BUILTIN_MAZE  # the maze docs/PERFORMANCE.md's fig
 PACKAGES = ("common", "coordinator", "worker")  # a run's code: the local workers run their tree's too
 
 
-def one_run(root: Path, out: Path, generations: int) -> tuple[float, float, str]:
+def one_run(root: Path, out: Path, generations: int, maze: str = BUILTIN_MAZE) -> tuple[float, float, str]:
     """(wall s of generations 2..G, agent-steps/s over them, digest of history.csv)."""
     subprocess.run([sys.executable, "-m", "coordinator", "run", "--generations", str(generations), "--maze",
-                    BUILTIN_MAZE, "--out", str(out), "--quiet"], cwd=root, check=True, capture_output=True)
+                    maze, "--out", str(out), "--quiet"], cwd=root, check=True, capture_output=True)
     run = out / "tmaze-1"
     r = steady(run)
     return r["wall_s"], r["steps_per_s"], hashlib.sha256((run / "history.csv").read_bytes()).hexdigest()[:12]
@@ -42,6 +42,7 @@ def main(argv=None) -> None:
     ap.add_argument("--rev", action="append", default=[], help="a commit to measure beside the working tree")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--generations", type=int, default=60)
+    ap.add_argument("--maze", default=BUILTIN_MAZE, help=f"the runs' maze (default {BUILTIN_MAZE})")
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="run-ab-") as tmp:
         tmp = Path(tmp)
@@ -49,17 +50,22 @@ def main(argv=None) -> None:
         for k, rev in enumerate(a.rev):
             trees[rev] = revision(tmp / f"rev{k}", rev, PACKAGES)
         for name, root in trees.items():  # a first run each, not counted: it compiles the kernel for its tree
-            one_run(root, tmp / f"warm-{abs(hash(name))}", 3)
+            one_run(root, tmp / f"warm-{abs(hash(name))}", 3, a.maze)
         got: dict[str, list] = {name: [] for name in trees}
         for r in range(a.rounds):
             for name, root in trees.items():
-                got[name].append(one_run(root, tmp / f"out-{r}-{len(got[name])}-{abs(hash(name))}", a.generations))
-        print(f"{a.rounds} alternating rounds of `coordinator run --generations {a.generations} --maze {BUILTIN_MAZE}`,"
+                got[name].append(one_run(root, tmp / f"out-{r}-{len(got[name])}-{abs(hash(name))}", a.generations,
+                                         a.maze))
+        print(f"{a.rounds} alternating rounds of `coordinator run --generations {a.generations} --maze {a.maze}`,"
               f" generations 2-{a.generations}; medians:")
         for name, runs in got.items():
             print(f"  {name}: {statistics.median(w for w, _, _ in runs):.2f} s, "
                   f"{statistics.median(s for _, s, _ in runs) / 1e6:.2f} M agent-steps/s "
                   f"(rates {', '.join(f'{s / 1e6:.2f}' for _, s, _ in runs)})")
+        base = statistics.median(w for w, _, _ in got["working tree"])
+        for name, runs in got.items():
+            if name != "working tree":
+                print(f"  working tree / {name}: {base / statistics.median(w for w, _, _ in runs):.3f} of its wall time")
         digests = {d for runs in got.values() for _, _, d in runs}
         print("  histories: " + ("all identical" if len(digests) == 1 else f"{len(digests)} different"))
 

@@ -492,8 +492,9 @@ def test_a_liar_giving_false_second_opinions_is_caught_and_the_batch_finishes():
 
 
 def test_a_first_start_says_its_local_workers_are_starting_not_that_none_is_connected(caplog):
-    """While the job's own workers compile the kernel (about 20 s on a fresh machine), the
-    warning names them; with no local workers it asks for `worker --connect` as before."""
+    """While the job's own workers compile the kernel (a minute or two on a fresh machine), the
+    warning names them and says why, once (the wait warns every 30 s); with no local workers it
+    asks for `worker --connect` as before."""
     import logging
     import time
 
@@ -506,7 +507,7 @@ def test_a_first_start_says_its_local_workers_are_starting_not_that_none_is_conn
 
     cfg = make_config(mode="router", listen=[f"tcp/127.0.0.1:{free_port()}"])
     with zenoh.open(cfg) as session:
-        for local, words in ((2, "2 local worker processes starting"), (0, "no worker connected")):
+        for local, words in ((2, "the 2 local workers are starting"), (0, "no worker connected")):
             server = PoolServer(session, "tmaze-test", WorkQueue(f"job-{local}", ItemPolicy()))
             server.local_workers = local
             caplog.clear()
@@ -514,4 +515,7 @@ def test_a_first_start_says_its_local_workers_are_starting_not_that_none_is_conn
             with caplog.at_level(logging.WARNING):
                 server.wait(lambda: time.monotonic() > t_end, no_worker_warn_s=0.1)
             server.close()
-            assert any(words in r.getMessage() for r in caplog.records), [r.getMessage() for r in caplog.records]
+            said = [r.getMessage() for r in caplog.records if words in r.getMessage()]
+            assert said, [r.getMessage() for r in caplog.records]
+            if local:
+                assert len(said) == 1 and "numba compiles the kernel once" in said[0]

@@ -7,6 +7,8 @@ import hashlib
 import msgpack
 import numpy as np
 
+from .keys import check_chunk
+
 VERSION = 2
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # one message on the wire
 MAX_MAP_KEYS = 64  # keys of any map in a message
@@ -85,7 +87,6 @@ def array(obj: dict, key: str, dtype, shape: tuple, finite: bool = False, lo=Non
     return arr
 
 
-DIGEST_BYTES = 32  # sha256: the name of a blob (docs/PROTOCOL.md), and of genomes to check
 
 
 def digest(data: bytes) -> bytes:
@@ -99,8 +100,6 @@ def to_bytes(arr, dtype) -> bytes:
 
 def chunk(obj: dict, key: str, what: str) -> str:
     """A text field that must be one key chunk (job ids)."""
-    from .keys import check_chunk
-
     val = get(obj, key, str)
     try:
         return check_chunk(val, what)

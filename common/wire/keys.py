@@ -14,6 +14,7 @@ from __future__ import annotations
 import re
 
 DEFAULT_NS = "tmaze"
+DIGEST_BYTES = 32  # sha256: the name of a blob (a key's last chunk, in hex), and of genomes to check
 _CHUNK = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 
@@ -53,8 +54,6 @@ def job_blobs(ns: str, job: str) -> str:
 
 def blob_of(key: str) -> bytes | None:
     """The digest a blob key names (the last chunk, DIGEST_BYTES in hex), or None."""
-    from .codec import DIGEST_BYTES
-
     last = str(key).rsplit("/", 1)[-1]
     if len(last) != 2 * DIGEST_BYTES:
         return None

@@ -22,7 +22,8 @@ from common.model.genome import GENOME_LEN, N_IN
 from common.model.params import MAX_POSITIONS, MAX_T_MAX, MAX_TRIALS, ModelParams, totals
 from common.settings import SettingsError, from_mapping, to_mapping
 
-from .codec import DIGEST_BYTES, MAX_MESSAGE_BYTES, MAX_TEXT, ProtocolError, array, count, digest, get, pack, to_bytes, unpack
+from .codec import MAX_MESSAGE_BYTES, MAX_TEXT, ProtocolError, array, count, digest, get, pack, to_bytes, unpack
+from .keys import DIGEST_BYTES
 
 MAX_ITEM_GENOMES = 10_000  # genomes in one item
 MAX_ITEM_EPISODES = 1_000_000  # episodes one item may run (memory: about 150 bytes each)
