@@ -12,17 +12,16 @@ def make(seed, **kw):
 def test_same_seed_same_run_and_other_seed_differs():
     a, b, c = make(5, population=50), make(5, population=50), make(6, population=50)
     sa, sb, sc = a.init(), b.init(), c.init()
-    assert np.array_equal(sa.population, sb.population) and not np.array_equal(sa.population, sc.population)
+    assert np.array_equal(sa.given, sb.given) and not np.array_equal(sa.given, sc.given)
     fit = np.arange(50.0)
-    na, _ = a.tell(sa, fit)
-    nb, _ = b.tell(sb, fit)
-    assert np.array_equal(na.population, nb.population) and na.generation == 2
+    na, nb = a.tell(sa, fit), b.tell(sb, fit)
+    assert np.array_equal(a.population(na), b.population(nb)) and na.generation == 2
     for k in ("task1", "task2", "task3"):
         assert np.array_equal(a.arrangements(7)[k], b.arrangements(7)[k])
 
 
 def test_initial_genes_follow_the_spec_ranges():
-    pop = make(1, population=400).init().population
+    pop = make(1, population=400).init().given
     assert np.abs(pop[:, :351]).max() <= 0.3 and np.abs(pop[:, :351]).max() > 0.29
     assert np.abs(pop[:, 351:]).max() <= 0.03 and np.abs(pop[:, 351:]).max() > 0.029
 
@@ -31,11 +30,13 @@ def test_elites_copied_and_offspring_mutated_from_elite_i_mod_10():
     ga = make(2, population=100, elites=10, mutation=0.01)
     s = ga.init()
     fit = np.random.default_rng(0).permutation(100).astype(float)
-    nxt, order = ga.tell(s, fit)
-    elites = s.population[order[:10]]
-    assert np.array_equal(nxt.population[:10], elites)
+    order = ga.rank(s, fit)
+    nxt = ga.tell(s, fit)
+    elites = s.given[order[:10]]
+    assert np.array_equal(nxt.parent_rows, order[:10]) and np.array_equal(nxt.parents, elites)
+    assert np.array_equal(ga.population(nxt)[:10], elites)
     assert list(fit[order[:10]]) == sorted(fit, reverse=True)[:10]
-    diff = nxt.population[10:] - elites[np.arange(90) % 10]
+    diff = ga.population(nxt)[10:] - elites[np.arange(90) % 10]
     assert np.abs(diff).max() <= 0.01 and np.abs(diff).max() > 0.009
     assert (np.abs(diff) > 0).all()
 
@@ -59,3 +60,27 @@ def test_arrangements_cover_positions_1_to_30():
     assert seen.min() == 1 and seen.max() == 30
     a = ga.arrangements(1)
     assert a["task1"].shape == (10,) and a["task3"].shape == (10, 2)
+
+
+def test_ask_and_tell_once_each_and_the_state_is_frozen():
+    """A generation asks once (every value its items carry) and is told once; a state is never
+    changed, and a bred one's rows come from its parents alone, one by one or all at once."""
+    import dataclasses
+
+    import pytest
+
+    ga = make(4, population=60, elites=6, mutation=0.02)
+    s1 = ga.init()
+    ask = ga.ask(s1)
+    assert (ask.generation, ask.n, ask.seed, ask.trials, ask.parents, ask.bred_from) == (1, 60, 4, 10, None, 0)
+    assert ask.given is s1.given and ask.arrangements["task1"].shape == (10,)
+    s2 = ga.tell(s1, np.arange(60.0))
+    ask2 = ga.ask(s2)
+    assert ask2.given is None and ask2.bred_from == 1 and ask2.scale == 0.02 and ask2.parents.shape == (6, 360)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s2.given = np.zeros((60, 360))
+    whole = ga.population(s2)
+    assert np.array_equal(ga.rows(s2, [0, 17, 59]), whole[[0, 17, 59]])
+    assert s2.given is None  # asking for rows computed nothing into the state
+    per = GA(GASettings(seed=4, population=60, arrangements="per-genome"), positions=30)
+    assert per.ask(per.init()).arrangements is None

@@ -306,8 +306,9 @@ class GAWork:
     """A generation's genomes as the units of one batch, scored on its arrangements (shared, or
     each row its own: `arrangements` None).  Items carry their rows ("ga": `genomes`, the
     initial and a resumed generation) or name them by the generation's `parents`, a blob, and
-    rebuild them where they are scored with mutation `scale` ("ga-offspring"; `rows(indices)`
-    gives rows as the job computes them, to check the worker's).  Results: `scores` (n, 4)."""
+    rebuild them where they are scored with mutation `scale` in the draws of generation
+    `bred_from` ("ga-offspring"; `rows(indices)` gives rows as the job computes them, to check
+    the worker's).  Results: `scores` (n, 4)."""
 
     n: int
     seed: int
@@ -320,10 +321,13 @@ class GAWork:
     parents: np.ndarray | None = None
     scale: float = 0.0
     rows: Callable | None = None
+    bred_from: int = 0
 
     def __post_init__(self):
         self.blobs = {}
         if self.parents is not None:
+            if not 0 <= self.bred_from < self.generation:
+                raise ValueError(f"a bred generation {self.generation} names its parents' generation, not {self.bred_from}")
             blob = genome_bytes(self.parents)
             self.named = digest(blob)
             self.blobs = {self.named: blob}
@@ -341,8 +345,8 @@ class GAWork:
         if self.parents is None:
             return GAPayload(self.genomes[start:start + count], arr, self.params, self.maze).encode()
         last = digest(genome_bytes(self.rows([start + count - 1])))
-        return OffspringPayload(self.named, len(self.parents), self.seed, self.generation - 1, self.scale, start, count,
-                           last, arr, self.params, self.maze).encode()
+        return OffspringPayload(self.named, len(self.parents), self.seed, self.bred_from, self.scale, start, count,
+                                last, arr, self.params, self.maze).encode()
 
     def blank(self) -> dict:
         return {"scores": np.full((self.n, 4), np.iinfo(np.int64).min, dtype=np.int64)}

@@ -133,7 +133,7 @@ class GARun:
         r = cls(RunDir.create(out, spec, runtime=runtime), writer)
         r.rd.event("started", spec=spec.flat())
         r.state = r.ga.init()
-        r.rd.save_checkpoint(r.state.generation, r.state.population)
+        r.rd.save_checkpoint(r.state.generation, r.state.given)
         r.saved_gen = r.state.generation
         return r
 
@@ -142,7 +142,7 @@ class GARun:
         r = cls(rd, writer)
         gen, population = rd.resume()
         rd.event("resumed", generation=gen)
-        r.state = GAState(gen, population)
+        r.state = GAState(gen, given=population)
         r.saved_gen = gen
         return r
 
@@ -154,18 +154,15 @@ class GARun:
         """Open the batch that scores the current generation.  A generation bred from parents
         goes out as offspring items (parents once per worker as a blob, rows rebuilt there);
         the initial and a resumed generation carry their genomes."""
-        state, spec = self.state, self.spec
-        g = state.generation
-        shared = None if self.ga.per_genome else self.ga.arrangements(g)
-        if state.parents is None:
-            rows = {"genomes": state.population}
-        else:  # the population itself is never needed here, only each item's last row to check it
-            rows = {"parents": state.parents, "scale": spec.ga.mutation, "rows": state.rows}
-        work = GAWork(spec.ga.population, spec.ga.seed, g, spec.ga.trials, shared, spec.model, spec.maze.text,
-                      **rows)
+        state, spec, ga = self.state, self.spec, self.ga
+        ask = ga.ask(state)
+        # a bred generation's rows are never needed here, only each item's last row to check it
+        work = GAWork(ask.n, ask.seed, ask.generation, ask.trials, ask.arrangements, spec.model, spec.maze.text,
+                      genomes=ask.given, parents=ask.parents, scale=ask.scale, bred_from=ask.bred_from,
+                      rows=lambda idx: ga.rows(state, idx))
 
         def elites(results):  # the units the next generation breeds from: confirmed by the coordinator
-            return self.ga.tell(state, results["scores"][:, 3])[1][:spec.ga.elites]
+            return ga.rank(state, results["scores"][:, 3])[:ga.elites]
 
         self.t0 = time.monotonic()
         self.submission = client.submit(work, f"ga-{spec.run_name}", critical=elites)
@@ -176,7 +173,7 @@ class GARun:
         st = self.state
         if st is not None and st.generation != self.saved_gen:
             # the population is computed (if bred) on the writer's thread, off the workers' path
-            self.writer.submit(lambda: self.rd.save_checkpoint(st.generation, st.population))
+            self.writer.submit(lambda: self.rd.save_checkpoint(st.generation, self.ga.population(st)))
             self.saved_gen, self.saved_t = st.generation, time.monotonic()
 
     def finish(self, workers: int) -> dict:
@@ -184,15 +181,15 @@ class GARun:
         g, state, b = self.state.generation, self.state, self.submission
         scores = b.results["scores"]
         wall = time.monotonic() - self.t0
-        nxt, order = self.ga.tell(self.state, scores[:, 3])
-        best = order[0]
+        nxt = self.ga.tell(state, scores[:, 3])
+        best = int(nxt.parent_rows[0])
         rec = {"generation": g, "best_task1": int(scores[best, 0]), "best_task2": int(scores[best, 1]),
                "best_task3": int(scores[best, 2]), "best_total": int(scores[best, 3]),
                "mean_total": float(np.mean(scores[:, 3])), "median_total": float(np.median(scores[:, 3])),
                "agent_steps": int(b.agent_steps)}
         rd, w = self.rd, self.writer
         # files of generation g, in order, in the background: best, history, timing, checkpoint
-        w.submit(rd.save_best, g, state.rows([best])[0], scores[best].copy())
+        w.submit(rd.save_best, g, nxt.parents[0], scores[best].copy())
         w.submit(rd.append, "history.csv", [g, rec["best_task1"], rec["best_task2"], rec["best_task3"],
                                             rec["best_total"], f"{rec['mean_total']:.4f}",
                                             f"{rec['median_total']:.1f}", rec["agent_steps"]])
@@ -208,61 +205,68 @@ class GARun:
         return {**rec, "wall_s": round(wall, 4), "workers": workers}
 
 
+class _RunJob:
+    """A run's side of its pool: the GA run, made once the pool is up (so that a start-up that
+    fails leaves nothing behind), its events (the pool's first ones kept until the run directory
+    exists), the endpoints its workers were told, and what it says to `coordinator status`."""
+
+    def __init__(self, spec: RunSpec, transport: Transport, out: Path, writer: "Writer", run: GARun | None):
+        self.spec, self.transport, self.out, self.writer, self.run = spec, transport, out, writer, run
+        self.early: list = []
+        self.endpoints: list[str] = []
+        self.t0 = time.monotonic()
+        self.gen0 = 0
+
+    def event(self, kind: str, **kw) -> None:
+        if kind == "pool":
+            self.endpoints = list(kw.get("endpoints", []))
+        if self.run is None:
+            self.early.append((kind, kw))
+        else:
+            self.run.rd.event(kind, **kw)
+
+    def ready(self) -> Path:
+        """The session is open: the run directory may be made now; its workers' log."""
+        if self.run is None:
+            self.run = GARun.create(self.out, self.spec, self.writer,
+                                    runtime={"pool": asdict(self.transport.pool), "namespace": self.transport.namespace})
+            for kind, kw in self.early:
+                self.run.rd.event(kind, **kw)
+        self.gen0 = self.run.state.generation - 1
+        return self.run.rd.path / "workers.log"
+
+    def describe(self) -> dict:
+        total = self.spec.ga.generations
+        done = 0 if self.run is None else self.run.state.generation - 1  # asked before the directory exists
+        return {"kind": "run", "name": self.spec.ga.name, "seed": self.spec.ga.seed, "done": done, "total": total,
+                "unit": "generation", "eta_s": eta_s(self.t0, self.gen0, done, total)}
+
+
 def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: Path | None = None,
         quiet: bool = False, jsonl: bool = False, stop_after: int | None = None) -> dict:
-    """Run (or resume) the GA; returns the summary.  A new run directory is created only once
-    the pool is up, so a start-up that fails leaves nothing behind."""
+    """Run (or resume) the GA; returns the summary."""
     writer = Writer()
-    r = None
     if resume is not None:
         r = GARun.resume(RunDir.open(resume), writer)
         spec = r.spec
     else:
         RunDir.free(out, spec)  # fail before the pool opens
-    early: list = []  # pool events before the run directory exists
-
-    endpoints: list[str] = []
-
-    def event(kind, **kw):
-        if kind == "pool":
-            endpoints[:] = kw.get("endpoints", [])
-        if r is None:
-            early.append((kind, kw))
-        else:
-            r.rd.event(kind, **kw)
-
-    job = f"{spec.run_name}-{uuid.uuid4().hex[:8]}"
+        r = None
+    job = _RunJob(spec, transport, out, writer, r)
     display = Display(quiet, jsonl, spec.ga.generations)
-    t_run = time.monotonic()
     eval_wall = 0.0
-
-    def ready() -> Path:  # the session is open: now the run directory may be made
-        nonlocal r
-        if r is None:
-            r = GARun.create(out, spec, writer, runtime={"pool": asdict(transport.pool),
-                                                           "namespace": transport.namespace})
-            for kind, kw in early:
-                r.rd.event(kind, **kw)
-        return r.rd.path / "workers.log"
-
     try:
-        with open_pool(transport, job, events=event, log_path=ready) as server:
-            rd = r.rd
-            display.start(rd.path, endpoints, server.local_workers)
-            queue, client = server.queue, pool_client(server)
-            gen0 = r.state.generation - 1
-            server.describe = lambda: {"kind": "run", "name": spec.ga.name, "seed": spec.ga.seed,
-                                       "done": r.state.generation - 1, "total": spec.ga.generations,
-                                       "unit": "generation",
-                                       "eta_s": eta_s(t_run, gen0, r.state.generation - 1, spec.ga.generations)}
+        with open_pool(transport, f"{spec.run_name}-{uuid.uuid4().hex[:8]}", events=job.event, log_path=job.ready,
+                       describe=job.describe) as server:
+            r = job.run
+            display.start(r.rd.path, job.endpoints, server.local_workers)
+            client = pool_client(server)
             try:
-                while not r.done:
+                while not r.done and (stop_after is None or r.generations < stop_after):
                     client.wait(r.submit(client))
                     rec = r.finish(server.computed())
                     eval_wall += rec["wall_s"]
                     display.generation(rec)
-                    if stop_after is not None and r.generations >= stop_after:
-                        break
             finally:
                 display.close()
                 try:
@@ -271,20 +275,25 @@ def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: P
                     writer.flush()
                     writer.close()
     finally:
-        if r is not None:
-            r.rd.unlock()
-    wall = time.monotonic() - t_run
-    summary = {"run_dir": str(rd.path), "generations": r.generations, "last_generation": r.state.generation - 1,
-               "agent_steps": int(r.agent_steps), "wall_s": round(wall, 3),
-               "agent_steps_per_s": round(r.agent_steps / wall) if wall > 0 else 0,
-               "workers": server.computed(), "items": queue.stats.items, "items_requeued": queue.stats.requeued,
-               "duplicates": queue.stats.duplicates, "ignored_results": queue.stats.ignored,
-               "refused_results": queue.stats.refused, "bad_messages": server.bad_messages,
-               "blobs_served": server.blobs_served, **server.trust(),
-               "coordinator_cpu_s": round(_cpu_s(), 3),
-               "worker_compute_s": round(queue.stats.compute_s, 3), "eval_wall_s": round(eval_wall, 3)}
-    rd.event("finished" if r.done else "stopped", **summary)
+        if job.run is not None:
+            job.run.rd.unlock()
+    summary = _summary(r, server, time.monotonic() - job.t0, eval_wall)
+    r.rd.event("finished" if r.done else "stopped", **summary)
     return summary
+
+
+def _summary(r: GARun, server, wall: float, eval_wall: float) -> dict:
+    """A run's last line: where, how far, what it cost, what the pool saw."""
+    stats = server.queue.stats
+    return {"run_dir": str(r.rd.path), "generations": r.generations, "last_generation": r.state.generation - 1,
+            "agent_steps": int(r.agent_steps), "wall_s": round(wall, 3),
+            "agent_steps_per_s": round(r.agent_steps / wall) if wall > 0 else 0,
+            "workers": server.computed(), "items": stats.items, "items_requeued": stats.requeued,
+            "duplicates": stats.duplicates, "ignored_results": stats.ignored,
+            "refused_results": stats.refused, "bad_messages": server.bad_messages,
+            "blobs_served": server.blobs_served, **server.trust(),
+            "coordinator_cpu_s": round(_cpu_s(), 3),
+            "worker_compute_s": round(stats.compute_s, 3), "eval_wall_s": round(eval_wall, 3)}
 
 
 def _cpu_s() -> float:

@@ -247,7 +247,7 @@ class RunDir:
 
                 self._history = hashlib.sha256()
                 self._headers()
-                return 1, GA(self.spec.ga, self.spec.maze.load().positions).init().population
+                return 1, GA(self.spec.ga, self.spec.maze.load().positions).init().given
             gen, pop = self.load_checkpoint()
             rows = [r for r in self._rows("history.csv")[1:] if r and int(r[0]) < gen]
             digest = hashlib.sha256()

@@ -60,10 +60,11 @@ def _open(cfg: zenoh.Config) -> zenoh.Session:
 
 
 @contextmanager
-def open_pool(transport: Transport, job: str, events=None, log_path=None):
+def open_pool(transport: Transport, job: str, events=None, log_path=None, describe=None):
     """A Zenoh session, a PoolServer for `job` and the local workers; all closed on exit.
     `log_path` (the local workers' log) may be a function, called once the session is open:
-    a client can then create its files only after start-up has succeeded."""
+    a client can then create its files only after start-up has succeeded.  `describe()` is what
+    the job tells `coordinator status` (PoolServer.describe)."""
     zcfg, worker_eps = transport.session_config()
     where = ", ".join(transport.connect) or "the configured endpoints"
     unopened = StillWaiting(  # zenoh.open waits for ever for a router that refuses or is absent
@@ -80,6 +81,8 @@ def open_pool(transport: Transport, job: str, events=None, log_path=None):
     with session:
         queue = WorkQueue(job, ItemPolicy.of(transport.pool))
         server = PoolServer(session, transport.namespace, queue, events=events)
+        if describe is not None:
+            server.describe = describe
         procs = None
         n_local = transport.pool.local_workers()
         try:
