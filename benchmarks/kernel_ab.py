@@ -1,10 +1,11 @@
 """The kernel's speed in several versions of the sources, measured alternately.
 
-    python benchmarks/kernel_ab.py [--rev REV ...] [--lanes N ...] [--run RUN_DIR] [--rounds 3]
+    python benchmarks/kernel_ab.py [--rev REV ...] [--lanes N ...] [--unshared] [--run RUN_DIR] [--rounds 3]
 
 The versions: the working tree as it is, each git revision given by --rev (`git archive`), and
 the working tree with each lane count given by --lanes (codegen.LANES set and the step
-regenerated).  Round after round, each version runs `coordinator bench --cores 1` (K, the
+regenerated), and with --unshared the working tree running every episode alone (`bench
+--no-share`: no shared prefixes).  Round after round, each version runs `coordinator bench --cores 1` (K, the
 bench's 200 random genomes) and, with --run, `coordinator bench --run RUN_DIR` (K_run, the
 run's own population), so that every version sees the same machine states.  Prints the median
 of each over the rounds.  Episodes do not depend on these choices (tests/test_kernel_exact.py).
@@ -64,6 +65,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rev", action="append", default=[], help="a git revision to compare (repeatable)")
     ap.add_argument("--lanes", type=int, action="append", default=[], help="the working tree with this LANES (repeatable)")
+    ap.add_argument("--unshared", action="store_true", help="also the working tree without shared prefixes")
     ap.add_argument("--run", help="a run directory with a checkpoint: also measure K_run")
     ap.add_argument("--rounds", type=int, default=3)
     a = ap.parse_args(argv)
@@ -73,13 +75,17 @@ def main(argv=None) -> None:
         roots = {"working tree": working_tree(t / "wt")}
         roots.update({f"rev {r}": revision(t / f"rev{i}", r) for i, r in enumerate(a.rev)})
         roots.update({f"{n} lanes": with_lanes(t / f"lanes{n}", n) for n in a.lanes})
+        flags = {v: [] for v in roots}
+        if a.unshared:
+            roots["working tree, unshared"] = roots["working tree"]
+            flags["working tree, unshared"] = ["--no-share"]
         k = {v: [] for v in roots}
         kr = {v: [] for v in roots}
         for r in range(a.rounds):
             for v, root in roots.items():
-                k[v].append(bench(root, "--cores", "1"))
+                k[v].append(bench(root, "--cores", "1", *flags[v]))
                 if run:
-                    kr[v].append(bench(root, "--run", run))
+                    kr[v].append(bench(root, "--run", run, *flags[v]))
             print(f"round {r + 1}: " + "  ".join(
                 f"{v}: K {k[v][-1] / 1e6:.2f} M" + (f" K_run {kr[v][-1] / 1e6:.2f} M" if run else "") for v in roots),
                 flush=True)

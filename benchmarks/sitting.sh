@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Every figure of docs/PERFORMANCE.md in one sitting (about 6 minutes on the 2-core Intel test machine of 2026-12-15,
-# 25 on the AMD EPYC one of 2026-12-17),
+# Every figure of docs/PERFORMANCE.md's machine tables in one go (about 6 minutes on the 2-core Intel test machine
+# of 2026-12-15, 25 on the AMD EPYC one of 2026-12-17),
 # so that the whole-run and study figures share the machine state of the kernel figure.
 #   bash benchmarks/sitting.sh [OUT_DIR]      (OUT_DIR: scratch space, default a temporary directory)
 set -euo pipefail
@@ -30,6 +30,10 @@ cmp "$OUT/paper/tmaze-1/history.csv" docs/study/paper/runs/default-1/history.csv
 time "$PY" -m coordinator analyze "$OUT/paper/tmaze-1" --out "$OUT/analysis" | tail -1
 "$PY" benchmarks/confirm_cost.py
 "$PY" benchmarks/run_ab.py --rev f0b0cec --rounds 5   # before the workers a job starts were trusted
+# shared prefixes (issue 26): the kernel and a run against the code before them, and the fingerprints
+"$PY" benchmarks/kernel_ab.py --rev ecae85a~1 --unshared --run "$OUT/k40/tmaze-1" --rounds 3 | tail -5
+"$PY" benchmarks/run_ab.py --rev ecae85a~1 --rounds 3 --generations 30 --maze stem3-climb60-bar
+"$PY" benchmarks/fingerprint_ab.py --runs 3 --rounds 3
 "$PY" benchmarks/recheck_cost.py --population 1000 --generations 20 --repeats 2 | tail -6
 "$PY" benchmarks/zenoh_latency.py | tail -2
 if [ "$(id -u)" = 0 ]; then "$PY" benchmarks/latency.py 2>/dev/null | tail -7; fi   # network namespaces: root

@@ -23,7 +23,7 @@ def _workload():
     return g, arr
 
 
-def _measure(seconds: float) -> tuple[float, float]:
+def _measure(seconds: float, share: bool = True) -> tuple[float, float]:
     """(agent-steps/s, the fraction of them simulated) of repeated evaluations for at least
     `seconds`: the best rate; episodes' steps count whether or not they shared a prefix."""
     from common.model.evaluate import score_population
@@ -31,12 +31,12 @@ def _measure(seconds: float) -> tuple[float, float]:
 
     warm_kernel()
     g, arr = _workload()
-    score_population(g[:10], arr)
+    score_population(g[:10], arr, share=share)
     best = None
     t_end = time.perf_counter() + seconds
     while True:
         t0 = time.perf_counter()
-        r = score_population(g, arr)
+        r = score_population(g, arr, share=share)
         dt = time.perf_counter() - t0
         rate = r.agent_steps / dt
         best = rate if best is None else max(best, rate)
@@ -44,8 +44,8 @@ def _measure(seconds: float) -> tuple[float, float]:
             return best, r.simulated / r.agent_steps
 
 
-def _measure_core(seconds, q):
-    q.put(_measure(seconds)[0])
+def _measure_core(seconds, share, q):
+    q.put(_measure(seconds, share)[0])
 
 
 def machine() -> str:
@@ -61,13 +61,13 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.system()}"
 
 
-def bench_kernel(seconds: float = 3.0, cores: int | None = None) -> dict:
+def bench_kernel(seconds: float = 3.0, cores: int | None = None, share: bool = True) -> dict:
     """Best-of-repeats agent-steps/s on one core, then summed over `cores` processes at once."""
     cores = cores or os.cpu_count() or 1
-    one, simulated = _measure(seconds)
+    one, simulated = _measure(seconds, share)
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
-    procs = [ctx.Process(target=_measure_core, args=(seconds, q)) for _ in range(cores)]
+    procs = [ctx.Process(target=_measure_core, args=(seconds, share, q)) for _ in range(cores)]
     for p in procs:
         p.start()
     rates = [q.get() for _ in procs]
@@ -98,7 +98,7 @@ def run_workload(run_dir, size: int = 50):
     return rd, int(gen), items
 
 
-def bench_run(run_dir, size: int = 50, repeats: int = 3) -> dict:
+def bench_run(run_dir, size: int = 50, repeats: int = 3, share: bool = True) -> dict:
     """K_run: agent-steps/s of the kernel on one core on a run's last checkpointed population
     (`run_workload`), in items of `size` genomes as the pool cuts them (best of `repeats`)."""
     from common.model.evaluate import score_population
@@ -110,7 +110,7 @@ def bench_run(run_dir, size: int = 50, repeats: int = 3) -> dict:
     for _ in range(repeats):
         t0, steps, simulated = time.perf_counter(), 0, 0
         for g, arr, m, model in items:
-            r = score_population(g, arr, m, model)
+            r = score_population(g, arr, m, model, share=share)
             steps, simulated = steps + r.agent_steps, simulated + r.simulated
         best = max(best, steps / (time.perf_counter() - t0))
     return {"agent_steps_per_s_1core": round(best), "run": str(rd.path), "generation": gen,

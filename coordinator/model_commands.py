@@ -66,6 +66,8 @@ class BenchSettings:
     seconds: float = setting(3.0, "minimum seconds per measurement", lo=0.01, hi=3600.0)
     cores: int | None = setting(None, "cores for the all-cores figure (default: all)", lo=1,
                                 hi=limits(PoolSettings, "workers")[1])
+    no_share: bool = setting(False, "run every episode alone, without the trials' shared prefixes (the same "
+                             "outcomes; to measure what sharing buys)")
 
     def __post_init__(self):
         check(self)
@@ -91,7 +93,7 @@ def validate_maze(args) -> None:
 
 def validate_bench(args) -> None:
     b = settings_from_args(BenchSettings, args)
-    args.seconds, args.cores = b.seconds, b.cores
+    args.seconds, args.cores, args.no_share = b.seconds, b.cores, b.no_share
 
 
 def cmd_maze(args) -> int:
@@ -172,7 +174,7 @@ def cmd_bench(args) -> int:
         from .ga.rundir import RunDirError
 
         try:
-            res = bench_run(args.run)
+            res = bench_run(args.run, share=not args.no_share)
         except RunDirError as exc:
             raise CLIError(str(exc)) from None
         if args.json:
@@ -184,16 +186,17 @@ def cmd_bench(args) -> int:
             print(f"1 core : {res['agent_steps_per_s_1core'] / 1e6:8.2f} M agent-steps/s (K_run; "
                   f"{100 * res['simulated_steps'] / max(1, res['agent_steps']):.0f} % of them simulated)")
         return 0
-    res = bench_kernel(seconds=args.seconds, cores=args.cores)
+    res = bench_kernel(seconds=args.seconds, cores=args.cores, share=not args.no_share)
     if args.json:
         print(json.dumps({k: res[k] for k in ("agent_steps_per_s_1core", "agent_steps_per_s_all", "cores",
                                               "simulated_steps_per_s_1core", "simulated_fraction")}))
     else:
         print(f"machine: {res['machine']}")
         print(f"workload: {res['workload']}")
-        print(f"1 core : {res['agent_steps_per_s_1core'] / 1e6:8.2f} M agent-steps/s "
-              f"({res['simulated_steps_per_s_1core'] / 1e6:.2f} M simulated: the trials share their steps "
-              f"before a token is in view)")
+        shared = ("every episode alone" if args.no_share else
+                  f"{res['simulated_steps_per_s_1core'] / 1e6:.2f} M simulated: the trials share their steps before "
+                  f"a token is in view")
+        print(f"1 core : {res['agent_steps_per_s_1core'] / 1e6:8.2f} M agent-steps/s ({shared})")
         print(f"{res['cores']} cores: {res['agent_steps_per_s_all'] / 1e6:8.2f} M agent-steps/s")
     return 0
 
