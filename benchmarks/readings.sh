@@ -3,7 +3,8 @@
 #   bash benchmarks/readings.sh            # landscape, screening, full study, the re-judged reconstruction study
 #   bash benchmarks/readings.sh full       # the full study only
 # 1. the landscape table (benchmarks/landscape.sh: 4 x 100,000 random genomes under all six readings);
-# 2. the screening (studies/readings.toml: 8 seeds x 300 generations per cell);
+# 2. the screening (studies/readings.toml: 8 seeds x 300 generations per cell; finished runs are kept in
+#    docs/study/readings/runs and restored);
 # 3. the full study of the cell its choice rule picks (studies/readings-full.toml: 20 seeds x 1500
 #    generations; finished runs are kept in docs/study/readings-full/runs and restored);
 # 4. the kept full reconstruction study judged by the readings rules (studies/reconstruction-full-readings.toml).
@@ -13,7 +14,9 @@ cd "$(dirname "$0")/.."
 if [ "${1:-}" != full ]; then
   bash benchmarks/landscape.sh
   python benchmarks/landscape_table.py > docs/study/landscape/table.md
+  python benchmarks/keep_study.py studies/readings --restore   # runs finished in earlier sessions
   coordinator study studies/readings.toml --quiet
+  python benchmarks/keep_study.py studies/readings
   python benchmarks/reconstruction_tables.py studies/readings --copy docs/study/readings > studies/readings/tables.md
   python benchmarks/keep_study.py studies/reconstruction-full-readings --restore --kept docs/study/reconstruction-full/runs
   coordinator study studies/reconstruction-full-readings.toml --quiet
