@@ -182,9 +182,9 @@ def test_every_value_of_every_option_is_checked_before_the_command_runs(command,
 def test_every_value_of_every_worker_option_is_checked(capsys):
     worker_cli.parse([])
     options = value_options(worker_cli.parser())
-    assert {"--jobs", "--warn-after", "--parent-pid", "--max-items"} <= set(options)
+    assert {"--jobs", "--warn-after", "--give-up-after", "--parent-pid", "--max-items"} <= set(options)
     for opt in options:
-        for bad in BAD_VALUES + (("-1",) if opt == "--warn-after" else ("-1", "0")):
+        for bad in BAD_VALUES + (("-1",) if opt in ("--warn-after", "--give-up-after") else ("-1", "0")):
             capsys.readouterr()
             with pytest.raises(SystemExit) as e:
                 worker_cli.parse([f"{opt}={bad}"])
@@ -293,6 +293,40 @@ def test_a_worker_given_malformed_identities_says_so_and_serves_without_them(tmp
         first = p.stderr.readline()
         assert "ignoring the identities given at start" in first and "TMAZE_LOCAL_IDENTITIES" in first
         assert p.poll() is None  # still running: waiting for its router
+    finally:
+        p.kill()
+        p.wait()
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_worker_that_reaches_no_router_gives_up_with_one_line_per_process(jobs):
+    """A mistyped endpoint ends: after --give-up-after seconds without a router each process says
+    where it looked and the worker exits 1 (its processes are not restarted)."""
+    from helpers import free_port
+
+    port = free_port()
+    out = subprocess.run([sys.executable, "-m", "worker", "--jobs", str(jobs), "--connect", f"tcp/127.0.0.1:{port}",
+                          "--give-up-after", "1", "--warn-after", "0"], capture_output=True, text=True, timeout=120,
+                         cwd=ROOT)
+    assert out.returncode == 1, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == jobs, out.stderr
+    assert all(f"no router reached at tcp/127.0.0.1:{port} in 1 s; stopping" in ln for ln in lines), out.stderr
+    assert "Traceback" not in out.stderr and ".rs:" not in out.stderr
+
+
+def test_ctrl_c_stops_a_one_process_worker_still_waiting_for_its_router():
+    """`worker --jobs 1` blocked in zenoh's open (no router yet) ends at Ctrl-C, not when it connects."""
+    import signal as sig
+
+    from helpers import free_port
+
+    p = subprocess.Popen([sys.executable, "-m", "worker", "--jobs", "1", "--connect", f"tcp/127.0.0.1:{free_port()}",
+                          "--give-up-after", "0", "--warn-after", "1"], stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        assert "not connected to a router" in p.stderr.readline()  # it is inside zenoh.open, waiting
+        p.send_signal(sig.SIGINT)
+        assert p.wait(20) != 0
     finally:
         p.kill()
         p.wait()

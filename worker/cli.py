@@ -21,6 +21,8 @@ from common.settings import SettingsError, add_flags, check, from_flags, setting
 from .loop import NO_JOB_WARN_S
 
 MAX_PID = 2**22  # Linux's pid_max limit
+GIVE_UP_S = 600.0  # a worker that reaches no router in this long stops (a mistyped endpoint ends)
+GAVE_UP = 4  # a compute process's exit code when it reached no router: the worker stops, it does not restart it
 
 
 @dataclass(frozen=True)
@@ -31,6 +33,9 @@ class WorkerSettings:
                         short="-j", shown="all cores")
     warn_after: float = setting(NO_JOB_WARN_S, "warn every WARN_AFTER seconds while no job answers, e.g. when the "
                                 "router cannot be reached or refuses us (0: never)", lo=0.0, hi=86_400.0)
+    give_up_after: float = setting(GIVE_UP_S, "stop when no router is reached in GIVE_UP_AFTER seconds from the "
+                                   "start (0: keep trying, for workers started long before their router)",
+                                   lo=0.0, hi=86_400.0 * 365)
     parent_pid: int | None = setting(None, "stop when this process is gone (set by a coordinator for its local "
                                      "workers)", lo=1, hi=MAX_PID)
     max_items: int | None = setting(None, "stop after this many items (tests)", lo=1, hi=2**62, hidden=True)
@@ -102,12 +107,12 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: i
     if parent is not None:
         _die_with_parent(parent)
     logging.basicConfig(level=args.log_level, format=f"%(asctime)s worker[{index}] %(levelname)s %(message)s")
-    if spawned:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us with SIGTERM
     stop = threading.Event()
-    # until the session is open there is nothing to tidy: SIGTERM ends us at once, even while
-    # zenoh.open blocks waiting for a router (a Python handler would not run until it returns)
+    # until the session is open there is nothing to tidy: SIGTERM (and Ctrl-C, when we are the
+    # worker's only process) end us at once, even while zenoh.open blocks waiting for a router
+    # (a Python handler would not run until it returns)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN if spawned else signal.SIG_DFL)  # a parent stops us with SIGTERM
     import zenoh
 
     from common.model.warmup import warm_kernel
@@ -118,12 +123,23 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: i
 
     warm_kernel()
     worker_id = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
-    cfg = config_from_args(args)
-    # zenoh.open blocks until a router accepts us (it retries for ever): warn meanwhile
-    watch = NoJobWatch(endpoints(cfg, "client"), args.warn_after, args.namespace).start()
+    cfg = config_from_args(args, give_up_s=args.give_up_after)
+    # zenoh.open blocks until a router accepts us (for give_up_after seconds): warn meanwhile
+    where = endpoints(cfg, "client")
+    watch = NoJobWatch(where, args.warn_after, args.namespace).start()
     try:
-        with zenoh.open(cfg) as session:
+        try:
+            session = zenoh.open(cfg)
+        except zenoh.ZError as exc:
+            logging.getLogger("worker").debug("zenoh: %s", exc)
+            logging.getLogger("worker").error("no router reached at %s in %g s; stopping (--give-up-after 0 keeps "
+                                              "trying)", ", ".join(where) or "the configured endpoints",
+                                              args.give_up_after)
+            raise SystemExit(GAVE_UP) from None
+        with session:
             signal.signal(signal.SIGTERM, lambda *_: stop.set())
+            if not spawned:
+                signal.signal(signal.SIGINT, signal.default_int_handler)
             logging.getLogger("worker").info("worker %s serving namespace %s", worker_id, args.namespace)
             try:
                 serve(session, args.namespace, worker_id, prepare, stop, args.max_items, watch,
@@ -160,6 +176,8 @@ def main(argv=None) -> int:
             _child(args, 0, spawned=False, identity=own(0))
         except KeyboardInterrupt:
             pass
+        except SystemExit as exc:
+            return 1 if exc.code == GAVE_UP else exc.code
         return 0
     from common.model.warmup import warm_kernel
 
@@ -173,6 +191,7 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     procs = {}
+    code = 0
     for i in range(args.jobs):
         procs[i] = ctx.Process(target=_child, args=(args, i, True, os.getpid(), own(i)), daemon=False)
         procs[i].start()
@@ -180,13 +199,17 @@ def main(argv=None) -> int:
         while not stopping.is_set():
             for i, p in list(procs.items()):
                 if not p.is_alive() and not stopping.is_set():
+                    if p.exitcode == GAVE_UP:
+                        stopping.set()
+                        code = 1
+                        break
                     if args.max_items is not None and p.exitcode == 0:
                         del procs[i]
                         continue
                     print(f"worker: process {i} exited ({p.exitcode}); restarting", file=sys.stderr)
                     procs[i] = ctx.Process(target=_child, args=(args, i, True, os.getpid(), own(i)))
                     procs[i].start()
-            if not procs:
+            if not procs or stopping.is_set():
                 break
             if args.parent_pid and not _alive(args.parent_pid):
                 print("worker: the coordinator that started us is gone; stopping", file=sys.stderr)
@@ -201,7 +224,7 @@ def main(argv=None) -> int:
             p.join(max(0.1, deadline - time.time()))
             if p.is_alive():
                 p.kill()
-    return 0
+    return code
 
 
 entry = entry_point(main, "worker")

@@ -3,9 +3,11 @@
 Order (later wins): zenoh's defaults, then the user's JSON5 file (`--zenoh-config`), then the
 command's own flags (`--mode`, `--listen`, `--connect`).  Multicast scouting is switched off
 unless the user's file sets it (every endpoint is explicit); shared memory is switched off
-unless a file is given (it has been seen to drop queries when all cores are busy).  Clients keep retrying to reach
-their router instead of failing at start-up, so workers may be started before the coordinator
-and survive a router restart.
+unless a file is given (it has been seen to drop queries when all cores are busy).  A session
+keeps retrying to reach its endpoints at start-up, so workers may be started before the
+coordinator and survive a router restart, unless it is given `give_up_s`: then it fails once
+that long has passed without reaching one (zenoh's own `connect/timeout_ms` and
+`exit_on_failure`, which a user's file may set instead).
 """
 from __future__ import annotations
 
@@ -32,8 +34,10 @@ def _file_sets(cfg: zenoh.Config, key: str) -> bool:
         return False
 
 
-def make_config(mode: str | None = None, listen=(), connect=(), config_file: str | Path | None = None) -> zenoh.Config:
-    """A zenoh.Config: the file's settings overridden by the given flags."""
+def make_config(mode: str | None = None, listen=(), connect=(), config_file: str | Path | None = None,
+                give_up_s: float | None = None) -> zenoh.Config:
+    """A zenoh.Config: the file's settings overridden by the given flags.  `give_up_s` (> 0):
+    opening the session fails when no endpoint is reached in that time (else it waits for ever)."""
     if config_file:
         p = Path(config_file)
         if not p.is_file():
@@ -57,10 +61,11 @@ def make_config(mode: str | None = None, listen=(), connect=(), config_file: str
             cfg.insert_json5("scouting/multicast/enabled", "false")
         if not config_file:
             cfg.insert_json5("transport/shared_memory/enabled", "false")
+        give_up = give_up_s is not None and give_up_s > 0
         if not _file_sets(cfg, "connect/exit_on_failure"):
-            cfg.insert_json5("connect/exit_on_failure", "false")
+            cfg.insert_json5("connect/exit_on_failure", "true" if give_up else "false")
         if not _file_sets(cfg, "connect/timeout_ms"):
-            cfg.insert_json5("connect/timeout_ms", "-1")
+            cfg.insert_json5("connect/timeout_ms", str(round(give_up_s * 1000)) if give_up else "-1")
     except ZenohConfigError:
         raise
     except Exception as exc:
@@ -90,9 +95,9 @@ def connect_by_default(args) -> None:
         args.connect = [DEFAULT_CONNECT]
 
 
-def config_from_args(args, mode: str | None = None) -> zenoh.Config:
+def config_from_args(args, mode: str | None = None, give_up_s: float | None = None) -> zenoh.Config:
     return make_config(mode=args.mode or mode, listen=args.listen, connect=args.connect,
-                       config_file=args.zenoh_config)
+                       config_file=args.zenoh_config, give_up_s=give_up_s)
 
 
 def endpoints(cfg: zenoh.Config, mode: str, keys=("connect/endpoints", "listen/endpoints")) -> list[str]:
