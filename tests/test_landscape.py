@@ -96,3 +96,17 @@ def test_bad_input_is_one_line_and_exit_2(argv):
     out = subprocess.run([sys.executable, "-m", "coordinator", "landscape", "--in-process", *argv],
                          capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert out.returncode == 2 and "error" in out.stderr.splitlines()[-1]
+
+
+def test_a_runs_best_agent_class_is_its_single_token_judgments(small):
+    """The class a run's progress line names (coordinator/behaviour.py) agrees with the
+    landscape's one-sided passes on every genome of one side, and is never one-sided otherwise."""
+    from coordinator.ga.run import BestClass
+
+    spec, land, sides = small
+    best = BestClass(spec, pool_client(None))
+    for side, want in ((LEFT, "always-left"), (RIGHT, "always-right")):
+        for g in np.flatnonzero(sides == side)[:3]:
+            assert best.of(land.genomes[g]) == want
+    others = {best.of(land.genomes[g]) for g in np.flatnonzero(sides == 0)[:20]}
+    assert others and others <= {"no-judgment", "partial", "discriminates"}

@@ -159,6 +159,15 @@ def test_a_run_logs_its_first_every_fiftieth_and_last_generation(capsys):
     assert capsys.readouterr().out == ""  # the display is not data
 
 
+def test_a_runs_line_names_its_best_agents_class_when_it_is_known():
+    from coordinator.ga.run import Display
+
+    p, clock, out = display(tty=False, plain_s=math.inf)
+    d = Display(False, False, 10, progress=p)
+    d.generation(gen(1, best=3500), "always-left")
+    assert out.getvalue() == "gen 1/10  best 3500 (always-left)  mean 4.2  - gen/s  2 workers  ETA ?\n"
+
+
 def test_a_resumed_run_logs_its_first_generation_and_counts_its_pace_from_it():
     from coordinator.ga.run import Display
 

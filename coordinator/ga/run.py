@@ -13,6 +13,7 @@ import numpy as np
 
 from common.wire.tmaze import GAWork
 
+from ..behaviour import SingleTokenBatch, single_class
 from ..inprocess import pool_client
 from ..pool.client import PoolClient, Submission
 from ..pool.session import Transport, open_pool
@@ -91,7 +92,7 @@ class Display:
         self.progress.show([f"run {path}: pool at {where}, {local} local workers; "
                             f"`coordinator status {path}` shows it"], final=True)
 
-    def generation(self, rec: dict) -> None:
+    def generation(self, rec: dict, best_class: str | None = None) -> None:
         if self.jsonl:
             print(json.dumps(rec), flush=True)
         if self.quiet:
@@ -104,12 +105,33 @@ class Display:
         el = now - self.t0
         rate = f"{done / el:.2f} gen/s" if done and el > 0 else "- gen/s"
         eta = eta_s(self.t0, self.first_gen, g, self.total, now)
-        line = (f"gen {g}/{self.total}  best {rec['best_total']}  mean {rec['mean_total']:.1f}  "
+        what = f" ({best_class})" if best_class else ""
+        line = (f"gen {g}/{self.total}  best {rec['best_total']}{what}  mean {rec['mean_total']:.1f}  "
                 f"{rate}  {rec['workers']} workers  ETA {fmt_duration(eta)}")
         self.progress.show([line], force=g % 50 == 0 or g == self.total or done == 0)
 
     def close(self):
         self.progress.close()
+
+
+class BestClass:
+    """The class of a generation's best agent for the progress line (always-left, always-right,
+    no-judgment, partial, discriminates; coordinator/behaviour.py): its single-token episodes, one
+    small batch (2 P + 1 episodes against a generation's 30,000) asked while the next generation
+    is out, so no worker waits for it.  Display only: nothing of it is written."""
+
+    def __init__(self, spec: RunSpec, client: PoolClient):
+        self.spec, self.client = spec, client
+        self.key: bytes | None = None
+        self.label: str | None = None
+
+    def of(self, genome: np.ndarray) -> str:
+        key = genome.tobytes()
+        if key != self.key:
+            b = SingleTokenBatch(genome, self.spec)
+            self.client.wait(b.submit(self.client))
+            self.key, self.label = key, single_class(b.single())
+        return self.label
 
 
 class GARun:
@@ -126,6 +148,7 @@ class GARun:
         self.agent_steps = 0
         self.generations = 0  # evaluated by this process
         self.last_best: int | None = None  # best total of the last generation evaluated
+        self.best_genome: np.ndarray | None = None  # and its genome
         self.saved_gen, self.saved_t = 0, time.monotonic()  # the last checkpoint written
 
     @classmethod
@@ -200,7 +223,7 @@ class GARun:
             self.checkpoint()
         self.agent_steps += b.agent_steps
         self.generations += 1
-        self.last_best = rec["best_total"]
+        self.last_best, self.best_genome = rec["best_total"], nxt.parents[0]
         self.submission = None
         return {**rec, "wall_s": round(wall, 4), "workers": workers}
 
@@ -261,12 +284,19 @@ def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: P
             r = job.run
             display.start(r.rd.path, job.endpoints, server.local_workers)
             client = pool_client(server)
+            best = None if quiet else BestClass(spec, client)
+
+            def more() -> bool:
+                return not r.done and (stop_after is None or r.generations < stop_after)
+
             try:
-                while not r.done and (stop_after is None or r.generations < stop_after):
-                    client.wait(r.submit(client))
+                sub = r.submit(client) if more() else None
+                while sub is not None:
+                    client.wait(sub)
                     rec = r.finish(server.computed())
                     eval_wall += rec["wall_s"]
-                    display.generation(rec)
+                    sub = r.submit(client) if more() else None  # the next generation goes out first
+                    display.generation(rec, best and best.of(r.best_genome))
             finally:
                 display.close()
                 try:

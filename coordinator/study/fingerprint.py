@@ -14,11 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from common.model.constants import LEFT, NONE, RIGHT, X_INIT
+from common.model.constants import LEFT, RIGHT, X_INIT
 from common.model.genome import N_IN, genome_key
 from common.wire.tmaze import EpisodesPayload, EpisodeWork
 
 from ..analysis.sweeps import Condition, initial_inputs
+from ..behaviour import DISCRIMINATES, single_accuracy, single_class, single_conditions
 from ..pool.client import PoolClient, Submission
 
 NOISE_LEVEL = 0.5  # the paper's highest noise level
@@ -32,7 +33,7 @@ BASIN_GRID = 41
 
 # Strategy classes and their thresholds (data, stated in docs/REPLICATION.md and study.html)
 CLASS_RULES = {
-    "discriminates": 0.95,  # single-token accuracy at least this
+    "discriminates": DISCRIMINATES,  # single-token accuracy at least this
     "follows-first-token": 0.9,  # of the unequal task-3 pairs, judged by the token met first
     "any-L-left": 0.9,  # task-3 P(left) at least this
 }
@@ -57,7 +58,7 @@ class Fingerprint:
         return self.single.shape[1]
 
     def single_accuracy(self) -> float:
-        return float(((self.single[0] == LEFT).sum() + (self.single[1] == RIGHT).sum()) / self.single.size)
+        return single_accuracy(self.single)
 
     def first_token_fraction(self) -> float:
         """Of the unequal task-3 pairs, the fraction judged by the token met first (the agent
@@ -77,11 +78,9 @@ class Fingerprint:
         return 1.0 - float(self.noisy[self.default])
 
     def strategy(self) -> str:
-        s = self.single.ravel()
-        if (s == s[0]).all():
-            return {LEFT: "always-left", RIGHT: "always-right", NONE: "no-judgment"}[int(s[0])]
-        if self.single_accuracy() < CLASS_RULES["discriminates"]:
-            return "partial"
+        first = single_class(self.single)
+        if first != "discriminates":
+            return first
         if self.first_token_fraction() >= CLASS_RULES["follows-first-token"]:
             return "follows-first-token"
         if self.task3_p(LEFT) >= CLASS_RULES["any-L-left"]:
@@ -94,9 +93,9 @@ def _conditions(positions: int) -> tuple[np.ndarray, np.ndarray]:
     1..P, task 2 at 1..P, task 3 at every (L, R)."""
     p = np.arange(1, positions + 1)
     pl, pr = np.meshgrid(p, p, indexing="ij")
-    left = np.concatenate([[0], p, np.zeros(positions, int), pl.ravel()])
-    right = np.concatenate([[0], np.zeros(positions, int), p, pr.ravel()])
-    return left.astype(np.int64), right.astype(np.int64)
+    single_l, single_r = single_conditions(positions)
+    return (np.concatenate([single_l, pl.ravel()]).astype(np.int64),
+            np.concatenate([single_r, pr.ravel()]).astype(np.int64))
 
 
 def basin_inputs() -> np.ndarray:
