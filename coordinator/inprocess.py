@@ -8,7 +8,7 @@ from __future__ import annotations
 from common.wire.tmaze import EpisodesPayload, EpisodeOutcomes, GAScores
 
 from .pool.client import PoolClient
-from .pool.queue import Evaluator
+from .pool.batch import Evaluator
 
 
 class TMazeEvaluator(Evaluator):

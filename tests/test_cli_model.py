@@ -9,7 +9,7 @@ import pytest
 
 import reference as ref
 from common.model.genome import GenomeError, load_genome, save_genome, split
-from common.model.maze import BUILTIN_MAZE, MazeError, builtin_maze, format_maze, load_maze, parse_maze
+from common.model.maze import BUILTIN_MAZE, MazeError, builtin_maze, format_maze, parse_maze
 
 ROOT = Path(__file__).resolve().parent.parent
 

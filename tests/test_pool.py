@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from common.wire.envelope import Item, Result
-from coordinator.pool.queue import COORDINATOR, Batch, Evaluator as BaseEvaluator, ItemPolicy, WorkQueue
+from coordinator.pool.batch import COORDINATOR, Batch, Evaluator as BaseEvaluator, ItemPolicy
+from coordinator.pool.queue import WorkQueue
 
 
 class Q(WorkQueue):
@@ -174,11 +175,11 @@ def test_expired_leases_cut_what_a_worker_may_hold_then_suspend_it():
     for k in range(q.policy.max_held):
         assert q.request("w", 1.0) is not None
     assert q.expire(3.0) == q.policy.max_held  # every lease expired: max_held strikes
-    assert q.allowance("w", 3.0) == 0 and q.request("w", 3.0) is None  # suspended for a while
-    assert q.request("w", 62.0) is None and q.allowance("w", 64.0) == 1  # then one chance
+    assert q.peers.allowance("w", 3.0) == 0 and q.request("w", 3.0) is None  # suspended for a while
+    assert q.request("w", 62.0) is None and q.peers.allowance("w", 64.0) == 1  # then one chance
     it = q.request("w", 64.0)
     assert it is not None and q.result(R(q, it[0], it[2]), 64.1)
-    assert q.allowance("w", 64.2) == q.policy.max_held  # a result wipes the strikes
+    assert q.peers.allowance("w", 64.2) == q.policy.max_held  # a result wipes the strikes
 
 
 def test_items_only_unproven_identities_hold_are_copied_at_once_for_a_worker_that_delivered():
@@ -229,11 +230,11 @@ def test_a_new_identity_outrun_by_its_backup_copy_is_proven_by_its_equal_late_re
         body = truth(far_lease.start, far_lease.count) if honest else b",".join([b"7"] * far_lease.count)
         late = Result("job", far_item, 1, q.tokens[far_item], "ok", agent_steps=far_lease.count * 10, elapsed_s=0.2, body=body)
         forged = Result("job", far_item, 1, bytes(16), "ok", agent_steps=far_lease.count * 10, elapsed_s=0.2, body=body)
-        assert not q.result(forged, 0.35) and q.peer("far").delivered == 0  # a forged token proves nothing
+        assert not q.result(forged, 0.35) and q.peers.of("far").delivered == 0  # a forged token proves nothing
         assert not q.result(late, 0.4)  # the range was accepted already: nothing changes
-        assert q.peer("far").delivered == (1 if honest or evaluator else 0)  # (a second opinion counts)
-        assert q.allowance("far", 0.5) == (4 if honest else (0 if evaluator else 1))
-        assert ("far" in q.liars) == (evaluator and not honest)
+        assert q.peers.of("far").delivered == (1 if honest or evaluator else 0)  # (a second opinion counts)
+        assert q.peers.allowance("far", 0.5) == (4 if honest else (0 if evaluator else 1))
+        assert ("far" in q.peers.liars) == (evaluator and not honest)
         assert q.batch.accepted[far_lease.start].body == truth(far_lease.start, far_lease.count)
 
 
@@ -272,7 +273,7 @@ def test_a_worker_whose_items_keep_failing_is_dropped_not_the_batch():
     for k in range(MAX_WORKER_ERRORS):
         it = q.request("bad", float(k))
         assert it is not None and q.fail(R(q, it[0], it[2], kind="error"))
-    assert q.request("bad", 10.0) is None and "bad" in q.dropped and q.batch.error is None
+    assert q.request("bad", 10.0) is None and "bad" in q.peers.dropped and q.batch.error is None
     t = 11.0
     while not q.batch.finished:
         it = q.request("good", t)
@@ -304,7 +305,7 @@ def test_reported_compute_time_is_capped_by_the_coordinators_clock():
     q.workers |= {"a"}
     it = q.request("a", 0.0)
     assert q.result(R(q, it[0], it[2], elapsed=1e6), 0.5)
-    assert q.unit_s["test"] <= 0.5 / it[2] and q.stats.compute_s <= 0.5
+    assert q.sizer.unit_s["test"] <= 0.5 / it[2] and q.stats.compute_s <= 0.5
 
 
 def test_open_batches_interleave_and_each_unit_is_computed_once():
@@ -342,8 +343,8 @@ def test_items_grow_with_the_pool_past_what_one_coordinator_serves():
         q = Q(policy)
         q.start(make_batch(20_000_000, []))  # large enough for the guided cut not to bind
         q.workers |= {f"w{k}" for k in range(workers)}
-        q.unit_s["test"] = 0.001  # measured: a millisecond per unit
-        assert q.target_s() == want
+        q.sizer.unit_s["test"] = 0.001  # measured: a millisecond per unit
+        assert q.sizer.target_s() == want
         item, start, count = q.request("w0", 0.0)
         assert count == round(want / 0.001)
 
@@ -360,7 +361,7 @@ def test_a_range_reported_failed_is_computed_by_the_coordinator_and_the_reporter
         it = q.request(f"sybil-{k}", float(k))
         assert it is not None and it[1] == 0 and q.fail(R(q, it[0], it[2], kind="error"))
     assert q.batch.error is None and ev.calls == 1 and q.batch.done[:it[2]].all()
-    assert set(q.liars) == {f"sybil-{k}" for k in range(MAX_FAILURES)}
+    assert set(q.peers.liars) == {f"sybil-{k}" for k in range(MAX_FAILURES)}
     assert q.request("sybil-0", 5.0) is None  # quarantined
 
 
@@ -373,7 +374,7 @@ def test_a_range_the_coordinator_cannot_compute_either_gives_the_batch_up_with_i
         it = q.request(f"w{k}", float(k))
         q.fail(R(q, it[0], it[2], kind="error"))
     assert "cannot be computed by the coordinator either" in q.batch.error
-    assert "this range cannot be computed anywhere" in q.batch.error and not q.liars
+    assert "this range cannot be computed anywhere" in q.batch.error and not q.peers.liars
 
 
 def _drive(q, workers, liar=None, lie=lambda body: body, t0=0.0, steps=100_000, checks_only=False):
@@ -414,7 +415,7 @@ def test_a_liar_is_caught_by_second_opinions_and_its_results_computed_again(mode
         return b",".join([str(int(parts[0]) + 1).encode()] + parts[1:]) if len(lied) == 1 else body
 
     _drive(q, ["h1", "liar", "h2"], liar="liar", lie=lie)
-    assert list(q.liars) == ["liar"]
+    assert list(q.peers.liars) == ["liar"]
     assert (values == [u * u + 1 for u in range(n)]).all()  # every unit true at the end
     assert q.batch.agent_steps == sum(c * 10 for c in (a.count for a in q.batch.accepted.values()))
 
@@ -428,7 +429,7 @@ def test_a_liar_on_a_critical_unit_is_caught_by_the_coordinator():
     q = Q(ItemPolicy(recheck=0.0, probation=0))
     q.start(make_batch(n, [], ev, critical=lambda: np.argsort(-values, kind="stable")[:5], values=values))
     _drive(q, ["h", "liar"], liar="liar", lie=lambda body: b",".join([b"10000000"] * len(body.split(b","))))
-    assert list(q.liars) == ["liar"] and (values == [u * u + 1 for u in range(n)]).all()
+    assert list(q.peers.liars) == ["liar"] and (values == [u * u + 1 for u in range(n)]).all()
     assert q.stats.evaluated >= 5
 
 
@@ -464,9 +465,9 @@ def test_the_workers_the_job_started_itself_are_not_checked_and_the_others_still
 def test_a_fraction_of_ranges_is_checked_by_a_keyed_hash_of_the_range():
     q = Q(ItemPolicy(recheck=0.1, probation=0, min_units=1))
     b = q.start(make_batch(4000, [], Evaluator()))
-    chosen = sum(q._chosen(b, s, 1) for s in range(4000))
+    chosen = sum(q.checks.chosen(b, s, 1) for s in range(4000))
     assert 300 < chosen < 500
-    assert [q._chosen(b, s, 1) for s in range(50)] == [q._chosen(b, s, 1) for s in range(50)]  # no clock, no worker
+    assert [q.checks.chosen(b, s, 1) for s in range(50)] == [q.checks.chosen(b, s, 1) for s in range(50)]  # no clock, no worker
 
 
 def test_an_honest_pool_keeps_every_result_and_confirms_the_checked_ones():
@@ -475,7 +476,7 @@ def test_an_honest_pool_keeps_every_result_and_confirms_the_checked_ones():
     q = Q(ItemPolicy(recheck=0.2))
     q.start(make_batch(n, [], Evaluator(), values=values))
     _drive(q, ["a", "b", "c"])
-    assert not q.liars and q.stats.mismatches == 0 and q.stats.confirmed > 0
+    assert not q.peers.liars and q.stats.mismatches == 0 and q.stats.confirmed > 0
     assert (values == [u * u + 1 for u in range(n)]).all()
     assert all(a.confirmed in (None, COORDINATOR, "a", "b", "c") for a in q.batch.accepted.values())
 
@@ -487,7 +488,7 @@ def test_a_liar_giving_false_second_opinions_is_caught_and_the_batch_finishes():
     q.start(make_batch(n, [], Evaluator(), values=values))
     _drive(q, ["h1", "liar", "h2"], liar="liar", lie=lambda body: b",".join([b"0"] * len(body.split(b","))),
            checks_only=True)
-    assert list(q.liars) == ["liar"] and not q.batch.checking
+    assert list(q.peers.liars) == ["liar"] and not q.batch.checking
     assert (values == [u * u + 1 for u in range(n)]).all()
 
 
@@ -501,7 +502,8 @@ def test_a_first_start_says_its_local_workers_are_starting_not_that_none_is_conn
     import zenoh
 
     from common.wire.zconfig import make_config
-    from coordinator.pool.queue import ItemPolicy, WorkQueue
+    from coordinator.pool.batch import ItemPolicy
+    from coordinator.pool.queue import WorkQueue
     from coordinator.pool.server import PoolServer
     from helpers import free_port
 

@@ -3,7 +3,6 @@
 (tests/reference.py) does, in the built-in maze and both shipped 3-wide mazes."""
 from concurrent.futures import ProcessPoolExecutor
 from itertools import product
-from pathlib import Path
 
 import numpy as np
 import pytest

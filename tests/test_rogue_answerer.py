@@ -245,7 +245,8 @@ def test_a_job_leaves_requests_for_another_session_alone():
 
     from common.wire.envelope import Item, Proof, Request, Result, decode_reply
     from common.wire.zconfig import make_config
-    from coordinator.pool.queue import Batch, ItemPolicy, WorkQueue
+    from coordinator.pool.batch import Batch, ItemPolicy
+    from coordinator.pool.queue import WorkQueue
     from coordinator.pool.server import PoolServer
 
     absorbed = []

@@ -1,7 +1,6 @@
 """Shared prefixes (docs/MODEL.md section 11): consecutive episodes of one genome and one initial
 input run their steps before a token is in view once, and no outcome changes for it."""
 import numpy as np
-import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from common.evolve import arrangements

@@ -13,7 +13,6 @@ every Position).  Beside them, the best score the paper's Agent 1 can have (Fig.
 from __future__ import annotations
 
 import json
-import sys
 import time
 import uuid
 from dataclasses import dataclass, replace

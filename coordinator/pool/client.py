@@ -14,7 +14,7 @@ from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-from .queue import Batch, Evaluator
+from .batch import Batch, Evaluator
 
 LOCAL_UNITS = 50_000  # units per item computed in process: far inside the message bounds (an episode ~110 bytes)
 

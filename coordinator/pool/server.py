@@ -376,11 +376,11 @@ class PoolServer:
                 return
             tries += 1
             ident = self.idents[num]
-            peer = self.queue.peers.get(ident.name)
-            if ident.name in self.queue.trusted or ident.name in self.queue.liars or (peer is not None and peer.held):
+            peer = self.queue.peers.records.get(ident.name)
+            if ident.name in self.queue.peers.trusted or ident.name in self.queue.peers.liars or (peer is not None and peer.held):
                 continue
             del self.idents[num]
-            self.queue.forget(ident.name)
+            self.queue.peers.forget(ident.name)
             self.workers.pop(ident.name, None)
             names = self.by_claim.get(ident.claimed)
             if names is not None:
@@ -404,7 +404,7 @@ class PoolServer:
     def trust(self) -> dict:
         """What the checks of results found, for a run's summary."""
         st = self.queue.stats
-        return {"liars": sorted(self.queue.liars), "rechecks": st.rechecks, "confirmed": st.confirmed,
+        return {"liars": sorted(self.queue.peers.liars), "rechecks": st.rechecks, "confirmed": st.confirmed,
                 "mismatches": st.mismatches, "evaluated_in_process": st.evaluated,
                 "identities": self.next_ident - 1}
 

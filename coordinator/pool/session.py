@@ -14,7 +14,8 @@ from common.wire.keys import DEFAULT_NS, check_ns
 from common.wire.zconfig import free_port, make_config
 
 from .local import start_workers, stop_workers
-from .queue import ItemPolicy, WorkQueue
+from .batch import ItemPolicy
+from .queue import WorkQueue
 from .server import PoolError, PoolServer
 from .settings import PoolSettings
 

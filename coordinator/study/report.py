@@ -16,7 +16,7 @@ from ..ga.rundir import read_history
 from common.model.mazecheck import check_maze
 from common.ops import write_csv
 
-from .claims import AGENT1_CLAIMS, CLAIMS, IDS, claims_of, decide, verdict, wilson
+from .claims import AGENT1_CLAIMS, CLAIMS, claims_of, decide, verdict, wilson
 from .fingerprint import CLASS_RULES, CLASSES, load_fingerprints
 from .spec import StudySpec, second_agent1
 

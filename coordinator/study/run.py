@@ -8,7 +8,6 @@ again resumes: finished runs are kept, interrupted ones continue from their chec
 """
 from __future__ import annotations
 
-import json
 import logging
 import time
 import uuid

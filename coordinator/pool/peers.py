@@ -1,0 +1,93 @@
+"""What a job knows of each identity that asks it for work, and what that lets it hold.
+
+An identity is one the job gave out (coordinator/pool/server.py).  A new one may hold one item at
+a time; one that has delivered `max_held`; every lease of it that expires costs one, and once
+none is left it is suspended for a while (doubling).  The identities the job started itself are
+`trusted` (their results are never checked); a `liar` (quarantined: it gave a false result) and a
+`dropped` one (its items kept failing) get nothing more.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .batch import ItemPolicy
+
+
+@dataclass
+class Peer:
+    """What the queue knows of one identity."""
+
+    delivered: int = 0  # results accepted
+    errors: int = 0  # errors since its last accepted result
+    strikes: int = 0  # leases that expired since its last accepted result
+    suspended_until: float = 0.0
+    held: int = 0  # leases out now
+    last_seen: float = -math.inf
+
+
+class Peers:
+    """Every identity's record (`of`), the standing each has (trusted, liar, dropped), and the
+    identities that delivered (`delivering`: they size the items)."""
+
+    def __init__(self, policy: ItemPolicy):
+        self.policy = policy
+        self.records: dict[str, Peer] = {}
+        self.delivering: set[str] = set()
+        self.dropped: set[str] = set()  # workers whose items failed repeatedly: they get no more
+        self.liars: dict[str, str] = {}  # quarantined workers -> why
+        self.trusted: set[str] = set()  # workers this job started itself: none of their results is checked
+
+    def of(self, worker: str) -> Peer:
+        p = self.records.get(worker)
+        if p is None:
+            p = self.records[worker] = Peer()
+        return p
+
+    def forget(self, worker: str) -> None:
+        """Drop what is known of an identity that holds nothing (the server's table is bounded)."""
+        p = self.records.get(worker)
+        if p is not None and not p.held and worker not in self.liars:
+            del self.records[worker]
+            self.delivering.discard(worker)
+
+    def allowance(self, worker: str, now: float) -> int:
+        """How many items `worker` may hold now: one for a new identity, `max_held` for one that
+        has delivered, one less for every lease of it that expired since its last result, and
+        none while it is suspended."""
+        p = self.of(worker)
+        if worker in self.liars or worker in self.dropped or now < p.suspended_until:
+            return 0
+        base = 1 if p.delivered == 0 else self.policy.max_held
+        return max(1, base - p.strikes)
+
+    def strike(self, worker: str, now: float) -> None:
+        """A lease of `worker` expired."""
+        p = self.of(worker)
+        p.strikes += 1
+        base = 1 if p.delivered == 0 else self.policy.max_held
+        if p.strikes >= base:
+            p.suspended_until = now + min(3600.0, self.policy.suspend_s * 2 ** (p.strikes - base))
+
+    def delivered(self, worker: str) -> None:
+        """A result of `worker` was accepted."""
+        p = self.of(worker)
+        p.delivered += 1
+        p.errors = p.strikes = 0
+        self.delivering.add(worker)
+
+    def proven(self, worker: str) -> bool:
+        return self.of(worker).delivered > 0
+
+    def quarantine(self, worker: str, why: str) -> bool:
+        """Mark `worker` a liar; False if it was one already."""
+        if worker in self.liars:
+            return False
+        self.liars[worker] = why
+        self.delivering.discard(worker)
+        return True
+
+    def active(self, now: float) -> set[str]:
+        """The workers that could still give a second opinion: delivered, seen lately, in good standing."""
+        return {w for w, p in self.records.items() if p.delivered and now - p.last_seen < self.policy.active_s
+                and w not in self.liars and w not in self.dropped}
