@@ -20,9 +20,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import tomllib
 import types
 import typing
 from functools import lru_cache
+from pathlib import Path
 
 
 class SettingsError(ValueError):
@@ -226,8 +228,6 @@ def from_flags(cls, args, **defaults):
 
 def load_toml(path) -> dict:
     """A TOML file as a dict, or SettingsError (unreadable, not text, not TOML) in one line."""
-    import tomllib
-    from pathlib import Path
 
     try:
         return tomllib.loads(Path(path).read_text(encoding="utf-8"))

@@ -12,8 +12,11 @@ from __future__ import annotations
 import dataclasses
 
 from common.settings import SettingsError, flagged, from_flags
+from common.wire.zconfig import ZenohConfigError, config_from_args
 
 from .errors import CLIError, UsageError
+from .pool.session import Transport
+from .spec import RunSpec, given_flat
 
 
 def limits(cls, name: str) -> tuple:
@@ -34,9 +37,7 @@ def settings_from_args(cls, args, **defaults):
 def validate_transport(args, pool):
     """The Zenoh flags and the pool settings as a Transport, with its configuration built once
     to refuse a bad file, mode or namespace now rather than once files exist."""
-    from common.wire.zconfig import ZenohConfigError, config_from_args
 
-    from .pool.session import Transport
 
     try:
         tr = Transport.from_args(args, pool)
@@ -52,7 +53,6 @@ def validate_transport(args, pool):
 def spec_from_flags(args, groups=("ga", "model", "maze")):
     """The run spec of the flags over the defaults: a rule between flags that fails is a
     UsageError, a bad --maze file a CLIError (one line)."""
-    from .spec import RunSpec, given_flat
 
     flags = given_flat(args, groups)
     maze = flags.pop("maze", None)

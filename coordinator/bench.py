@@ -8,14 +8,17 @@ import time
 
 import numpy as np
 
+from common.model.constants import POSITIONS
+from common.model.genome import random_genomes
+
+from .ga.ga import GA
+from .ga.rundir import RunDir
+
 WORKLOAD = ("200 genomes (spec initial ranges, seed 7) x tasks 1-3 x 10 trials, gate applied, in the built-in "
             "maze stem5-climb53-pair (fixed across sittings, whatever a new run's maze)")
 
 
 def _workload():
-    from common.model.constants import POSITIONS
-    from common.model.genome import random_genomes
-
     rng = np.random.default_rng(7)
     g = random_genomes(rng, 200)
     arr = {"task1": rng.integers(1, POSITIONS + 1, 10), "task2": rng.integers(1, POSITIONS + 1, 10),
@@ -84,8 +87,6 @@ def run_workload(run_dir, size: int = 50):
     model parameters and arrangements (its generation's)."""
     from common.model.evaluate import maze_arrays
 
-    from .ga.ga import GA
-    from .ga.rundir import RunDir
 
     rd = RunDir.open(run_dir)
     gen, pop = rd.load_checkpoint()

@@ -9,7 +9,12 @@ import sys
 from common.exit import entry_point
 from common.ops import LOG_LEVELS
 
+from . import model_commands, status
+from .analysis import commands as analysis
+from .analysis import landscape
 from .errors import CLIError, UsageError
+from .ga import commands as ga
+from .study import commands as study
 
 
 class _Parser(argparse.ArgumentParser):
@@ -24,12 +29,6 @@ class _Parser(argparse.ArgumentParser):
 
 
 def parser() -> argparse.ArgumentParser:
-    from . import model_commands, status
-    from .analysis import commands as analysis
-    from .analysis import landscape
-    from .ga import commands as ga
-    from .study import commands as study
-
     p = argparse.ArgumentParser(prog="coordinator", description=__doc__)
     p.add_argument("--log-level", default="WARNING", choices=LOG_LEVELS)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)

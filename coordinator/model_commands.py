@@ -8,12 +8,15 @@ from pathlib import Path
 
 import numpy as np
 
-from common.model.genome import N_IN
+from common.model.genome import N_IN, GenomeError, load_genome
 from common.model.maze import RENDER_LEGEND
+from common.model.mazecheck import check_maze
 from common.settings import add_flags, check, setting
 
 from .argcheck import limits, settings_from_args, spec_from_flags
+from .bench import bench_kernel, bench_run
 from .errors import CLIError, UsageError
+from .ga.rundir import RunDirError
 from .pool.settings import PoolSettings
 from .spec import RunSpec, add_spec_flags
 
@@ -46,8 +49,6 @@ def model_spec(args) -> RunSpec:
 
 
 def load_genome_arg(path):
-    from common.model.genome import GenomeError, load_genome
-
     try:
         return load_genome(path)
     except GenomeError as exc:
@@ -110,7 +111,6 @@ def cmd_maze(args) -> int:
 
 def maze_check(maze, args) -> int:
     """`coordinator maze FILE --check`: the paper's statements about the maze (docs/MODEL.md section 10)."""
-    from common.model.mazecheck import check_maze
 
     checks = check_maze(maze)
     if args.json:
@@ -168,10 +168,8 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import bench_kernel, bench_run
 
     if args.run is not None:
-        from .ga.rundir import RunDirError
 
         try:
             res = bench_run(args.run, share=not args.no_share)

@@ -14,10 +14,12 @@ import signal
 import sys
 import threading
 
+import zenoh
+
+from common.wire.zconfig import ZenohConfigError, add_zenoh_args, config_from_args, endpoints
+
 
 def parser() -> argparse.ArgumentParser:
-    from common.wire.zconfig import add_zenoh_args
-
     p = argparse.ArgumentParser(prog="python -m coordinator.router", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_zenoh_args(p, default_mode="router")
@@ -29,7 +31,6 @@ def main(argv=None) -> int:
     if args.mode != "router":
         print(f"router: --mode must be router (got {args.mode})", file=sys.stderr)
         return 2
-    from common.wire.zconfig import ZenohConfigError, config_from_args, endpoints
 
     try:
         cfg = config_from_args(args, mode="router")
@@ -39,7 +40,6 @@ def main(argv=None) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    import zenoh
 
     listen = endpoints(cfg, "router", ("listen/endpoints",))
     try:

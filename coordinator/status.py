@@ -11,10 +11,13 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+import zenoh
 
 from common.settings import add_flags, check, setting, to_mapping
 from common.wire import keys
@@ -24,6 +27,7 @@ from common.wire.zconfig import ZenohConfigError, add_zenoh_args, config_from_ar
 
 from .argcheck import settings_from_args
 from .errors import CLIError, UsageError
+from .ga.rundir import RunDir
 from .progress import fmt_duration
 
 log = logging.getLogger("coordinator.status")
@@ -35,7 +39,6 @@ def query_statuses(session, ns: str, timeout: float) -> tuple[list[JobStatus], i
     job's key cannot replace that job's answer) and judged on its own: garbage, a message over
     the wire's size limit, a status on another key than its job's, an error reply or a second
     answer for one job is dropped and counted, and never hides another job."""
-    import zenoh
 
     out: dict[str, JobStatus] = {}
     dropped = 0
@@ -127,7 +130,6 @@ def endpoints_of(path: Path) -> list[str]:
 
 def running_here(roots=(Path("runs"), Path("studies"))) -> list[Path]:
     """Run and study directories under `roots` whose coordinator is running now (its lock held)."""
-    from .ga.rundir import RunDir
 
     def running(p: Path) -> bool:  # a run holds its own lock; a study's runs hold theirs
         return RunDir.in_use(p) or (p / "runs").is_dir() and any(RunDir.in_use(r) for r in (p / "runs").iterdir())
@@ -165,15 +167,12 @@ def validate(args) -> None:
 
 def _reason(exc: Exception) -> str:
     """zenoh's error text without the Rust source location it carries ("... at /home/.../x.rs:12.")."""
-    import re
 
     text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     return re.sub(r"\s+at\s+\S+\.rs:\d+\.?", "", text).strip().rstrip(".") or type(exc).__name__
 
 
 def cmd_status(args) -> int:
-    import zenoh
-
     cfg = args._cfg
     try:
         session = zenoh.open(cfg)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import ctypes
 import logging
 import multiprocessing as mp
 import os
@@ -13,12 +14,16 @@ import time
 import uuid
 from dataclasses import dataclass
 
+import zenoh
+
 from common.exit import entry_point
 from common.ops import LOG_LEVELS, MAX_PROCESSES
-from common.wire.envelope import LOCAL_IDENTITIES_ENV, LocalIdentity, ProtocolError
 from common.settings import SettingsError, add_flags, check, from_flags, setting, to_mapping
+from common.wire.envelope import LOCAL_IDENTITIES_ENV, LocalIdentity, ProtocolError
+from common.wire.keys import check_ns
+from common.wire.zconfig import ZenohConfigError, add_zenoh_args, config_from_args, connect_by_default, endpoints
 
-from .loop import NO_JOB_WARN_S
+from .loop import NO_JOB_WARN_S, NoJobWatch, OverBudget, serve
 
 MAX_PID = 2**22  # Linux's pid_max limit
 GIVE_UP_S = 600.0  # a worker that reaches no router in this long stops (a mistyped endpoint ends)
@@ -46,8 +51,6 @@ class WorkerSettings:
 
 
 def parser() -> argparse.ArgumentParser:
-    from common.wire.zconfig import add_zenoh_args
-
     p = argparse.ArgumentParser(prog="worker", description=__doc__)
     add_flags(p, WorkerSettings)
     add_zenoh_args(p, default_mode="client")
@@ -57,8 +60,6 @@ def parser() -> argparse.ArgumentParser:
 def parse(argv=None) -> argparse.Namespace:
     """The worker's arguments, every one checked: bad input ends here with argparse's usage line
     and one error line, exit 2."""
-    from common.wire.keys import check_ns
-    from common.wire.zconfig import ZenohConfigError, config_from_args, connect_by_default
 
     p = parser()
     args = p.parse_args(argv)
@@ -85,8 +86,6 @@ def _die_with_parent(parent: int) -> None:
     checks our parent every second where that is not available."""
     if sys.platform.startswith("linux"):
         try:
-            import ctypes
-
             libc = ctypes.CDLL(None, use_errno=True)
             libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
         except (OSError, AttributeError):
@@ -113,13 +112,9 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: i
     # (a Python handler would not run until it returns)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN if spawned else signal.SIG_DFL)  # a parent stops us with SIGTERM
-    import zenoh
-
-    from common.model.warmup import warm_kernel
-    from common.wire.zconfig import config_from_args, endpoints
 
     from common.compute import prepare
-    from .loop import NoJobWatch, OverBudget, serve
+    from common.model.warmup import warm_kernel
 
     warm_kernel()
     worker_id = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"

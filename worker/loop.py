@@ -3,17 +3,23 @@ answers with the next item), and hold a liveliness token so jobs can requeue our
 die.  Stateless in what matters: nothing an item's result depends on survives between items,
 except a cache of the blobs jobs name by digest (what it lacks is fetched again; content is
 checked against its name).  The loop knows envelopes only; what an item means is the business
-of the `prepare(kind, body, fetch)` function it serves.  Each job gives the worker an identity
-on first contact (a Credential in its reply); every later request proves it (`Credentials`).
+of the `prepare(kind, body, fetch)` function it serves.
 
-Anyone may answer on a job's key in its place (a rogue).  So the worker knows each answer by the
-Zenoh session that sent it: it takes at most one answer per session and job from a query, keeps
-the identities of each session apart, and addresses every request that carries a result, or
-asks for the next item, to the session whose item it was (`Request.to`; a job ignores requests
-addressed to another session, the worker every other session's answer to them).  Items of every
-answering session are computed in turn, so a session that answers "no work", garbage or bogus
-items gets its share of the worker's asks and no more (`Sessions` logs once a job answered by
-several sessions)."""
+The pipeline is `Serving` (at the end of this file; `serve()` runs it): receive an item, compute
+it while the next one is already asked for, deliver its result with the next request.  The
+classes before it are its parts, in the order an item meets them: `Answers` reads a query's
+replies, `Sessions` and `Credentials` tell the answering sessions apart and prove the identity
+each job gave the worker on first contact, `Poll` is an idle worker's waiting request,
+`BlobCache` the blobs, `Hand` the items held, `JobLog` and `NoJobWatch` what it logs.
+
+Why sessions matter: anyone may answer on a job's key in its place (a rogue).  So the worker
+knows each answer by the Zenoh session that sent it: it takes at most one answer per session
+and job from a query, keeps the identities of each session apart, and addresses every request
+that carries a result, or asks for the next item, to the session whose item it was
+(`Request.to`; a job ignores requests addressed to another session, the worker every other
+session's answer to them).  Items of every answering session are computed in turn, so a
+session that answers "no work", garbage or bogus items gets its share of the worker's asks and
+no more (`Sessions` logs once a job answered by several sessions)."""
 from __future__ import annotations
 
 import logging
@@ -27,7 +33,17 @@ import zenoh
 from common.ops import Call, StillWaiting, ThrottledLog
 from common.wire import keys
 from common.wire.codec import digest as blob_name
-from common.wire.envelope import MAX_PROOFS, Credential, Item, NoWork, ProtocolError, Proof, Request, Result, decode_reply
+from common.wire.envelope import (
+    MAX_PROOFS,
+    Credential,
+    Item,
+    NoWork,
+    Proof,
+    ProtocolError,
+    Request,
+    Result,
+    decode_reply,
+)
 
 log = logging.getLogger("worker")
 

@@ -1,12 +1,13 @@
 """Load (or compile, once, into numba's on-disk cache) the kernels before serving work."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 
 def warm_kernel() -> float:
     """Run one tiny batch and one traced episode; returns the seconds it took."""
-    import time
 
     from .evaluate import evaluate_population, trace_episode
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 from pathlib import Path
 
 import zenoh
@@ -117,7 +118,6 @@ def endpoints(cfg: zenoh.Config, mode: str, keys=("connect/endpoints", "listen/e
 
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port free on `host` right now."""
-    import socket
 
     with socket.socket() as s:
         s.bind((host, 0))

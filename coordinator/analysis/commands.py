@@ -9,20 +9,25 @@ import sys
 import time
 import uuid
 from contextlib import contextmanager
+from dataclasses import dataclass
+from math import isqrt
 from pathlib import Path
 
 import numpy as np
-
-from dataclasses import dataclass
-from math import isqrt
 
 from common.model.genome import N_IN
 from common.ops import write_csv
 from common.settings import add_flags, check, setting, to_mapping
 from common.wire.tmaze import MAX_ITEM_EPISODES
+from common.wire.zconfig import add_zenoh_args
 
 from ..argcheck import limits, settings_from_args, validate_transport
 from ..errors import CLIError, UsageError
+from ..ga.rundir import RunDir, RunDirError, read_history
+from ..model_commands import load_genome_arg, model_spec, positions_arg
+from ..pool.server import PoolError
+from ..pool.session import open_pool
+from ..pool.settings import PoolSettings
 from ..progress import Progress, eta_s, fmt_duration
 from ..spec import MAX_GENERATIONS, GASettings, RunSpec, add_spec_flags, given_flat
 from .sweeps import LEVELS, Sweeper, sweep_basin, sweep_default, sweep_single, sweep_task3
@@ -73,8 +78,6 @@ class SweepProgress:
 # ------------------------------------------------------------------------------ inputs
 
 def _open_run(run_dir: Path):
-    from ..ga.rundir import RunDir, RunDirError
-
     try:
         return RunDir.open(run_dir)
     except RunDirError as exc:
@@ -84,7 +87,6 @@ def _open_run(run_dir: Path):
 def _agents_of_run(rd, gens: list[int] | None) -> dict[str, tuple[int, np.ndarray]]:
     """{"Agent k (gen g)": (g, genome)}: by default Agent 1 of generation 100 (or the run's
     first tenth) and Agent 2 of the last generation."""
-    from ..model_commands import load_genome_arg
 
     done = rd.best_generations()
     if not done:
@@ -104,7 +106,6 @@ def _genomes(args) -> tuple[dict[str, np.ndarray], RunSpec, Path | None]:
     """The genomes to analyse, the spec they are analysed in, and the run directory if any:
     --run takes the run's agents in the run's own maze and parameters; --genome takes the
     model flags and --maze."""
-    from ..model_commands import load_genome_arg, model_spec
 
     if getattr(args, "run", None):
         flags = given_flat(args, ("model", "maze"))
@@ -142,7 +143,6 @@ def _check_out(args, default: Path) -> Path:
 
 def _validate_common(args, positions: int) -> None:
     """The options `sweep` and `analyze` share: sizes, seed, local workers, Zenoh flags."""
-    from ..pool.settings import PoolSettings
 
     st = settings_from_args(SweepSettings, args)
     args.episodes, args.seed, args.grid = st.episodes, st.seed, st.grid
@@ -222,7 +222,6 @@ def _runner(args, genomes: dict[str, np.ndarray], spec: RunSpec, out: Path):
     """A Sweeper in `spec`'s maze and parameters, on the pool (or in-process with --in-process).
     Its cache (`out/.cache`, per condition) lets a stopped sweep started again compute only
     what is missing; a sweep that ends well removes it."""
-    from ..pool.session import open_pool
 
     g = np.stack(list(genomes.values()))
     progress = SweepProgress(args.quiet)
@@ -299,8 +298,6 @@ def run_basins(r: Sweeper, specs: list[tuple[int, str, int, int, int]], inputs, 
 
 
 def cmd_sweep(args) -> int:
-    from ..pool.server import PoolError
-
     genomes, spec, run_dir, out = args._genomes, args._spec, args._run_dir, args._out
     out.mkdir(parents=True, exist_ok=True)
     names = list(genomes)
@@ -346,8 +343,6 @@ def traces_of(genomes: dict, maze, params) -> dict:
 
 
 def cmd_analyze(args) -> int:
-    from ..ga.rundir import read_history
-    from ..pool.server import PoolError
     from .figures import fig3_history, fig4_traces
     from .report import write_report
 
@@ -432,9 +427,7 @@ def _report_numbers(numbers, names, levels, hi, pd, ps, p3):
 
 
 def add_commands(sub) -> None:
-    from common.wire.zconfig import add_zenoh_args
 
-    from ..model_commands import positions_arg
 
     def common(p):
         add_flags(p, SweepSettings)

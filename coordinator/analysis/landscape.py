@@ -12,6 +12,7 @@ every Position).  Beside them, the best score the paper's Agent 1 can have (Fig.
 """
 from __future__ import annotations
 
+import argparse
 import json
 import time
 import uuid
@@ -22,13 +23,17 @@ import numpy as np
 
 from common.model.constants import CRASH_COUNTS, GATES, LEFT, RIGHT
 from common.model.params import MAX_POINTS, MAX_T_MAX, MAX_TRIALS, ModelParams
-from common.settings import check, setting
+from common.settings import add_flags, check, setting
 from common.wire.tmaze import EpisodesPayload, EpisodeWork, GAWork
+from common.wire.zconfig import add_zenoh_args
 
 from ..argcheck import settings_from_args, spec_from_flags, validate_transport
 from ..errors import CLIError
 from ..ga.ga import GA
 from ..inprocess import pool_client
+from ..pool.server import PoolError
+from ..pool.session import open_pool
+from ..pool.settings import PoolSettings
 from ..progress import Progress, fmt_duration
 from ..spec import MAX_POPULATION, RunSpec, add_spec_flags
 
@@ -165,9 +170,6 @@ def summary(totals: np.ndarray, sides: np.ndarray, at_least=AT_LEAST) -> dict:
 
 
 def cmd_landscape(args) -> int:
-    from ..pool.server import PoolError
-    from ..pool.session import open_pool
-
     spec, n = args._spec, args._settings.genomes
     progress = Progress(args.quiet, tty_s=0.2, plain_s=30.0)
     t0 = time.monotonic()
@@ -236,8 +238,6 @@ def _text(r: dict) -> str:
 
 
 def _at(v: str) -> tuple[int, ...]:
-    import argparse
-
     try:
         vals = tuple(int(x) for x in v.split(","))
     except ValueError:
@@ -250,8 +250,6 @@ def _at(v: str) -> tuple[int, ...]:
 
 
 def validate_landscape(args) -> None:
-    from ..pool.settings import PoolSettings
-
     args._settings = settings_from_args(LandscapeSettings, args)
     args._spec = spec_from_flags(args)
     workers = args.workers if args.workers is not None else (0 if args.connect else -1)
@@ -259,9 +257,6 @@ def validate_landscape(args) -> None:
 
 
 def add_commands(sub) -> None:
-    from common.settings import add_flags
-    from common.wire.zconfig import add_zenoh_args
-
     p = sub.add_parser("landscape", help="random genomes' scores before any evolution, under the score's readings")
     add_flags(p, LandscapeSettings)
     p.add_argument("--at", type=_at, default=AT_LEAST, help="totals to count genomes at or above (default: 3500,2900)")

@@ -9,12 +9,13 @@ from pathlib import Path
 from common.settings import SettingsError, add_flags, from_mapping, given, load_toml, to_mapping
 from common.wire.zconfig import ZenohConfigError, add_zenoh_args
 
+from ..argcheck import validate_transport
 from ..errors import CLIError, UsageError
 from ..pool.server import PoolError
 from ..pool.settings import PoolSettings
-from ..spec import RunSpec, add_spec_flags, given_flat
+from ..spec import MAX_GENERATIONS, RunSpec, add_spec_flags, given_flat
+from .run import run
 from .rundir import RunDirError
-
 
 RUN_ERRORS = (RunDirError, ZenohConfigError, PoolError, ValueError)  # what a run or a study says as CLIError
 
@@ -46,8 +47,6 @@ def settings_of(args) -> tuple[RunSpec, PoolSettings]:
 
 def validate(args) -> None:
     """Every argument of `coordinator run`, before anything is written (coordinator/argcheck.py)."""
-    from ..argcheck import validate_transport
-    from ..spec import MAX_GENERATIONS
 
     if args.resume:
         flags = ["--" + k.replace("_", "-") for k in given_flat(args)] + (["--config"] if args.config else [])
@@ -60,8 +59,6 @@ def validate(args) -> None:
 
 
 def cmd_run(args) -> int:
-    from .run import run
-
     if not hasattr(args, "_transport"):
         validate(args)
     spec, tr = args._spec, args._transport

@@ -4,6 +4,9 @@ from __future__ import annotations
 import json
 import logging
 import math
+import queue
+import resource
+import threading
 import time
 import uuid
 from dataclasses import asdict
@@ -36,9 +39,6 @@ class Writer:
     next generation while this one's files are written.  `flush()` waits for them."""
 
     def __init__(self):
-        import queue
-        import threading
-
         self.q: "queue.Queue" = queue.Queue()
         self.error: BaseException | None = None
         self.thread = threading.Thread(target=self._loop, daemon=True, name="rundir-writer")
@@ -327,7 +327,5 @@ def _summary(r: GARun, server, wall: float, eval_wall: float) -> dict:
 
 
 def _cpu_s() -> float:
-    import resource
-
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime

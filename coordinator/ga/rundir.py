@@ -25,6 +25,7 @@ from common.ops import append_event
 from common.settings import SettingsError
 
 from ..spec import MazeSource, RunSpec
+from .ga import GA
 
 FORMAT = 2  # of settings.json and checkpoint.npz; format 1 (before the run spec) is read, not resumed
 HISTORY_COLUMNS = ("generation", "best_task1", "best_task2", "best_task3", "best_total",
@@ -243,7 +244,6 @@ class RunDir:
         self.lock()
         try:
             if self.resumable and self.unstarted(self.path):  # stopped before its first checkpoint
-                from .ga import GA
 
                 self._history = hashlib.sha256()
                 self._headers()

@@ -87,7 +87,8 @@ class WorkQueue:
         self.stats = QueueStats()
         self.workers: set[str] = set()  # alive (liveliness tokens): sizes the items
         self.peers = Peers(self.policy)
-        self.checks = Checks(self, self.peers, self.policy, self.stats, self.events)
+        # (the server sets `events` after this: the checks write through whatever it is then)
+        self.checks = Checks(self, self.peers, self.policy, self.stats, lambda kind, **kw: self.events(kind, **kw))
         self._turn = 0  # round robin over open batches
         self.now = 0.0  # the latest time the queue was told
 

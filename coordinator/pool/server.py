@@ -4,10 +4,10 @@ liveliness watch.
 Queries and liveliness changes are taken from channel handlers in our own loop (`poll`), never
 in zenoh callbacks.  Every request is validated; a malformed one is answered with an error
 reply, logged and written to the events at a bounded rate, and dropped: a bad message never
-stops the job.  Workers are the identities this job gives them: a request without a valid proof
-for this job gets a new identity and its credential in the reply; a proof that does not check,
-or whose counter is not above the last, is refused.  Workers are counted from their accepted
-results, not from liveliness tokens or requests.  Other sessions may answer on the job's key (a
+stops the job.  Workers are the identities this job gives them (identities.py): a request
+without a valid proof for this job gets a new identity and its credential in the reply; a proof
+that does not check, or whose counter is not above the last, is refused.  Workers are counted
+from their accepted results (tally.py), not from liveliness tokens or requests.  Other sessions may answer on the job's key (a
 rogue in the job's place): a request addressed to another session (`Request.to`) is left to it
 untouched.
 """
@@ -15,21 +15,20 @@ from __future__ import annotations
 
 import logging
 import queue as queue_mod
-import secrets
 import threading
 import time
-from collections import OrderedDict, deque
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 
 import zenoh
 
 from common.ops import Limiter, StillWaiting
 from common.wire import keys
-from common.wire.envelope import KEY_BYTES, Credential, LocalIdentity, NoWork, ProtocolError, Request
-from common.wire.status import MAX_WORKERS, JobStatus, WorkerStatus
+from common.wire.envelope import LocalIdentity, NoWork, ProtocolError, Request
+from common.wire.status import JobStatus
 
+from .identities import Identities, Refused
 from .queue import WorkQueue
+from .tally import Tally
 
 log = logging.getLogger("coordinator")
 
@@ -38,41 +37,7 @@ class PoolError(RuntimeError):
     """The pool cannot finish a batch (an item fails on every worker)."""
 
 
-RATE_WINDOW_S = 60.0  # agent-steps per second are measured over the last minute
-MAX_IDENTS = 10_000  # identities kept; past this, the longest silent one that holds nothing is forgotten
 EVENT_EVERY_S = 1.0  # a kind of event that a client can cause at will is written at most this often
-
-
-@dataclass
-class _Ident:
-    """An identity this job gave: its number, secret key, the highest request counter seen, and
-    the name it is shown under (the name the worker gave, and the number)."""
-
-    id: int
-    key: bytes
-    claimed: str
-    n: int = 0
-
-    @property
-    def name(self) -> str:
-        return f"{self.claimed[:180]}#{self.id}"
-
-
-@dataclass
-class _Worker:
-    """What one worker has done for this job."""
-
-    items: int = 0
-    agent_steps: int = 0
-    errors: int = 0
-    last_seen: float = 0.0
-    recent: deque = field(default_factory=deque)  # (time, agent-steps) of recent results
-
-
-def _prune(recent: deque, now: float) -> None:
-    """Keep the last minute of (time, agent-steps): memory stays flat however long the job."""
-    while recent and recent[0][0] < now - RATE_WINDOW_S:
-        recent.popleft()
 
 
 @contextmanager
@@ -87,12 +52,6 @@ def _answering(query, what: str):
         query.drop()
 
 
-def _rate(recent: deque, now: float, since: float) -> float:
-    _prune(recent, now)
-    span = min(RATE_WINDOW_S, max(1e-9, now - since))
-    return sum(w for _, w in recent) / span
-
-
 STARTING_NOTICE_S = 30.0  # the local workers' start is told once, within this long of the wait's start
 
 
@@ -105,11 +64,9 @@ class PoolServer:
         self.events = events or (lambda kind, **kw: None)
         self.limit = Limiter(EVENT_EVERY_S)
         queue.events = self.events
-        self.idents: OrderedDict[int, _Ident] = OrderedDict()  # by number, the most recently heard last
-        self.by_claim: dict[str, set[str]] = {}  # a name workers gave -> the identities using it
-        self.next_ident = 1
         self.key = keys.job_work(ns, self.job)
         self.zid = str(session.zid())  # the session workers see as the replier (reply.replier_id)
+        self.idents = Identities(self.job, self.zid, queue.peers)
         self.elsewhere = 0  # requests addressed to another session on this key, left alone
         self.queryable = session.declare_queryable(self.key)
         self.status_key = keys.job_status(ns, self.job)
@@ -130,9 +87,7 @@ class PoolServer:
         self.started = self.last_request = time.monotonic()
         self.heard = False  # a request has come in
         self.local_workers = 0  # worker processes this job started itself (open_pool)
-        self.workers: dict[str, _Worker] = {}  # every worker that asked for work
-        self.recent: deque = deque()  # (time, agent-steps) of recent accepted results
-        self.items_done = 0
+        self.tally = Tally(self.started)  # what each worker has done for this job
         # the client's description of the job for its status: kind, name, seed, done, total, unit, eta_s
         self.describe = lambda: {"kind": "run", "name": self.job, "seed": None, "done": 0, "total": 0,
                                  "unit": "batch", "eta_s": None}
@@ -253,7 +208,7 @@ class PoolServer:
         else:
             self.alive.discard(worker)
             self.queue.workers.discard(worker)
-            n = sum(self.queue.worker_gone(ident) for ident in self.by_claim.get(worker, ()))
+            n = sum(self.queue.worker_gone(ident) for ident in self.idents.by_claim.get(worker, ()))
             self.events("worker_left", worker=worker, requeued=n)
 
     def throttled(self, kind: str, **kw) -> bool:
@@ -290,14 +245,20 @@ class PoolServer:
             self.elsewhere += 1
             query.drop()
             return
-        ident, cred = self._identify(req, query)
-        if ident is None:
+        try:
+            ident, cred, forgotten = self.idents.of(req)
+        except Refused as exc:
+            self._bad(query, str(exc))
             query.drop()
             return
+        for gone in forgotten:
+            self.tally.workers.pop(gone, None)
+        if cred is not None:
+            self.throttled("identity", worker=ident.name, identities=len(self.idents))
         now = time.monotonic()
         self.last_request, self.heard = now, True
         name = ident.name
-        w = self._worker(name, now)
+        w = self.tally.worker(name, now)
         accepted = True
         if req.result is not None:
             res = req.result
@@ -313,12 +274,7 @@ class PoolServer:
             else:
                 accepted = self.queue.result(res, now)
                 if accepted:
-                    w.items += 1
-                    w.agent_steps += res.agent_steps
-                    for recent in (w.recent, self.recent):
-                        recent.append((now, res.agent_steps))
-                        _prune(recent, now)
-                    self.items_done += 1
+                    self.tally.delivered(w, res.agent_steps, now)
         item = self.queue.request(name, now, auth=cred)
         if item is not None:
             self._reply(query, item)
@@ -327,104 +283,23 @@ class PoolServer:
         else:
             self._reply(query, NoWork(self.job, retry_ms=0 if req.wait else 5, accepted=accepted, auth=cred).encode())
 
-    def _identify(self, req: Request, query) -> tuple[_Ident | None, Credential | None]:
-        """The identity a request acts under, and the credential to hand out if it is new: the
-        one its proof for this job shows, or, with no proof (or one of an identity this job has
-        forgotten), a new one.  A proof that does not check, or a counter not above the last
-        (a replay), refuses the request: (None, None)."""
-        p = req.proof(self.job, self.zid)
-        if p is not None:
-            ident = self.idents.get(p.id)
-            if ident is not None:
-                if not p.valid(ident.key):
-                    self._bad(query, f"the proof for identity {p.id} does not check")
-                    return None, None
-                if p.n <= ident.n:
-                    self._bad(query, f"request counter {p.n} of identity {p.id} is not above the last ({ident.n})")
-                    return None, None
-                ident.n = p.n
-                self.idents.move_to_end(p.id)
-                return ident, None
-        ident = _Ident(self.next_ident, secrets.token_bytes(KEY_BYTES), req.worker)  # a secret, never seeded
-        self.next_ident += 1
-        self.idents[ident.id] = ident
-        self.by_claim.setdefault(ident.claimed, set()).add(ident.name)
-        self._forget_idents()
-        self.throttled("identity", worker=ident.name, identities=len(self.idents))
-        return ident, Credential(ident.id, ident.key)
-
     def local_identities(self, n: int) -> list[LocalIdentity]:
-        """`n` identities for the worker processes this job starts itself, handed to them at their
-        start (never over the network): their results are trusted, so the queue computes none
-        of them a second time (docs/DEPLOY.md, threat model)."""
-        out = []
-        for k in range(n):
-            ident = _Ident(self.next_ident, secrets.token_bytes(KEY_BYTES), f"local-{k + 1}")
-            self.next_ident += 1
-            self.idents[ident.id] = ident
-            self.by_claim.setdefault(ident.claimed, set()).add(ident.name)
-            self.queue.trust(ident.name)
-            out.append(LocalIdentity(self.job, self.zid, Credential(ident.id, ident.key)))
-        return out
-
-    def _forget_idents(self) -> None:
-        """Keep at most MAX_IDENTS identities: forget the longest silent ones that hold no lease,
-        never a quarantined one (it stays refused) nor a local one."""
-        tries = 0
-        for num in list(self.idents):
-            if len(self.idents) <= MAX_IDENTS or tries > 1000:
-                return
-            tries += 1
-            ident = self.idents[num]
-            peer = self.queue.peers.records.get(ident.name)
-            if ident.name in self.queue.peers.trusted or ident.name in self.queue.peers.liars or (peer is not None and peer.held):
-                continue
-            del self.idents[num]
-            self.queue.peers.forget(ident.name)
-            self.workers.pop(ident.name, None)
-            names = self.by_claim.get(ident.claimed)
-            if names is not None:
-                names.discard(ident.name)
-                if not names:
-                    del self.by_claim[ident.claimed]
-
-    def _worker(self, worker: str, now: float) -> _Worker:
-        w = self.workers.get(worker)
-        if w is None:
-            if len(self.workers) >= MAX_WORKERS:  # forget the one silent longest
-                del self.workers[min(self.workers, key=lambda k: self.workers[k].last_seen)]
-            w = self.workers[worker] = _Worker()
-        w.last_seen = now
-        return w
+        """`n` trusted identities for the worker processes this job starts itself (Identities.local)."""
+        return self.idents.local(n)
 
     def computed(self) -> int:
         """How many workers had results accepted."""
-        return sum(1 for w in self.workers.values() if w.items)
+        return self.tally.computed()
 
     def trust(self) -> dict:
         """What the checks of results found, for a run's summary."""
         st = self.queue.stats
         return {"liars": sorted(self.queue.peers.liars), "rechecks": st.rechecks, "confirmed": st.confirmed,
                 "mismatches": st.mismatches, "evaluated_in_process": st.evaluated,
-                "identities": self.next_ident - 1}
+                "identities": self.idents.given}
 
     def status(self) -> JobStatus:
-        now = time.monotonic()
-        d = self.describe()
-        q = self.queue
-        leases: dict[str, int] = {}
-        for lease in q.leases.values():
-            leases[lease.worker] = leases.get(lease.worker, 0) + 1
-        queued = sum(b.n - b.next_start + sum(c for _, c in b.retry) for b in q.batches.values())
-        rows = [WorkerStatus(wid, wid.rsplit("-", 2)[0] if wid.count("-") >= 2 else "", w.items, w.agent_steps,
-                             round(_rate(w.recent, now, self.started), 1), round(now - w.last_seen, 2), w.errors,
-                             leases.get(wid, 0))
-                for wid, w in sorted(self.workers.items()) if w.items]  # only workers that delivered
-        others = max(0, len(self.idents) - len(rows))  # the identities that have not delivered: a count
-        return JobStatus(self.job, d["kind"], str(d["name"])[:200], d["seed"], int(d["done"]), int(d["total"]),
-                         d["unit"], self.items_done, len(q.leases), int(queued), q.stats.requeued,
-                         round(_rate(self.recent, now, self.started), 1), d["eta_s"], round(now - self.started, 2),
-                         rows, others)
+        return self.tally.status(self.job, self.describe(), self.queue, len(self.idents))
 
     def _blob(self, query) -> None:
         """Answer a blob query: the bytes of an open batch's blob named in the key, else an error."""

@@ -2,6 +2,7 @@
 measured across seeds."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -9,16 +10,17 @@ from pathlib import Path
 from common.settings import SettingsError, add_flags
 from common.wire.zconfig import add_zenoh_args
 
+from ..argcheck import settings_from_args, validate_transport
 from ..errors import CLIError, UsageError
 from ..ga.commands import RUN_ERRORS, speed_text
 from ..pool.settings import PoolSettings
+from .run import StudyError, run_study
+from .spec import MAX_SEEDS, load_study
 
 
 def validate(args) -> None:
     """Every argument of `coordinator study` and every run of its file, before anything is
     written (coordinator/argcheck.py)."""
-    from ..argcheck import settings_from_args, validate_transport
-    from .spec import MAX_SEEDS, load_study
 
     try:
         study = load_study(Path(args.study))
@@ -40,7 +42,6 @@ def validate(args) -> None:
 def only_cells(study, names: list[str]):
     """The study with only the named cells (in the file's order), or SettingsError naming a cell
     the file does not have."""
-    import dataclasses
 
     have = [c.name for c in study.cells]
     unknown = [n for n in names if n not in have]
@@ -50,8 +51,6 @@ def only_cells(study, names: list[str]):
 
 
 def cmd_study(args) -> int:
-    from .run import StudyError, run_study
-
     study, out, tr = args._study, args._out, args._transport
     try:
         summary = run_study(study, out, tr, concurrency=args.concurrency, quiet=args.quiet)

@@ -17,9 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from common.model.genome import load_genome
+from common.ops import append_event
 
-from ..ga.rundir import RunDir, RunDirError, atomic_write, read_history
 from ..ga.run import GARun, Writer
+from ..ga.rundir import RunDir, RunDirError, atomic_write, read_history
 from ..inprocess import pool_client
 from ..pool.client import PoolClient
 from ..pool.session import Transport, open_pool
@@ -201,7 +202,7 @@ class StudyProgress:
 def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: int | None = None,
               quiet: bool = False) -> dict:
     """Run (or resume) every run of the study, then write its tables and page; returns a summary."""
-    from .report import write_study  # the page needs matplotlib: loaded only when written
+    from .report import write_study  # the page needs matplotlib (about a second): loaded only when written
 
     out = Path(out)
     runs_dir = out / "runs"
@@ -222,8 +223,6 @@ def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: in
     events = out / "events.jsonl"
 
     def event(kind, **kw):
-        from common.ops import append_event
-
         append_event(events, kind, **kw)
 
     t0 = time.monotonic()  # reset once the pool is up: the figure is over evaluation time
