@@ -12,7 +12,6 @@ import hashlib
 
 import numpy as np
 
-from common.model.evaluate import trace_episode
 from common.model.maze import NO_TOKEN
 
 WINDOW = (10, 40)  # steps of the climb whose outputs are classified (inclusive, counted from 0)
@@ -43,6 +42,8 @@ def agent_dynamics(genome: np.ndarray, spec) -> dict:
     whole: (P,) ids of task 1's motor choices from first sight to the end, of those in the
     FIRST_STEPS steps from first sight, and of its whole trajectory, at each Position (equal ids:
     equal sequences)."""
+    from common.model.evaluate import trace_episode  # the compiled kernel: loaded when a run is traced
+
     maze, params = spec.maze.load(), spec.model
     d = trace_episode(genome, NO_TOKEN, NO_TOKEN, maze=maze, params=params)
     motor = np.full((params.t_max, 3), np.nan)
