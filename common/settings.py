@@ -24,7 +24,8 @@ import tomllib
 import types
 import typing
 from functools import lru_cache
-from pathlib import Path
+
+from .textfile import read_text
 
 
 class SettingsError(ValueError):
@@ -228,12 +229,8 @@ def from_flags(cls, args, **defaults):
 
 def load_toml(path) -> dict:
     """A TOML file as a dict, or SettingsError (unreadable, not text, not TOML) in one line."""
-
+    text = read_text(path, "settings file", SettingsError)
     try:
-        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise SettingsError(f"cannot read {path}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise SettingsError(f"{path} is not a text file") from None
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SettingsError(f"{path} is not valid TOML: {exc}") from None

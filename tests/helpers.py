@@ -10,9 +10,11 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -123,6 +125,56 @@ class Procs:
     def close(self):
         for p in self.procs:
             p.stop()
+
+
+def client_session(port: int):
+    """A Zenoh client session to the router on 127.0.0.1:`port` (what an attacker or a probe opens)."""
+    import zenoh
+
+    from common.wire.zconfig import make_config
+
+    return zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"]))
+
+
+def decoded(replies, kind=None) -> list:
+    """The messages of a query's good replies that decode (and are of `kind`, if given); the
+    others are skipped, as a worker skips them."""
+    from common.wire.envelope import decode_reply
+
+    out = []
+    for r in replies:
+        if r.ok is None:
+            continue
+        try:
+            msg = decode_reply(r.ok.payload.to_bytes())
+        except Exception:
+            continue
+        if kind is None or isinstance(msg, kind):
+            out.append(msg)
+    return out
+
+
+@contextmanager
+def attacking(attack, port: int, counts: dict):
+    """`attack(port, stop, counts)` on its own thread for the block, stopped and joined after it."""
+    stop = threading.Event()
+    t = threading.Thread(target=attack, args=(port, stop, counts), daemon=True)
+    t.start()
+    try:
+        yield stop
+    finally:
+        stop.set()
+        t.join(30)
+
+
+def reference_run(run: list[str], name: str = "reference"):
+    """A module's fixture called `name`: the directory of `run` with one local worker, nothing done to it."""
+
+    @pytest.fixture(scope="module", name=name)
+    def reference(tmp_path_factory):
+        return undisturbed_run(tmp_path_factory.mktemp(name), run)[0]
+
+    return reference
 
 
 def undisturbed_run(tmp: Path, run: list[str]) -> tuple[Path, dict]:

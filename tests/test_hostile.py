@@ -13,26 +13,21 @@ import msgpack
 import numpy as np
 import pytest
 
-from helpers import assert_same_run, free_port, generation_of, undisturbed_run
+from helpers import assert_same_run, attacking, client_session, decoded, free_port, generation_of, reference_run
 
 RUN = ["--name", "h", "--seed", "21", "--population", "120", "--generations", "12"]
 
 
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    return undisturbed_run(tmp_path_factory.mktemp("ref"), RUN)[0]
+reference = reference_run(RUN)
 
 
 def _attack(port: int, stop: threading.Event, counts: dict) -> None:
     """Every attack at once, until `stop`."""
-    import zenoh
-
-    from common.wire.envelope import VERSION, Item, Request, Result, decode_reply
+    from common.wire.envelope import VERSION, Item, Request, Result
     from common.wire.tmaze import GAScores
-    from common.wire.zconfig import make_config
 
     rng = np.random.default_rng(0)
-    with zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
+    with client_session(port) as s:
         # a rogue queryable on every job key: it answers late, with garbage, on the real job's key
         rogue = s.declare_queryable("tmaze/job/**")
 
@@ -49,16 +44,7 @@ def _attack(port: int, stop: threading.Event, counts: dict) -> None:
         threading.Thread(target=late, daemon=True).start()
         body = GAScores(np.full((4, 4), 1000, dtype=np.int64) * [1, 1, 1, 3]).encode()
         while not stop.is_set():
-            job_reply = list(s.get("tmaze/job/*/work", payload=Request("evil-probe").encode(), timeout=2))
-            items = []
-            for r in job_reply:
-                if r.ok is not None:
-                    try:
-                        msg = decode_reply(r.ok.payload.to_bytes())
-                    except Exception:
-                        continue
-                    if isinstance(msg, Item):
-                        items.append(msg)
+            items = decoded(s.get("tmaze/job/*/work", payload=Request("evil-probe").encode(), timeout=2), Item)
             for it in items:
                 # (sent without waiting for the answers: its own rogue queryable would hold each query
                 # for its timeout, and the workers no longer wait for it, so the run is quick)
@@ -90,14 +76,9 @@ def test_a_run_survives_every_hostile_client_at_once(reference, procs, tmp_path)
     procs.worker(port)
     procs.worker(port)
     c.wait_line(lambda l: (generation_of(l) or 0) >= 1)
-    stop, counts = threading.Event(), {"rogue": 0, "forged": 0, "garbage": 0}
-    t = threading.Thread(target=_attack, args=(port, stop, counts), daemon=True)
-    t.start()
-    try:
+    counts = {"rogue": 0, "forged": 0, "garbage": 0}
+    with attacking(_attack, port, counts):
         assert c.wait(300) == 0, c.stderr()
-    finally:
-        stop.set()
-        t.join(30)
     assert_same_run(reference, tmp_path / "runs" / "h-21")
     summary = json.loads(c.all_lines[-1])["summary"]
     assert counts["forged"] > 0 and counts["garbage"] > 0 and counts["rogue"] > 0, counts

@@ -2,45 +2,26 @@
 identity to make a range "fail on 3 workers", requests under an honest worker's name and forged
 proofs of its identity, 40 hoarders beside 2 honest workers, a flood of malformed requests, and
 scores the score rule does not allow.  Each run ends with the history of an undisturbed one."""
+import contextlib
 import json
-import threading
 import time
 
 import numpy as np
 import pytest
 
-from helpers import Procs, assert_same_run, free_port, generation_of, undisturbed_run
+from helpers import (Procs, assert_same_run, attacking, client_session, decoded, free_port, generation_of,
+                     reference_run, undisturbed_run)
 
 RUN = ["--name", "hp", "--seed", "23", "--population", "120", "--generations", "12"]
 
 
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    return undisturbed_run(tmp_path_factory.mktemp("ref"), RUN)[0]
-
-
-def _session(port):
-    import zenoh
-
-    from common.wire.zconfig import make_config
-
-    return zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"]))
+reference = reference_run(RUN)
 
 
 def _items(replies):
-    from common.wire.envelope import Item, decode_reply
+    from common.wire.envelope import Item
 
-    out = []
-    for r in replies:
-        if r.ok is None:
-            continue
-        try:
-            msg = decode_reply(r.ok.payload.to_bytes())
-        except Exception:
-            continue
-        if isinstance(msg, Item):
-            out.append(msg)
-    return out
+    return decoded(replies, Item)
 
 
 def _status_rows(s):
@@ -67,7 +48,7 @@ def _sybil_and_impersonator(port, stop, counts):
     from common.wire.envelope import Proof, Request, Result
 
     rng = np.random.default_rng(1)
-    with _session(port) as s:
+    with client_session(port) as s:
         while not stop.is_set():
             rows = _status_rows(s)
             names = [r.id.rsplit("#", 1)[0] for r in rows] + [f"sybil-{counts['asked']}"]
@@ -99,14 +80,9 @@ def test_errors_from_rotating_and_borrowed_identities_neither_stop_the_run_nor_d
     procs.worker(port)
     procs.worker(port)
     c.wait_line(lambda l: (generation_of(l) or 0) >= 1)
-    stop, counts = threading.Event(), {"asked": 0, "errors": 0, "forged_proofs": 0, "jobs": set()}
-    t = threading.Thread(target=_sybil_and_impersonator, args=(port, stop, counts), daemon=True)
-    t.start()
-    try:
+    counts = {"asked": 0, "errors": 0, "forged_proofs": 0, "jobs": set()}
+    with attacking(_sybil_and_impersonator, port, counts):
         assert c.wait(300) == 0, c.stderr()
-    finally:
-        stop.set()
-        t.join(30)
     run_dir = tmp_path / "runs" / "hp-23"
     assert_same_run(reference, run_dir)
     summary = json.loads(c.all_lines[-1])["summary"]
@@ -123,7 +99,7 @@ def _hoarders(port, stop, counts, n=40):
     from common.wire.envelope import Proof, Request
 
     creds = {}  # hoarder -> (job, credential, counter)
-    with _session(port) as s:
+    with client_session(port) as s:
         while not stop.is_set():
             for k in range(n):
                 auth = []
@@ -135,15 +111,7 @@ def _hoarders(port, stop, counts, n=40):
                 counts["asked"] += 1
                 replies = s.get("tmaze/job/*/work", payload=Request(f"hoarder-{k}", wait=False,
                                                                     auth=[] if fresh else auth).encode(), timeout=2)
-                for r in replies:
-                    if r.ok is None:
-                        continue
-                    from common.wire.envelope import decode_reply
-
-                    try:
-                        msg = decode_reply(r.ok.payload.to_bytes())
-                    except Exception:
-                        continue
+                for msg in decoded(replies):
                     if msg.auth is not None and not fresh:
                         creds[k] = (msg.job, msg.auth, 0)
                     counts["held"] += type(msg).__name__ == "Item"
@@ -165,25 +133,19 @@ def test_forty_hoarders_beside_two_honest_workers_cost_under_half_the_run_time(p
     def timed(attack: bool):
         (tmp_path / ("attacked" if attack else "plain")).mkdir()
         ps = Procs(tmp_path / ("attacked" if attack else "plain"))
-        stop, counts = threading.Event(), {"asked": 0, "held": 0, "rows": 0}
-        t = None
+        counts = {"asked": 0, "held": 0, "rows": 0}
         try:
             port = free_port()
             out = tmp_path / ("attacked" if attack else "plain") / "runs"
             c = ps.coordinator(out, *RUN_HOARD, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
             ps.worker(port)
             ps.worker(port)
-            if attack:
-                t = threading.Thread(target=_hoarders, args=(port, stop, counts), daemon=True)
-                t.start()
-            c.wait_line(lambda l: (generation_of(l) or 0) >= 1)
-            t0 = time.monotonic()
-            assert c.wait(600) == 0, c.stderr()
-            wall = time.monotonic() - t0
+            with attacking(_hoarders, port, counts) if attack else contextlib.nullcontext():
+                c.wait_line(lambda l: (generation_of(l) or 0) >= 1)
+                t0 = time.monotonic()
+                assert c.wait(600) == 0, c.stderr()
+                wall = time.monotonic() - t0
         finally:
-            stop.set()
-            if t is not None:
-                t.join(30)
             ps.close()
         assert_same_run(ref_dir, out / "hh-24")
         return wall, counts, json.loads(c.all_lines[-1])["summary"]
@@ -206,7 +168,7 @@ def test_a_flood_of_bad_requests_is_written_to_the_events_at_a_bounded_rate(refe
     c.wait_line(lambda l: (generation_of(l) or 0) >= 1)
     sent = 0
     t0 = time.monotonic()
-    with _session(port) as s:
+    with client_session(port) as s:
         while c.p.poll() is None and time.monotonic() - t0 < 8:
             for _ in range(50):
                 s.get("tmaze/job/*/work", payload=b"\x93garbage", timeout=1)

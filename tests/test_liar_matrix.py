@@ -16,6 +16,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from helpers import reference_run  # noqa: E402
+
 RUN = ["--name", "lm", "--seed", "25", "--population", "120", "--generations", "12"]
 MODES = ["max", "zero", "noisy", "inverted", "one-in-50"]
 
@@ -40,11 +42,9 @@ def lie(mode: str, scores: np.ndarray, k: int, lo: np.ndarray, hi: np.ndarray, r
 def liar_main(port: int, mode: str, log: str) -> None:
     import threading
 
-    import zenoh
-
-    from common.wire.tmaze import PAYLOADS, GAScores, score_bounds
-    from common.wire.zconfig import make_config
     from common.compute import prepare
+    from common.wire.tmaze import PAYLOADS, GAScores, score_bounds
+    from helpers import client_session
     from worker.loop import serve
 
     rng = np.random.default_rng(0)
@@ -68,17 +68,13 @@ def liar_main(port: int, mode: str, log: str) -> None:
 
         return run_and_lie, steps
 
-    with zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
+    with client_session(port) as s:
         with open(log, "a") as fh:
             fh.write("ready\n")
         serve(s, "tmaze", f"liar-{mode}", lying, threading.Event())
 
 
-@pytest.fixture(scope="module")
-def honest(tmp_path_factory):
-    from helpers import undisturbed_run
-
-    return undisturbed_run(tmp_path_factory.mktemp("honest"), RUN)[0]
+honest = reference_run(RUN, "honest")
 
 
 @pytest.mark.slow

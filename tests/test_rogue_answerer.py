@@ -19,7 +19,7 @@ import time
 import numpy as np
 import pytest
 
-from helpers import Procs, assert_same_run, free_port, generation_of, undisturbed_run
+from helpers import Procs, assert_same_run, client_session, decoded, free_port, generation_of, reference_run
 
 RUN = ["--name", "ra", "--seed", "31", "--population", "400", "--generations", "10"]
 RUN_DIR = "ra-31"
@@ -27,17 +27,7 @@ SLOW = 3.0  # an attacked run may take this many times the undisturbed one...
 SLACK_S = 20.0  # ...plus this (the 2 cores are shared with background studies)
 
 
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    return undisturbed_run(tmp_path_factory.mktemp("ref"), RUN)[0]
-
-
-def _session(port):
-    import zenoh
-
-    from common.wire.zconfig import make_config
-
-    return zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"]))
+reference = reference_run(RUN)
 
 
 def _job_id(port, seconds=60.0) -> str:
@@ -45,7 +35,7 @@ def _job_id(port, seconds=60.0) -> str:
     from common.wire.status import JobStatus
 
     end, pause = time.monotonic() + seconds, 0.05
-    with _session(port) as s:
+    with client_session(port) as s:
         while time.monotonic() < end:
             for r in s.get("tmaze/job/*/status", timeout=2):
                 if r.ok is not None:
@@ -75,7 +65,7 @@ class Rogue:
         arr = {"task1": np.arange(1, 4), "task2": np.arange(1, 3), "task3": np.ones((1, 2), int)}
         self.body = GAPayload(self.rng.uniform(-1, 1, (4, 360)), arr, ModelParams()).encode()
         self._Item, self._NoWork, self._Credential = Item, NoWork, Credential
-        self.session = _session(port)
+        self.session = client_session(port)
         self.queryable = self.session.declare_queryable("tmaze/job/**")
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -85,7 +75,7 @@ class Rogue:
         """A just-declared queryable may miss the first queries: ask a key only the rogue
         answers until it does (with back-off)."""
         end, pause = time.monotonic() + seconds, 0.02
-        with _session(self.port) as probe:
+        with client_session(self.port) as probe:
             while time.monotonic() < end:
                 if any(r.ok is not None for r in probe.get("tmaze/job/probe/work", timeout=1)):
                     return
@@ -154,7 +144,7 @@ class Rogue:
 
     def close(self) -> None:
         self.stopped = True
-        with _session(self.port) as probe:  # wakes the thread up if it waits for a query
+        with client_session(self.port) as probe:  # wakes the thread up if it waits for a query
             list(probe.get("tmaze/job/probe/work", timeout=1))
         self.thread.join(10)
         assert not self.thread.is_alive()
@@ -243,7 +233,7 @@ def test_a_job_leaves_requests_for_another_session_alone():
     session is not this job's."""
     import zenoh
 
-    from common.wire.envelope import Item, Proof, Request, Result, decode_reply
+    from common.wire.envelope import Item, Proof, Request, Result
     from common.wire.zconfig import make_config
     from coordinator.pool.batch import Batch, ItemPolicy
     from coordinator.pool.queue import WorkQueue
@@ -262,7 +252,7 @@ def test_a_job_leaves_requests_for_another_session_alone():
             end = time.monotonic() + 0.5
             while time.monotonic() < end:
                 server.poll(0.01)
-            return [decode_reply(r.ok.payload.to_bytes()) for r in handler if r.ok is not None]
+            return decoded(handler)
 
         elsewhere = "abcdef0123456789"
         assert server.zid != elsewhere

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.textfile import read_text
+
 from .constants import POSITIONS
 from .params import MAX_POSITIONS
 
@@ -310,13 +312,4 @@ def format_maze(maze: Maze) -> str:
 
 def load_maze(path: str | Path) -> Maze:
     """The maze in the file `path`, named after the file."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise MazeError(f"cannot read maze file {p}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise MazeError(f"maze file {p} is not a text file") from None
-    except ValueError:  # a NUL in the name (found by Hypothesis)
-        raise MazeError(f"maze file name {str(path)!r} holds a NUL character") from None
-    return parse_maze(text, name=p.name)
+    return parse_maze(read_text(path, "maze file", MazeError), name=Path(path).name)
