@@ -200,3 +200,65 @@ def test_scores_the_score_rule_does_not_allow_are_refused_at_decode():
     for row in ([16600, 16600, 16600, 49800], [int(lo[0]) - 5, 0, 0, int(lo[0]) - 5]):
         with pytest.raises(ProtocolError, match="what the score rule allows"):
             GAScores.decode(GAScores(np.array([row], np.int64)).encode(), (lo, hi))
+
+
+def _units(item) -> int:
+    """Units (genomes) an item of a GA run holds."""
+    from common.wire.tmaze import PAYLOADS
+
+    payload = PAYLOADS[item.kind].decode(item.body)
+    return payload.n if item.kind == "ga-offspring" else len(payload.genomes)
+
+
+def _first_hoarders(port, stop, counts, n=5):
+    """`n` identities that ask from the run's first second and never answer: they keep their
+    credentials (so each holds what a newcomer may) and record every item's size."""
+    from common.wire.envelope import Item, Proof, Request
+
+    creds = {}  # hoarder -> (job, credential, counter)
+    with client_session(port) as s:
+        while not stop.is_set():
+            for k in range(n):
+                auth = []
+                if k in creds:
+                    job, cred, m = creds[k]
+                    creds[k] = (job, cred, m + 1)
+                    auth = [Proof.make(job, cred, m + 1)]
+                counts["asked"] += 1
+                for msg in decoded(s.get("tmaze/job/*/work", payload=Request(f"early-{k}", wait=False, auth=auth)
+                                         .encode(), timeout=2)):
+                    if msg.auth is not None:
+                        creds[k] = (msg.job, msg.auth, 0)
+                    if isinstance(msg, Item):
+                        counts["units"].append(_units(msg))
+            time.sleep(0.05)
+
+
+def test_hoarders_present_before_any_honest_worker_hold_little_and_no_lease_is_waited_out(
+        reference, procs, tmp_path):
+    """Issue 27: five identities take items from the run's first second, before any honest worker
+    exists, and never answer.  An identity that has delivered nothing gets at most remaining /
+    (2 x 32) units (here 4, the least an item holds, of the first generation's 120), so the hoarders
+    hold little; the honest workers, proven by their first small items, copy what the hoarders
+    hold: no lease of the run expires (a generation that waited for one would wait 30 s), and the
+    history is an undisturbed run's."""
+    from coordinator.pool.batch import ItemPolicy
+
+    port = free_port()
+    c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    counts = {"asked": 0, "units": []}
+    with attacking(_first_hoarders, port, counts):
+        end = time.monotonic() + 60
+        while len(counts["units"]) < 5 and time.monotonic() < end:  # every hoarder holds an item
+            time.sleep(0.1)
+        assert len(counts["units"]) >= 5, counts
+        procs.worker(port)
+        procs.worker(port)
+        assert c.wait(300) == 0, c.stderr()
+    assert_same_run(reference, tmp_path / "runs" / "hp-23")
+    first_cap = -(-120 // (2 * ItemPolicy().new_share))
+    assert max(counts["units"]) <= max(ItemPolicy().min_units, first_cap), counts["units"]
+    events = [json.loads(line) for line in (tmp_path / "runs" / "hp-23" / "events.jsonl").read_text().splitlines()]
+    assert not [e for e in events if e["event"] == "lease_expired"]
+    summary = json.loads(c.all_lines[-1])["summary"]
+    assert summary["workers"] == 2 and summary["duplicates"] > 0  # the hoarders' items were copied

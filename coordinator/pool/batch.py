@@ -61,6 +61,8 @@ class ItemPolicy:
     straggler_min_s: float = 1.0
     max_copies: int = 3  # leases of one range at once
     max_held: int = 4  # items one worker that has delivered may hold (a new identity: 1)
+    new_share: int = 32  # an identity that has delivered nothing gets at most remaining / (2 x this) units:
+    # hoarders present when a generation starts hold little of it, and honest newcomers prove themselves fast
     suspend_s: float = 60.0  # no items for this long (doubling) once expired leases use up the allowance
     recheck: float = PoolSettings.recheck  # fraction of ranges computed again on another worker
     probation: int = 2  # the first results of every identity are all computed again

@@ -45,13 +45,18 @@ class ItemSizer:
         self.policy, self.pool_size = policy, pool_size
         self.unit_s: dict[str, float] = {}  # measured seconds per unit of each stream (moving average)
 
-    def units(self, b: Batch, fresh: int) -> int:
-        """Units for the next item of `b` (fresh: units of every open batch not handed out yet)."""
+    def units(self, b: Batch, fresh: int, new: bool = False) -> int:
+        """Units for the next item of `b` (fresh: units of every open batch not handed out yet),
+        for an identity that has delivered nothing if `new`."""
         p = self.policy
-        share = math.ceil(fresh / (2 * self.pool_size()))
+        share = self.new_cap(fresh) if new else math.ceil(fresh / (2 * self.pool_size()))
         unit = self.unit_s.get(b.stream)
         size = share if unit is None else max(1, int(self.target_s() / unit))
         return min(max(p.min_units, min(size, share)), b.max_units, b.n - b.next_start)
+
+    def new_cap(self, fresh: int) -> int:
+        """The most units an identity that has delivered nothing gets of `fresh` units."""
+        return max(self.policy.min_units, math.ceil(fresh / (2 * max(self.pool_size(), self.policy.new_share))))
 
     def target_s(self) -> float:
         """The compute time wanted of one item: the policy's, or more when the pool is so large
@@ -196,18 +201,25 @@ class WorkQueue:
         if not open_ or peer.held >= self.peers.allowance(worker, now):
             return None
         proven = peer.delivered > 0
+        new = not proven and worker not in self.peers.trusted  # what it may take is bounded
+        fresh = sum(x.n - x.next_start + sum(c for _, c in x.retry) for x in open_)
         check = False
         got = None
         b = next((b for b in open_ if b.retry), None)
         if b is not None:
-            got = (b, *b.retry.pop(0))
+            start, count = b.retry.pop(0)
+            cap = self.sizer.new_cap(fresh) if new else count
+            if count > cap:  # a newcomer takes the head of a requeued range; the rest waits for the next
+                b.retry.insert(0, (start + cap, count - cap))
+                count = cap
+            got = (b, start, count)
         if got is None and proven:  # second opinions go to workers that have delivered
             got = self.checks.wanted_of(worker, open_)
             check = got is not None
         if got is None:
             b = next((b for b in open_ if b.next_start < b.n), None)
             if b is not None:
-                count = self.sizer.units(b, sum(x.n - x.next_start for x in open_))
+                count = self.sizer.units(b, sum(x.n - x.next_start for x in open_), new)
                 got = (b, b.next_start, count)
                 b.next_start += count
                 self._turn += 1
