@@ -273,3 +273,45 @@ def test_a_job_leaves_requests_for_another_session_alone():
         ask(Request("w-a", ok, auth=[Proof.make("job-s", a.auth, 3, server.zid)], to=server.zid))
         assert absorbed == [tuple(map(int, a.body.decode().split(":")))] and a.item not in server.queue.leases
         server.close()
+
+
+def test_a_lease_is_requeued_by_its_identitys_own_token_never_by_a_name():
+    """Issue 27: anyone may declare a worker token under any name (`local-1`, the name the job's
+    own workers show): declared and withdrawn, it requeues nothing, nor does an identity token
+    with a tag made without the identity's key.  The identity's own token (its tag a MAC under
+    its key, what the worker holding it declares) requeues its leases when it goes."""
+    import zenoh
+
+    from common.wire import keys
+    from common.wire.zconfig import make_config
+    from coordinator.pool.batch import Batch, ItemPolicy
+    from coordinator.pool.queue import WorkQueue
+    from coordinator.pool.server import PoolServer
+
+    port = free_port()
+    events = []
+    with zenoh.open(make_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"])) as session:
+        server = PoolServer(session, "tmaze-t", WorkQueue("job-l", ItemPolicy(min_units=2)),
+                            events=lambda kind, **kw: events.append((kind, kw)))
+        (mine,) = server.local_identities(1)
+        name = server.idents.known[mine.cred.id].name
+        b = server.queue.start(Batch(8, "test", lambda s, c: b"x", lambda s, c, body: None))
+        assert server.queue.request(name, time.monotonic()) is not None
+        held = set(server.queue.leases)
+
+        def declared_then_withdrawn(key: str) -> None:
+            with client_session(port) as attacker:
+                token = attacker.liveliness().declare_token(key)
+                time.sleep(0.3)
+                token.undeclare()
+                end = time.monotonic() + 1.0
+                while time.monotonic() < end:
+                    server.poll(0.01)
+
+        declared_then_withdrawn(keys.worker_token("tmaze-t", "local-1"))
+        declared_then_withdrawn(keys.identity_token("tmaze-t", "job-l", mine.cred.id, "0" * 32))
+        assert set(server.queue.leases) == held and not b.retry  # nothing requeued
+        declared_then_withdrawn(keys.identity_token("tmaze-t", "job-l", mine.cred.id, mine.cred.alive_tag("job-l")))
+        assert not server.queue.leases and b.retry and b.requeued == 1
+        assert [kw for kind, kw in events if kind == "identity_gone"] == [{"worker": name, "requeued": 1}]
+        server.close()

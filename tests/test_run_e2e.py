@@ -57,8 +57,41 @@ def test_external_workers_and_a_worker_killed_mid_run(reference, procs, tmp_path
     assert_same_run(reference[0], tmp_path / "runs" / "t-11")
     events = [json.loads(l) for l in (tmp_path / "runs" / "t-11" / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "worker_left" for e in events)
+    assert any(e["event"] == "identity_gone" for e in events)  # its identity's token went with its session
     summary = json.loads(c.all_lines[-1])["summary"]
     assert summary["rechecks"] + summary["evaluated_in_process"] > 0  # workers it did not start are checked
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                    out.append(int(d.name))
+            except (OSError, IndexError, ValueError):
+                pass
+    return out
+
+
+def test_a_killed_local_worker_process_has_its_leases_requeued_by_its_identitys_token(reference, procs, tmp_path):
+    """Issue 27: the identities of the workers a job starts itself are given at their start; a
+    local compute process killed mid-run takes its identity tokens with its session, so the job
+    requeues its leases as soon as the router tells it (event identity_gone), not after their
+    30 s timeout; the run equals an undisturbed one."""
+    c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "2")
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 2)
+    (worker,) = [p for p in _children(c.p.pid) if b"worker" in Path(f"/proc/{p}/cmdline").read_bytes()]
+    compute = [p for p in _children(worker) if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()]
+    assert len(compute) == 2
+    killed = time.time()
+    os.kill(compute[0], 9)
+    assert c.wait() == 0, c.stderr()
+    assert_same_run(reference[0], tmp_path / "runs" / "t-11")
+    events = [json.loads(l) for l in (tmp_path / "runs" / "t-11" / "events.jsonl").read_text().splitlines()]
+    gone = [e for e in events if e["event"] == "identity_gone" and e["time"] >= killed - 0.01]
+    assert gone and gone[0]["worker"].startswith("local-"), events[-5:]
+    print(f"a killed local worker's identity token went {gone[0]['time'] - killed:.3f} s after the kill")
 
 
 def test_worker_joining_mid_run_gets_work(procs, tmp_path):

@@ -145,15 +145,40 @@ class Credentials:
     (job, session) pairs heard from most recently.  Each proof names its session, so that an
     identity a rogue hands out for a real job's id never stands in for the real one."""
 
-    def __init__(self, most: int = 1000):
+    def __init__(self, most: int = 1000, declare=None):
         self.data: OrderedDict[tuple, list] = OrderedDict()
         self.most = most
+        self.declare = declare  # (job, credential) -> the identity's liveliness token, held while it is known
+        self.tokens: dict[tuple, object] = {}
 
     def learn(self, job: str, session: str | None, cred: Credential, counter: int = 0) -> None:
-        self.data[(job, session)] = [cred, counter]
-        self.data.move_to_end((job, session))
+        pair = (job, session)
+        old = self.data.get(pair)
+        self.data[pair] = [cred, counter]
+        self.data.move_to_end(pair)
+        if old is None or old[0] != cred:
+            self._withdraw(pair)
+            if self.declare is not None:
+                try:
+                    self.tokens[pair] = self.declare(job, cred)
+                except Exception as exc:  # (the job then requeues by lease timeout alone)
+                    log.debug("identity token for %s not declared: %s", job, exc)
         while len(self.data) > self.most:
-            self.data.popitem(last=False)
+            gone, _ = self.data.popitem(last=False)
+            self._withdraw(gone)
+
+    def _withdraw(self, pair: tuple) -> None:
+        token = self.tokens.pop(pair, None)
+        if token is not None:
+            try:
+                token.undeclare()
+            except Exception:
+                pass
+
+    def close(self) -> None:
+        """Withdraw every identity token."""
+        for pair in list(self.tokens):
+            self._withdraw(pair)
 
     def proofs(self, job: str | None = None, session: str | None = None) -> list[Proof]:
         """The proof for `job` at `session`, or for the most recent pairs (job None); each
@@ -488,7 +513,7 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: thread
     if own_watch:
         watch = NoJobWatch(ns=ns).start()
     watch.session = session
-    token = session.liveliness().declare_token(keys.worker_token(ns, worker_id))  # keep alive
+    token = session.liveliness().declare_token(keys.worker_token(ns, worker_id))  # keep alive (counts us)
     serving = Serving(session, ns, worker_id, prepare, stop, watch)
     for ident in identities:  # its counter starts at the clock: a restarted process still counts upward
         serving.creds.learn(ident.job, ident.session, ident.cred, time.time_ns())
@@ -496,6 +521,7 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: thread
         return serving.run(max_items)
     finally:
         serving.jobs.left()
+        serving.creds.close()
         token.undeclare()
         if own_watch:
             watch.stop()
@@ -526,7 +552,8 @@ class Serving:
         self.jobs = JobLog()
         self.sessions = Sessions()
         self.blobs = BlobCache()
-        self.creds = Credentials()
+        self.creds = Credentials(declare=lambda job, cred: session.liveliness().declare_token(
+            keys.identity_token(ns, job, cred.id, cred.alive_tag(job))))
         self.poll: Poll | None = None  # the waiting request to every job in flight
         self.turn_due, self.turn_wait = 0.0, 0.0  # when a busy worker may poll again, and the back-off
 

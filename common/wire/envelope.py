@@ -74,12 +74,22 @@ class Credential:
     def to_obj(self) -> dict:
         return {"id": int(self.id), "key": bytes(self.key)}
 
+    def alive_tag(self, job: str) -> str:
+        """The last chunk of this identity's liveliness token for `job` (keys.identity_token): a MAC
+        under its key, so that no one without the key can declare or withdraw it."""
+        return alive_tag(self.key, job, self.id)
+
     @classmethod
     def from_obj(cls, obj) -> "Credential":
         if not isinstance(obj, dict):
             raise ProtocolError("credential is not a map")
         key = _sized(obj, "key", KEY_BYTES, "credential key", "credential")
         return cls(count(obj, "id", MAX_ITEM_ID, "credential"), key)
+
+
+def alive_tag(key: bytes, job: str, ident: int) -> str:
+    """An identity's liveliness tag for `job` (hex, 32 digits): HMAC-SHA256 under its key."""
+    return hmac.new(bytes(key), f"alive\0{job}\0{int(ident)}".encode(), hashlib.sha256).hexdigest()[:32]
 
 
 LOCAL_IDENTITIES_ENV = "TMAZE_LOCAL_IDENTITIES"  # a job's identities for the workers it starts itself

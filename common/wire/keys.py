@@ -7,7 +7,11 @@
     {ns}/job/{job}/blob/{d} one job's blobs, each named by the hex sha256 d of its content
                             (a generation's parents); workers fetch what their cache lacks
     {ns}/job/*/status       what `coordinator status` queries: every job answers
-    {ns}/worker/{worker}    a worker's liveliness token, watched by every job
+    {ns}/worker/{worker}    a worker's liveliness token, watched by every job (it counts the
+                            workers alive; a name anyone may declare, so it requeues nothing)
+    {ns}/alive/{job}/{id}/{tag}  the liveliness token of identity `id` of one job, declared by the
+                            worker holding it; `tag` is a MAC under the identity's key, so only its
+                            holder (and the job) can make it: when it goes, so do its leases
 """
 from __future__ import annotations
 
@@ -73,6 +77,26 @@ def worker_token(ns: str, worker: str) -> str:
 
 def workers(ns: str) -> str:
     return f"{ns}/worker/*"
+
+
+def identity_token(ns: str, job: str, ident: int, tag: str) -> str:
+    return f"{ns}/alive/{job}/{int(ident)}/{tag}"
+
+
+def identity_tokens(ns: str, job: str) -> str:
+    return f"{ns}/alive/{job}/*/*"
+
+
+def identity_of(ns: str, job: str, key) -> tuple[int, str] | None:
+    """(identity number, tag) of one job's identity token, or None if the key is not one."""
+    key = str(key)
+    prefix = f"{ns}/alive/{job}/"
+    if not key.startswith(prefix):
+        return None
+    parts = key[len(prefix):].split("/")
+    if len(parts) != 2 or not parts[0].isdigit() or not re.fullmatch(r"[0-9a-f]{32}", parts[1]):
+        return None
+    return int(parts[0]), parts[1]
 
 
 def _chunk_between(key, prefix: str, suffix: str = "") -> str | None:

@@ -13,6 +13,7 @@ untouched.
 """
 from __future__ import annotations
 
+import hmac
 import logging
 import queue as queue_mod
 import threading
@@ -23,7 +24,7 @@ import zenoh
 
 from common.ops import Limiter, StillWaiting
 from common.wire import keys
-from common.wire.envelope import LocalIdentity, NoWork, ProtocolError, Request
+from common.wire.envelope import LocalIdentity, NoWork, ProtocolError, Request, alive_tag
 from common.wire.status import JobStatus
 
 from .identities import Identities, Refused
@@ -73,7 +74,8 @@ class PoolServer:
         self.status_queryable = session.declare_queryable(self.status_key)
         self.blob_queryable = session.declare_queryable(keys.job_blobs(ns, self.job))
         self.blobs_served = 0
-        self.live = session.liveliness().declare_subscriber(keys.workers(ns), history=True)
+        self.live = session.liveliness().declare_subscriber(keys.workers(ns), history=True)  # counts workers
+        self.held_by = session.liveliness().declare_subscriber(keys.identity_tokens(ns, self.job), history=True)
         # threads block on the queryables' channels (no busy polling); queries are handled here
         self.inbox: queue_mod.Queue = queue_mod.Queue()
         self.parked: list = []  # (query, identity, since, accepted, credential): requests waiting for work
@@ -130,10 +132,11 @@ class PoolServer:
             except queue_mod.Empty:
                 break
             self._turn_away(name, q)
-        try:
-            self.live.undeclare()
-        except Exception:
-            pass
+        for sub in (self.live, self.held_by):
+            try:
+                sub.undeclare()
+            except Exception:
+                pass
 
     # ------------------------------------------------------------------ loop
     def poll(self, timeout: float = 0.05) -> int:
@@ -145,6 +148,11 @@ class PoolServer:
             if sample is None:
                 break
             self._liveliness(sample)
+        while True:
+            sample = self.held_by.try_recv()
+            if sample is None:
+                break
+            self._identity_liveliness(sample)
         now = time.monotonic()
         n = self.queue.expire(now)
         if n:
@@ -205,11 +213,21 @@ class PoolServer:
                 self.alive.add(worker)
                 self.queue.workers.add(worker)
                 self.events("worker_joined", worker=worker)
-        else:
+        else:  # a name anyone may declare: it requeues nothing (the identity tokens do)
             self.alive.discard(worker)
             self.queue.workers.discard(worker)
-            n = sum(self.queue.worker_gone(ident) for ident in self.idents.by_claim.get(worker, ()))
-            self.events("worker_left", worker=worker, requeued=n)
+            self.events("worker_left", worker=worker)
+
+    def _identity_liveliness(self, sample) -> None:
+        """An identity's token came or went: gone, the identity's leases are requeued.  A token
+        whose tag is not the identity's MAC (made without its key) is ignored."""
+        got = keys.identity_of(self.ns, self.job, sample.key_expr)
+        ident = None if got is None else self.idents.known.get(got[0])
+        if ident is None or not hmac.compare_digest(alive_tag(ident.key, self.job, ident.id), got[1]):
+            return
+        if sample.kind != zenoh.SampleKind.PUT:
+            n = self.queue.worker_gone(ident.name)
+            self.events("identity_gone", worker=ident.name, requeued=n)
 
     def throttled(self, kind: str, **kw) -> bool:
         """Write an event a client can cause at will, at most once per EVENT_EVERY_S for its kind,
