@@ -183,3 +183,13 @@ def test_a_run_is_analysed_in_its_own_maze_and_parameters(tmp_path):
             left = cells["L"][1][0] - 4 if cells["L"] else None
             right = cells["R"][0][0] - 4 if cells["R"] else None
             assert t["judgment"] == ref.run_episode(genomes[agent], left, right, **mirrored)["judgment"], label
+
+
+def test_each_basins_progress_line_names_its_tokens_and_agent():
+    """`analyze` sweeps several basins of one agent: each progress line says which."""
+    genomes = random_genomes(np.random.default_rng(0), 1)
+    shown = []
+    r = Sweeper(genomes, seed=1, progress=lambda label, done, n: shown.append(label), names=["Agent 1 (gen 2)"])
+    sweep_basin(r, 0, 3, 25, 30, grid=3)
+    sweep_basin(r, 0, 1, 9, 0, grid=3)
+    assert set(shown) == {"basin L=25 R=30, Agent 1 (gen 2)", "basin task 1 at 9, Agent 1 (gen 2)"}

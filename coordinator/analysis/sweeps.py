@@ -113,8 +113,9 @@ class Sweeper:
         self.agent_steps = 0
         self.names = names  # the genomes' names, for the progress line
 
-    def judgments(self, conds: list[Condition], label: str = "sweep") -> list[np.ndarray]:
-        """The judgments (0 none, 1 left, 2 right) of every episode of every condition."""
+    def judgments(self, conds: list[Condition], label: str = "sweep", detail: str = "") -> list[np.ndarray]:
+        """The judgments (0 none, 1 left, 2 right) of every episode of every condition; `label`
+        names the sweep (and its stream), `detail` what its progress line adds."""
         out: list[np.ndarray | None] = [self.cache.get(self.keys[c.genome], c) for c in conds]
         todo = [i for i, j in enumerate(out) if j is None]
         if todo:
@@ -130,7 +131,7 @@ class Sweeper:
                 self.cache.put(self.keys[conds[i].genome], conds[i], out[i])
 
             who = {c.genome for c in conds}
-            shown = f"{label}, {self.names[who.pop()]}" if self.names and len(who) == 1 else label
+            shown = f"{label}{detail}, {self.names[who.pop()]}" if self.names and len(who) == 1 else label + detail
             progress = None if self.progress is None else lambda done, n: self.progress(shown, done, n)
             sub = self.client.run(work, f"sweep-{label}", parts=sizes, part_done=finished, progress=progress)
             self.agent_steps += sub.agent_steps
@@ -188,5 +189,6 @@ def sweep_basin(r: Sweeper, g: int, task: int, left: int, right: int, inputs=(0,
             x[i] += e1
             x[j] += e2
             conds.append(Condition(g, left, right, 0.0, 1, tuple(x)))
-    judg = np.array([j_[0] for j_ in r.judgments(conds, "basin")]).reshape(grid, grid)
+    where = f" L={left} R={right}" if task == 3 else f" task {task} at {left or right}"
+    judg = np.array([j_[0] for j_ in r.judgments(conds, "basin", where)]).reshape(grid, grid)
     return {"e1": e, "e2": e, "judgment": judg, "inputs": (i, j), "task": task, "left": left, "right": right}
