@@ -107,7 +107,8 @@ def fig4_traces(traces: Mapping[str, Mapping[str, Mapping]], grid: np.ndarray, o
                 jname = _judgment_name(tr.get("judgment", "?"))
                 jcol = {"left": COLORS["left"], "right": COLORS["right"]}.get(jname, "#444444")
                 ax_o.set_title(f"{cond}", loc="left", fontsize=9)
-                ax_o.text(1.0, 1.02, f"judgment: {jname}" + (f" | {', '.join(extra)}" if extra else ""),
+                said = {"left": "ends left", "right": "ends right"}.get(jname, f"judgment: {jname}")
+                ax_o.text(1.0, 1.02, said + (f" | {', '.join(extra)}" if extra else ""),  # short: beside the title
                           transform=ax_o.transAxes, ha="right", va="bottom", fontsize=7.5,
                           color=jcol)
                 if r == n_rows - 1:
