@@ -93,20 +93,28 @@ def test_errors_from_rotating_and_borrowed_identities_neither_stop_the_run_nor_d
     assert "Traceback" not in c.stderr()
 
 
+def _next_proof(creds: dict, k: int) -> list:
+    """The next proof of hoarder k's identity (creds: k -> (job, credential, counter), its counter
+    one up), or none before the job gave it one."""
+    from common.wire.envelope import Proof
+
+    if k not in creds:
+        return []
+    job, cred, m = creds[k]
+    creds[k] = (job, cred, m + 1)
+    return [Proof.make(job, cred, m + 1)]
+
+
 def _hoarders(port, stop, counts, n=40):
     """`n` fake workers that take items and never answer, each asking again under a new identity
     (and under its old one, with its proof) as fast as it is answered."""
-    from common.wire.envelope import Proof, Request
+    from common.wire.envelope import Request
 
     creds = {}  # hoarder -> (job, credential, counter)
     with client_session(port) as s:
         while not stop.is_set():
             for k in range(n):
-                auth = []
-                if k in creds:
-                    job, cred, m = creds[k]
-                    creds[k] = (job, cred, m + 1)
-                    auth = [Proof.make(job, cred, m + 1)]
+                auth = _next_proof(creds, k)
                 fresh = counts["asked"] % 2 == 0  # every other ask: a brand-new identity
                 counts["asked"] += 1
                 replies = s.get("tmaze/job/*/work", payload=Request(f"hoarder-{k}", wait=False,
@@ -213,17 +221,13 @@ def _units(item) -> int:
 def _first_hoarders(port, stop, counts, n=5):
     """`n` identities that ask from the run's first second and never answer: they keep their
     credentials (so each holds what a newcomer may) and record every item's size."""
-    from common.wire.envelope import Item, Proof, Request
+    from common.wire.envelope import Item, Request
 
     creds = {}  # hoarder -> (job, credential, counter)
     with client_session(port) as s:
         while not stop.is_set():
             for k in range(n):
-                auth = []
-                if k in creds:
-                    job, cred, m = creds[k]
-                    creds[k] = (job, cred, m + 1)
-                    auth = [Proof.make(job, cred, m + 1)]
+                auth = _next_proof(creds, k)
                 counts["asked"] += 1
                 for msg in decoded(s.get("tmaze/job/*/work", payload=Request(f"early-{k}", wait=False, auth=auth)
                                          .encode(), timeout=2)):
