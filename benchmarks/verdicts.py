@@ -20,8 +20,7 @@ STUDIES = [  # (label, directory, cells or None: every cell), in the order of th
     ("stem5-climb53-pair, 10 x 1500 (reconstruction rules)", "docs/study/paper", ["default"]),
     ("s3c60-bar, 20 x 1500 (reconstruction rules)", "docs/study/reconstruction-full", None),
     ("s3c60-bar, 20 x 1500 (readings rules)", "docs/study/reconstruction-full-readings", None),
-    ("readings screening, 8 x 300", "docs/study/readings", None),
-    ("readings full, 20 x 1500", "docs/study/readings-full", None),
+    ("screening 8 x 300", "docs/study/readings", None),  # the readings screening (readings rules), by cell
 ]
 MARK = {"reproduced": "R", "not reproduced": "N"}
 
