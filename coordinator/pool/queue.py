@@ -8,10 +8,12 @@ may be open at once (the runs of a study, a sweep beside them): their items inte
 ranges taken from the open batches in turn, so one batch's tail is filled by another's work.  Every item is
 leased to one worker with an unguessable token that only that worker receives; a result or an
 error counts only with the token of a lease that is still out.  The lease returns to the queue
-when the worker's liveliness token disappears or the lease times out.
+when the liveliness token of the identity that holds it disappears (the server watches them) or
+the lease times out.
 
-Workers are the identities the job gave them (coordinator/pool/server.py), and what one may
-hold depends on what it has delivered (peers.py).  When nothing is left to hand out but leased
+Workers are the identities the job gave them (coordinator/pool/identities.py), and what one may
+hold depends on what it has delivered (peers.py): an identity that has delivered nothing gets one
+small item (at most remaining / (2 x new_share) units).  When nothing is left to hand out but leased
 items, a worker that has delivered gets a backup copy of an item only unproven identities hold,
 or of one out far longer than usual (a straggler); the first result wins.  Which results are
 computed again, and what a difference does, is checks.py's: this file schedules, that one defends,
