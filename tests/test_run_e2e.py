@@ -249,13 +249,13 @@ def test_bad_messages_to_coordinator_and_workers_are_dropped(reference, procs, t
 def test_items_held_by_a_vanished_worker_are_requeued(reference, procs, tmp_path):
     import zenoh
 
+    from common.wire import keys
     from common.wire.envelope import Item, Request, decode_reply
     from common.wire.zconfig import make_config
 
     port = free_port()
     c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
     with zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
-        token = s.liveliness().declare_token("tmaze/worker/fake-1")
         taken = []
         end = time.time() + 60
         while not taken and time.time() < end:
@@ -266,11 +266,17 @@ def test_items_held_by_a_vanished_worker_are_requeued(reference, procs, tmp_path
                         taken.append(msg)
             time.sleep(0.05)
         assert taken, "the coordinator never handed out an item"
-        token.undeclare()  # the fake worker vanishes holding its item
+        it = taken[0]  # as a worker does: the token of the identity the job gave it with the item
+        s.liveliness().declare_token(keys.identity_token("tmaze", it.job, it.auth.id, it.auth.alive_tag(it.job)))
+        time.sleep(0.5)
+    # the fake worker's session ends holding its item: its identity token goes with it
     procs.worker(port)
     assert c.wait() == 0, c.stderr()
     summary = json.loads(c.all_lines[-1])["summary"]
     assert summary["items_requeued"] >= 1
+    events = [json.loads(l) for l in (tmp_path / "runs" / "t-11" / "events.jsonl").read_text().splitlines()]
+    assert any(e["event"] == "identity_gone" and e["worker"].startswith("fake-1#") and e["requeued"] >= 1
+               for e in events)
     assert_same_run(reference[0], tmp_path / "runs" / "t-11")
 
 
