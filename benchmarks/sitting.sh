@@ -34,6 +34,13 @@ time "$PY" -m coordinator analyze "$OUT/paper/tmaze-1" --out "$OUT/analysis" | t
 "$PY" benchmarks/kernel_ab.py --rev ecae85a~1 --unshared --run "$OUT/k40/tmaze-1" --rounds 3 | tail -5
 "$PY" benchmarks/run_ab.py --rev ecae85a~1 --rounds 3 --generations 30 --maze stem3-climb60-bar
 "$PY" benchmarks/fingerprint_ab.py --runs 3 --rounds 3
+# one worker's profile in the pool, the code before shared prefixes and today's (py-spy: pip install py-spy)
+if command -v py-spy >/dev/null; then
+  git worktree add -f "$OUT/old" ecae85a~1 >/dev/null 2>&1 || true
+  bash benchmarks/worker_profile.sh "$OUT/old" | tail -4 | head -3
+  bash benchmarks/worker_profile.sh | tail -4 | head -3
+  git worktree remove --force "$OUT/old" || true
+fi
 "$PY" benchmarks/recheck_cost.py --population 1000 --generations 20 --repeats 2 | tail -6
 "$PY" benchmarks/zenoh_latency.py | tail -2
 if [ "$(id -u)" = 0 ]; then "$PY" benchmarks/latency.py 2>/dev/null | tail -7; fi   # network namespaces: root
