@@ -177,7 +177,9 @@ def test_one_cell_of_a_study_runs_alone_and_its_tables_cover_that_cell(reference
     ("name = 'x'\nseeds = [1]\n[[cell]]\nname = 'a'\n[[cell]]\nname = 'a'\n", "duplicate cell name"),
     ("name = 'x'\nseeds = '5-2'\n", "seeds"),
     ("name = 'x'\nseeds = [1]\n[agents]\nagent1 = 'best'\n", "agent1"),
-    ("name = 'x'\nseeds = [1]\n[[cell]]\nname = 'a'\ncolour = 1\n", "unknown settings of cell 'a': colour"),
+    ("name = 'x'\nseeds = [1]\n[[cell]]\nname = 'a'\ncolour = 1\n", "cell 'a': unknown key: colour"),
+    ("name = 'x'\nseeds = [1]\n[[cell]]\nname = 'a'\n[[cell]]\nname = 'b'\ngate = 'sometimes'\n",
+     "cell 'b': gate must be one of"),  # a bad value names its cell
 ])
 def test_bad_study_files_are_one_line_errors_before_anything_runs(tmp_path, text, message):
     f = tmp_path / "s.toml"

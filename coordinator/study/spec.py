@@ -197,7 +197,10 @@ def parse_study(data: dict, where: str = "study") -> StudySpec:
     for k in ("name", "seed"):
         if k in settings:
             raise SettingsError(f"{where}: [settings] cannot set {k!r} (cells name the runs, seeds number them)")
-    base = RunSpec().with_flat(settings, f"settings in {where}")
+    try:
+        base = RunSpec().with_flat(settings, "key")
+    except SettingsError as exc:
+        raise SettingsError(f"{where}: [settings]: {exc}") from None
     seeds = parse_seeds(data["seeds"], f"{where}: seeds") if "seeds" in data else None
     try:
         agents = from_mapping(AgentSettings, data.get("agents", {}), "[agents]")
@@ -221,7 +224,10 @@ def parse_study(data: dict, where: str = "study") -> StudySpec:
         own = {key: v for key, v in c.items() if key not in CELL_KEYS}
         if "seed" in own:
             raise SettingsError(f"{cw}: a cell names its seeds with seeds = [...]")
-        spec = base.with_flat({**own, "name": cname}, f"settings of cell {cname!r}")
+        try:
+            spec = base.with_flat({**own, "name": cname}, "key", also_known=sorted(CELL_KEYS))
+        except SettingsError as exc:
+            raise SettingsError(f"{where}: cell {cname!r}: {exc}") from None
         cseeds = parse_seeds(c["seeds"], f"{cw}: seeds") if "seeds" in c else seeds
         if cseeds is None:
             raise SettingsError(f"{cw}: no seeds (give seeds at the top or in the cell)")
