@@ -521,3 +521,21 @@ def test_a_first_start_says_its_local_workers_are_starting_not_that_none_is_conn
             assert said, [r.getMessage() for r in caplog.records]
             if local:
                 assert len(said) == 1 and "numba compiles the kernel once" in said[0]
+
+
+def test_a_flood_of_quarantines_writes_a_bounded_number_of_lines():
+    """Issue 27: identities cost an attacker nothing, so one that lies under hundreds of them
+    must not make the job write hundreds of lines: a quarantine is logged and written at most
+    once a second, with the count it stands for; every liar is still refused."""
+    from coordinator.pool.checks import LIAR_EVERY_S
+
+    events = []
+    q = WorkQueue("job", events=lambda kind, **kw: events.append((kind, kw)))
+    for k in range(500):
+        q.quarantine(f"sybil-{k}", "made up")
+    assert len(q.peers.liars) == 500
+    liar = [kw for kind, kw in events if kind == "liar"]
+    assert liar == [{"worker": "sybil-0", "reason": "made up", "count": 1}]  # the rest held back...
+    q.checks.limit.last["liar"] -= LIAR_EVERY_S  # ...until a second has passed
+    q.quarantine("sybil-500", "made up")
+    assert [kw["count"] for kind, kw in events if kind == "liar"] == [1, 500]

@@ -22,6 +22,7 @@ import secrets
 from collections import OrderedDict
 from typing import Protocol
 
+from common.ops import Limiter
 from common.wire.envelope import Result
 
 from .batch import COORDINATOR, Accepted, Batch, ItemPolicy, Lease, QueueStats
@@ -29,6 +30,7 @@ from .peers import Peers
 
 log = logging.getLogger("coordinator")
 
+LIAR_EVERY_S = 1.0  # a quarantine is logged and written to the events at most this often (each names its count)
 MAX_OUTRUN = 10_000  # outrun copies remembered (an unproven identity holds one item at a time)
 
 
@@ -56,6 +58,7 @@ class LeaseBook(Protocol):
 class Checks:
     def __init__(self, book: LeaseBook, peers: Peers, policy: ItemPolicy, stats: QueueStats, events):
         self.book, self.peers, self.policy, self.stats, self.events = book, peers, policy, stats, events
+        self.limit = Limiter(LIAR_EVERY_S)
         self._key = secrets.token_bytes(32)  # keys the choice of ranges to re-check (never seeded: it
         # changes no result, and no worker can tell which of its items will be checked)
         self.outrun: OrderedDict[int, tuple[Lease, Accepted]] = OrderedDict()  # item -> an unproven
@@ -244,8 +247,11 @@ class Checks:
         result of it that an open batch uses (not confirmed by the coordinator) is computed again."""
         if not self.peers.quarantine(worker, why):
             return
-        log.error("worker %s is quarantined: %s", worker, why)
-        self.events("liar", worker=worker, reason=why)
+        n = self.limit("liar")  # an attacker's identities cost nothing: its lines are bounded
+        if n:
+            more = f" ({n - 1} more quarantined since the last such line)" if n > 1 else ""
+            log.error("worker %s is quarantined: %s%s", worker, why, more)
+            self.events("liar", worker=worker, reason=why, count=n)
         redo = 0
         for b in self.book.batches.values():
             for start, acc in list(b.accepted.items()):
