@@ -17,34 +17,26 @@ from tempfile import mkdtemp
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))  # the tests' own reply reader (as benchmarks/latency.py does)
 
 import zenoh  # noqa: E402
 
-from common.wire.envelope import Proof, Request, decode_reply  # noqa: E402
+from common.wire.envelope import Request  # noqa: E402
 from common.wire.zconfig import free_port, make_config  # noqa: E402
+from helpers import decoded  # noqa: E402
+from worker.loop import Credentials  # noqa: E402
 
 
 def hoard(port: int, n: int, stop: threading.Event, counts: dict) -> None:
     """`n` identities asking for items as fast as they are answered, never answering one."""
-    creds = {}
+    creds = [Credentials() for _ in range(n)]  # each keeps the identity it was given, as a worker does
     with zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
         while not stop.is_set():
             for k in range(n):
-                auth = []
-                if k in creds:
-                    job, cred, m = creds[k]
-                    creds[k] = (job, cred, m + 1)
-                    auth = [Proof.make(job, cred, m + 1)]
-                for r in s.get("tmaze/job/*/work", payload=Request(f"hoarder-{k}", wait=False, auth=auth).encode(),
-                               timeout=2):
-                    if r.ok is None:
-                        continue
-                    try:
-                        msg = decode_reply(r.ok.payload.to_bytes())
-                    except Exception:
-                        continue
+                ask = Request(f"hoarder-{k}", wait=False, auth=creds[k].proofs()).encode()
+                for msg in decoded(s.get("tmaze/job/*/work", payload=ask, timeout=2)):
                     if msg.auth is not None:
-                        creds[k] = (msg.job, msg.auth, 0)
+                        creds[k].learn(msg.job, None, msg.auth)
                     counts["items"] += type(msg).__name__ == "Item"
             time.sleep(0.02)
 

@@ -11,6 +11,7 @@ import pytest
 
 from helpers import (Procs, assert_same_run, attacking, client_session, decoded, free_port, generation_of,
                      reference_run, undisturbed_run)
+from worker.loop import Credentials
 
 RUN = ["--name", "hp", "--seed", "23", "--population", "120", "--generations", "12"]
 
@@ -93,35 +94,23 @@ def test_errors_from_rotating_and_borrowed_identities_neither_stop_the_run_nor_d
     assert "Traceback" not in c.stderr()
 
 
-def _next_proof(creds: dict, k: int) -> list:
-    """The next proof of hoarder k's identity (creds: k -> (job, credential, counter), its counter
-    one up), or none before the job gave it one."""
-    from common.wire.envelope import Proof
-
-    if k not in creds:
-        return []
-    job, cred, m = creds[k]
-    creds[k] = (job, cred, m + 1)
-    return [Proof.make(job, cred, m + 1)]
-
-
 def _hoarders(port, stop, counts, n=40):
     """`n` fake workers that take items and never answer, each asking again under a new identity
     (and under its old one, with its proof) as fast as it is answered."""
     from common.wire.envelope import Request
 
-    creds = {}  # hoarder -> (job, credential, counter)
+    creds = [Credentials() for _ in range(n)]  # each hoarder keeps its identity as a worker does
     with client_session(port) as s:
         while not stop.is_set():
             for k in range(n):
-                auth = _next_proof(creds, k)
                 fresh = counts["asked"] % 2 == 0  # every other ask: a brand-new identity
                 counts["asked"] += 1
                 replies = s.get("tmaze/job/*/work", payload=Request(f"hoarder-{k}", wait=False,
-                                                                    auth=[] if fresh else auth).encode(), timeout=2)
+                                                                    auth=[] if fresh else creds[k].proofs()).encode(),
+                                 timeout=2)
                 for msg in decoded(replies):
                     if msg.auth is not None and not fresh:
-                        creds[k] = (msg.job, msg.auth, 0)
+                        creds[k].learn(msg.job, None, msg.auth)
                     counts["held"] += type(msg).__name__ == "Item"
             counts["rows"] = max(counts["rows"], len(_status_rows(s)))
             time.sleep(0.05)
@@ -223,16 +212,15 @@ def _first_hoarders(port, stop, counts, n=5):
     credentials (so each holds what a newcomer may) and record every item's size."""
     from common.wire.envelope import Item, Request
 
-    creds = {}  # hoarder -> (job, credential, counter)
+    creds = [Credentials() for _ in range(n)]  # each hoarder keeps its identity as a worker does
     with client_session(port) as s:
         while not stop.is_set():
             for k in range(n):
-                auth = _next_proof(creds, k)
                 counts["asked"] += 1
-                for msg in decoded(s.get("tmaze/job/*/work", payload=Request(f"early-{k}", wait=False, auth=auth)
-                                         .encode(), timeout=2)):
+                ask = Request(f"early-{k}", wait=False, auth=creds[k].proofs()).encode()
+                for msg in decoded(s.get("tmaze/job/*/work", payload=ask, timeout=2)):
                     if msg.auth is not None:
-                        creds[k] = (msg.job, msg.auth, 0)
+                        creds[k].learn(msg.job, None, msg.auth)
                     if isinstance(msg, Item):
                         counts["units"].append(_units(msg))
             time.sleep(0.05)

@@ -164,8 +164,12 @@ def test_a_runs_line_names_its_best_agents_class_when_it_is_known():
 
     p, clock, out = display(tty=False, plain_s=math.inf)
     d = Display(False, False, 10, progress=p)
-    d.generation(gen(1, best=3500), "always-left")
+    asked = []
+    d.generation(gen(1, best=3500), lambda: asked.append(1) or "always-left")
     assert out.getvalue() == "gen 1/10  best 3500 (always-left)  mean 4.2  - gen/s  2 workers  ETA ?\n"
+    clock.t += 1.0
+    d.generation(gen(2, best=3500), lambda: asked.append(2) or "always-left")  # a line not shown...
+    assert asked == [1] and out.getvalue().count("\n") == 1  # ...costs no measurement
 
 
 def test_a_resumed_run_logs_its_first_generation_and_counts_its_pace_from_it():

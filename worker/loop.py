@@ -33,17 +33,7 @@ import zenoh
 from common.ops import Call, StillWaiting, ThrottledLog
 from common.wire import keys
 from common.wire.codec import digest as blob_name
-from common.wire.envelope import (
-    MAX_PROOFS,
-    Credential,
-    Item,
-    NoWork,
-    Proof,
-    ProtocolError,
-    Request,
-    Result,
-    decode_reply,
-)
+from common.wire.envelope import MAX_PROOFS, Credential, Item, NoWork, ProtocolError, Proof, Request, Result, decode_reply
 
 log = logging.getLogger("worker")
 

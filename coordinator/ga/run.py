@@ -11,6 +11,7 @@ import time
 import uuid
 from dataclasses import asdict
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -92,7 +93,9 @@ class Display:
         self.progress.show([f"run {path}: pool at {where}, {local} local workers; "
                             f"`coordinator status {path}` shows it"], final=True)
 
-    def generation(self, rec: dict, best_class: str | None = None) -> None:
+    def generation(self, rec: dict, best_class: Callable[[], str] | None = None) -> None:
+        """Show generation `rec`'s line if it is due; `best_class()` (the best agent's class, which
+        costs a small batch on the pool) is asked only for a line that is shown."""
         if self.jsonl:
             print(json.dumps(rec), flush=True)
         if self.quiet:
@@ -102,13 +105,16 @@ class Display:
         if self.first_gen is None:  # the pace counts from the first generation's end: not the workers' start
             self.first_gen, self.t0 = g, now
         done = g - self.first_gen
+        force = g % 50 == 0 or g == self.total or done == 0
+        if not self.progress.due(force):
+            return
         el = now - self.t0
         rate = f"{done / el:.2f} gen/s" if done and el > 0 else "- gen/s"
         eta = eta_s(self.t0, self.first_gen, g, self.total, now)
-        what = f" ({best_class})" if best_class else ""
+        what = f" ({best_class()})" if best_class else ""
         line = (f"gen {g}/{self.total}  best {rec['best_total']}{what}  mean {rec['mean_total']:.1f}  "
                 f"{rate}  {rec['workers']} workers  ETA {fmt_duration(eta)}")
-        self.progress.show([line], force=g % 50 == 0 or g == self.total or done == 0)
+        self.progress.show([line], force=force)
 
     def close(self):
         self.progress.close()
@@ -118,7 +124,8 @@ class BestClass:
     """The class of a generation's best agent for the progress line (always-left, always-right,
     no-judgment, partial, discriminates; coordinator/behaviour.py): its single-token episodes, one
     small batch (2 P + 1 episodes against a generation's 30,000) asked while the next generation
-    is out, so no worker waits for it.  Display only: nothing of it is written."""
+    is out, so no worker waits for it, and only for a line the display shows.  Display only:
+    nothing of it is written."""
 
     def __init__(self, spec: RunSpec, client: PoolClient):
         self.spec, self.client = spec, client
@@ -296,7 +303,8 @@ def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: P
                     rec = r.finish(server.computed())
                     eval_wall += rec["wall_s"]
                     sub = r.submit(client) if more() else None  # the next generation goes out first
-                    display.generation(rec, best and best.of(r.best_genome))
+                    genome = r.best_genome
+                    display.generation(rec, best and (lambda: best.of(genome)))
             finally:
                 display.close()
                 try:
