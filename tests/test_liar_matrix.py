@@ -1,8 +1,13 @@
-"""One lying worker among three (issue 20, item 5): it computes its items, then returns false
-scores (all maximal, zero, noisy, inverted, or maximal on only 1 item in 50).  Re-checks on
-another worker, every identity's first results and each generation's elites computed by the
-coordinator catch it; it is quarantined, named in the summary and events.jsonl, and the run's
-history is byte-identical to an honest run's.
+"""One lying worker among three (issue 20, item 5; issue 27): it asks before the honest workers,
+computes its items, then returns false scores: all maximal, zero, noisy, inverted, or a lie
+inside the rules (the best task-1 score of an item lowered by 50, a value the score allows) on
+1 item in 50 or 1 in 10, from its first items or from generation 10.  No worker here is one the
+job started, so every result of an identity's probation is verified by the job itself (the
+coordinator), and each generation's elites are computed by it; the liar is quarantined, named
+in the summary and events.jsonl, and the run's history is byte-identical to an honest run's.
+One more liar lies inside the rules on every item from generation 6, past a probation of 5: only
+`recheck` of its ranges is verified then, and when it is found out the run goes back to the first
+generation it changed (tests/test_rollback.py shows that step alone).
 
 Run as a script (`python tests/test_liar_matrix.py PORT MODE LOG`) this file is the liar."""
 import json
@@ -19,15 +24,25 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from helpers import reference_run  # noqa: E402
 
 RUN = ["--name", "lm", "--seed", "25", "--population", "120", "--generations", "12"]
-MODES = ["max", "zero", "noisy", "inverted", "one-in-50"]
+INSIDE = {"inside-50": (50, 1), "inside-10": (10, 1), "inside-50-from-10": (50, 10), "inside-10-from-10": (10, 10),
+          "past-probation": (1, 6)}  # (lie on 1 item in this many, from this generation)
+MODES = ["max", "zero", "noisy", "inverted", *INSIDE]
+# past its probation (5 results here) only `recheck` of the liar's ranges is verified: a lie may pass
+# and its generation close; the liar is found out later and the run goes back to the first it changed
+FLAGS = {"past-probation": ["--probation", "5", "--recheck", "0.3"]}
 
 
 def lie(mode: str, scores: np.ndarray, k: int, lo: np.ndarray, hi: np.ndarray, rng) -> np.ndarray | None:
-    """The false scores of the liar's k-th item (None: this one it returns true)."""
+    """The false scores of the liar's k-th item (counted from its first item of the mode's first
+    generation; None: this one it returns true)."""
     s = scores.copy()
-    if mode in ("max", "one-in-50"):
-        if mode == "one-in-50" and k % 50 != 7:
+    if mode in INSIDE:
+        every, _ = INSIDE[mode]
+        j = int(np.argmax(s[:, 0]))
+        if k % every != 7 % every or s[j, 0] - 50 < lo[0]:
             return None
+        s[j, 0] -= 50
+    elif mode == "max":
         s[:, :3] = hi
     elif mode == "zero":
         s[:, :3] = 0
@@ -43,7 +58,7 @@ def liar_main(port: int, mode: str, log: str) -> None:
     import threading
 
     from common.compute import prepare
-    from common.wire.tmaze import PAYLOADS, GAScores, score_bounds
+    from common.wire.tmaze import PAYLOADS, GAScores, OffspringPayload, score_bounds
     from helpers import client_session
     from worker.loop import serve
 
@@ -55,8 +70,13 @@ def liar_main(port: int, mode: str, log: str) -> None:
         p = PAYLOADS[kind].decode(body)
         lo, hi = score_bounds(p.params, 10)  # the run's trials: scores it cannot tell from the maximal
 
+        generation = p.generation + 1 if isinstance(p, OffspringPayload) else 1
+        first = INSIDE.get(mode, (0, 1))[1]
+
         def run_and_lie():
             out, work, simulated = run()
+            if generation < first:
+                return out, work, simulated
             k = seen[0]
             seen[0] += 1
             false = lie(mode, GAScores.decode(out).scores, k, lo, hi, rng)
@@ -84,7 +104,8 @@ def test_one_liar_among_three_workers_changes_nothing(honest, procs, tmp_path, m
 
     port = free_port()
     log = tmp_path / "lies.txt"
-    c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    c = procs.coordinator(tmp_path / "runs", *RUN, *FLAGS.get(mode, []), "--workers", "0",
+                          "--listen", f"tcp/127.0.0.1:{port}")
     procs.start([str(Path(__file__).resolve()), str(port), mode, str(log)], f"liar-{mode}")
     end = time.time() + 120
     while not (log.exists() and "ready" in log.read_text()):  # the liar is in before the honest workers
@@ -97,7 +118,8 @@ def test_one_liar_among_three_workers_changes_nothing(honest, procs, tmp_path, m
     lies = log.read_text().count("lied") if log.exists() else 0
     summary = json.loads(c.all_lines[-1])["summary"]
     print(f"liar {mode}: {lies} false items; summary liars {summary['liars']}, rechecks {summary['rechecks']}, "
-          f"mismatches {summary['mismatches']}, evaluated in process {summary['evaluated_in_process']}")
+          f"mismatches {summary['mismatches']}, evaluated in process {summary['evaluated_in_process']}, "
+          f"rollbacks {summary['rollbacks']}")
     assert lies > 0, "the liar never lied: the case shows nothing"
     assert_same_run(honest, run_dir)
     assert len(summary["liars"]) == 1 and summary["liars"][0].startswith(f"liar-{mode}#"), summary["liars"]

@@ -471,20 +471,60 @@ def test_a_fraction_of_ranges_is_checked_by_a_keyed_hash_of_the_range():
 
 
 def test_an_honest_pool_keeps_every_result_and_confirms_the_checked_ones():
+    """Issue 27: only the job itself confirms a result.  Beside a trusted worker ("a"), two
+    others each have every result of their probation and some after it confirmed by "a" (a
+    second opinion) or by the coordinator, never by each other; what nothing confirmed is named
+    in the closed batch's `unverified`."""
     n = 500
     values = np.zeros(n, np.int64)
-    q = Q(ItemPolicy(recheck=0.2))
-    q.start(make_batch(n, [], Evaluator(), values=values))
+    q = Q(ItemPolicy(recheck=0.2, probation=3, min_units=4))
+    q.trust("a")
+    b = q.start(make_batch(n, [], Evaluator(), values=values))
     _drive(q, ["a", "b", "c"])
     assert not q.peers.liars and q.stats.mismatches == 0 and q.stats.confirmed > 0
     assert (values == [u * u + 1 for u in range(n)]).all()
-    assert all(a.confirmed in (None, COORDINATOR, "a", "b", "c") for a in q.batch.accepted.values())
+    by = b.accepted.values()
+    assert all(a.confirmed in (None, COORDINATOR, "a") for a in by)
+    for w in ("b", "c"):
+        mine = [a for s, a in sorted(b.accepted.items()) if a.worker == w]
+        assert len(mine) > 3 and all(a.confirmed is not None for a in mine[:3])  # its probation
+        assert q.peers.earned(w)
+    q.close(b)
+    left = {w: [s for s, a in sorted(b.accepted.items()) if a.worker == w and a.confirmed is None] for w in "bc"}
+    assert {w: [s for s, _ in r] for w, r in b.unverified.items()} == {w: v for w, v in left.items() if v}
+    assert "a" not in b.unverified
 
 
-def test_a_liar_giving_false_second_opinions_is_caught_and_the_batch_finishes():
+def test_untrusted_identities_never_give_a_second_opinion():
+    """Issue 27: two identities that agree prove nothing (one attacker may hold thousands), so
+    no check lease ever goes to an identity the job did not start: without a trusted worker the
+    coordinator verifies every result of the probation itself."""
+    n = 300
+    values = np.zeros(n, np.int64)
+    q = Q(ItemPolicy(recheck=0.5, probation=1000, min_units=4))
+    b = q.start(make_batch(n, [], Evaluator(), values=values))
+    checks = []
+    t = 0.0
+    while not b.finished:
+        for w in ("x", "y", "z"):
+            it = q.request(w, t)
+            if it is not None:
+                checks.append(q.leases[it[0]].check)
+                q.result(R(q, it[0], it[2]), t)
+        q.settle(t)
+        t += 0.01
+    assert checks and not any(checks)
+    assert all(a.confirmed == COORDINATOR for a in b.accepted.values())  # all of it, by the job itself
+    assert q.stats.evaluated == len(b.accepted)
+
+
+def test_a_trusted_worker_giving_false_second_opinions_is_caught_and_the_batch_finishes():
+    """A worker the job started but whose second opinions are false (a faulty machine): the
+    coordinator settles each difference, quarantines it, and the batch finishes true."""
     n = 300
     values = np.zeros(n, np.int64)
     q = Q(ItemPolicy(recheck=0.5, probation=2))
+    q.trust("liar")
     q.start(make_batch(n, [], Evaluator(), values=values))
     _drive(q, ["h1", "liar", "h2"], liar="liar", lie=lambda body: b",".join([b"0"] * len(body.split(b","))),
            checks_only=True)

@@ -9,7 +9,7 @@ import resource
 import threading
 import time
 import uuid
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -141,10 +141,29 @@ class BestClass:
         return self.label
 
 
+@dataclass
+class Unverified:
+    """What a closed generation took from identities the job did not start that no trusted
+    computation confirmed: the generation (to compute it again), each identity's ranges, and
+    the scores each range gave (by its start)."""
+
+    state: GAState
+    ranges: dict[str, list[tuple[int, int]]]
+    scores: dict[int, np.ndarray]
+
+
 class GARun:
     """One GA run as a client of the pool, one generation at a time: `submit(client)` opens the
     batch of the current generation, `finish(workers)` tells the GA its scores and writes the
-    generation's files.  A run alone (`run`) or many at once (a study) drive it the same way."""
+    generation's files.  A run alone (`run`) or many at once (a study) drive it the same way.
+
+    Results of identities the job did not start that nothing confirmed (past their probation,
+    coordinator/pool/checks.py) are kept in a ledger by generation.  When the pool finds one of
+    those identities out, every result of it in the ledger is computed again here, oldest first,
+    and at the first that differs the run goes back to that generation: its rows, best genomes
+    and checkpoint are rewound and it is evaluated again (a `rolled_back` event).  A generation
+    follows from its parents and the seed, so the ledger keeps the parents (tens of kB), not
+    populations."""
 
     def __init__(self, rd: RunDir, writer: "Writer"):
         self.rd, self.spec, self.writer = rd, rd.spec, writer
@@ -157,6 +176,10 @@ class GARun:
         self.last_best: int | None = None  # best total of the last generation evaluated
         self.best_genome: np.ndarray | None = None  # and its genome
         self.saved_gen, self.saved_t = 0, time.monotonic()  # the last checkpoint written
+        self.client: PoolClient | None = None
+        self.ledger: dict[int, Unverified] = {}  # generation -> what it took unconfirmed
+        self.audited: set[str] = set()  # liars whose results in the ledger were computed again
+        self.rollbacks = 0
 
     @classmethod
     def create(cls, out: Path, spec: RunSpec, writer: "Writer", runtime: dict | None = None) -> "GARun":
@@ -180,23 +203,70 @@ class GARun:
     def done(self) -> bool:
         return self.state.generation > self.spec.ga.generations
 
-    def submit(self, client: PoolClient) -> Submission:
-        """Open the batch that scores the current generation.  A generation bred from parents
-        goes out as offspring items (parents once per worker as a blob, rows rebuilt there);
-        the initial and a resumed generation carry their genomes."""
-        state, spec, ga = self.state, self.spec, self.ga
+    def work(self, state: GAState) -> GAWork:
+        """The work that scores generation `state`.  A bred generation goes out as offspring
+        items (parents once per worker as a blob, rows rebuilt there); the initial and a resumed
+        generation carry their genomes."""
+        spec, ga = self.spec, self.ga
         ask = ga.ask(state)
         # a bred generation's rows are never needed here, only each item's last row to check it
-        work = GAWork(ask.n, ask.seed, ask.generation, ask.trials, ask.arrangements, spec.model, spec.maze.text,
+        return GAWork(ask.n, ask.seed, ask.generation, ask.trials, ask.arrangements, spec.model, spec.maze.text,
                       genomes=ask.given, parents=ask.parents, scale=ask.scale, bred_from=ask.bred_from,
                       rows=lambda idx: ga.rows(state, idx))
+
+    def submit(self, client: PoolClient) -> Submission:
+        """Open the batch that scores the current generation."""
+        state, ga = self.state, self.ga
 
         def elites(results):  # the units the next generation breeds from: confirmed by the coordinator
             return ga.rank(state, results["scores"][:, 3])[:ga.elites]
 
         self.t0 = time.monotonic()
-        self.submission = client.submit(work, f"ga-{spec.run_name}", critical=elites)
+        self.client = client
+        self.submission = client.submit(self.work(state), f"ga-{self.spec.run_name}", critical=elites)
         return self.submission
+
+    def audit(self) -> bool:
+        """Compute again, oldest first, every ledger result of the identities the pool found out
+        since the last audit; at the first that differs go back to its generation (True)."""
+        liars = (self.client.liars() if self.client is not None else set()) - self.audited
+        if not liars:
+            return False
+        self.audited |= liars
+        for g in sorted(self.ledger):
+            e = self.ledger[g]
+            for w in sorted(liars & e.ranges.keys()):
+                for start, count in e.ranges.pop(w):
+                    if not self._same(e, start, count):
+                        self._go_back(g, w, start, count)
+                        return True
+            if not e.ranges:
+                del self.ledger[g]
+        return False
+
+    def _same(self, e: Unverified, start: int, count: int) -> bool:
+        """Whether units start.. of generation `e` score here as the ledger says they did."""
+        work = self.work(e.state)
+        body, _ = self.client.evaluator.compute(work.kind, work.body(start, count), work.blobs.__getitem__)
+        return np.array_equal(work.read(body)["scores"], e.scores[start])
+
+    def _go_back(self, g: int, worker: str, start: int, count: int) -> None:
+        """Generation `g` took a false result of `worker` (units start..): evaluate it again, and
+        forget it and every generation after it."""
+        state = self.ledger[g].state
+        for k in [k for k in self.ledger if k >= g]:
+            del self.ledger[k]
+        last = self.state.generation - 1
+        self.state = state
+        w, rd = self.writer, self.rd
+        w.submit(rd.rewind, g)
+        w.submit(lambda: rd.save_checkpoint(g, self.ga.population(state)))
+        w.flush()  # on disk before anything else: a resume must not continue the false line
+        self.saved_gen, self.saved_t = g, time.monotonic()
+        self.rollbacks += 1
+        log.error("generation %d took a false result of %s (units %d..%d): going back to it from generation %d",
+                  g, worker, start, start + count - 1, last)
+        rd.event("rolled_back", generation=g, worker=worker, units=[start, start + count - 1], last=last)
 
     def checkpoint(self) -> None:
         """Checkpoint the generation to evaluate next (in the background), unless it is on disk."""
@@ -206,10 +276,17 @@ class GARun:
             self.writer.submit(lambda: self.rd.save_checkpoint(st.generation, self.ga.population(st)))
             self.saved_gen, self.saved_t = st.generation, time.monotonic()
 
-    def finish(self, workers: int) -> dict:
-        """The generation's scores are in: select, write its files (in the background), move on."""
+    def finish(self, workers: int) -> dict | None:
+        """The generation's scores are in: select, write its files (in the background), move on.
+        None if the run went back instead (an identity was found out: `audit`)."""
         g, state, b = self.state.generation, self.state, self.submission
         scores = b.results["scores"]
+        if b.unverified:
+            self.ledger[g] = Unverified(state, {w: list(r) for w, r in b.unverified.items()},
+                                        {s0: scores[s0:s0 + n].copy() for rs in b.unverified.values() for s0, n in rs})
+        if self.audit():
+            self.submission = None
+            return None
         wall = time.monotonic() - self.t0
         nxt = self.ga.tell(state, scores[:, 3])
         best = int(nxt.parent_rows[0])
@@ -301,10 +378,11 @@ def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: P
                 while sub is not None:
                     client.wait(sub)
                     rec = r.finish(server.computed())
-                    eval_wall += rec["wall_s"]
                     sub = r.submit(client) if more() else None  # the next generation goes out first
-                    genome = r.best_genome
-                    display.generation(rec, best and (lambda: best.of(genome)))
+                    if rec is not None:  # (None: the run went back to an earlier generation)
+                        eval_wall += rec["wall_s"]
+                        genome = r.best_genome
+                        display.generation(rec, best and (lambda: best.of(genome)))
             finally:
                 display.close()
                 try:
@@ -329,7 +407,7 @@ def _summary(r: GARun, server, wall: float, eval_wall: float) -> dict:
             "workers": server.computed(), "items": stats.items, "items_requeued": stats.requeued,
             "duplicates": stats.duplicates, "ignored_results": stats.ignored,
             "refused_results": stats.refused, "bad_messages": server.bad_messages,
-            "blobs_served": server.blobs_served, **server.trust(),
+            "blobs_served": server.blobs_served, **server.trust(), "rollbacks": r.rollbacks,
             "coordinator_cpu_s": round(_cpu_s(), 3),
             "worker_compute_s": round(stats.compute_s, 3), "eval_wall_s": round(eval_wall, 3)}
 

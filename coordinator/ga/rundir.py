@@ -311,6 +311,20 @@ class RunDir:
         keep = [list(header or rows[0])] + [r for r in rows[1:] if r and int(r[0]) < before_generation]
         atomic_write(p, lambda fh: fh.write("".join(",".join(r) + "\r\n" for r in keep).encode()))
 
+    def rewind(self, generation: int) -> None:
+        """Forget generations >= `generation` (a run going back to it): their rows of history.csv
+        and timing.csv and their best genomes."""
+        rows = [r for r in self._rows("history.csv")[1:] if r and int(r[0]) < generation]
+        digest = hashlib.sha256()
+        for r in rows:
+            digest.update(_row_text(r))
+        self.truncate_rows("history.csv", generation)
+        self.truncate_rows("timing.csv", generation, TIMING_COLUMNS)
+        self._history = digest
+        for g in self.best_generations():
+            if g >= generation:
+                self.best_path(g).unlink(missing_ok=True)
+
     def event(self, kind: str, **fields_) -> None:
         append_event(self.path / "events.jsonl", kind, **fields_)
 

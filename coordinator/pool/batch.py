@@ -64,8 +64,8 @@ class ItemPolicy:
     new_share: int = 32  # an identity that has delivered nothing gets at most remaining / (2 x this) units:
     # hoarders present when a generation starts hold little of it, and honest newcomers prove themselves fast
     suspend_s: float = 60.0  # no items for this long (doubling) once expired leases use up the allowance
-    recheck: float = PoolSettings.recheck  # fraction of ranges computed again on another worker
-    probation: int = 2  # the first results of every identity are all computed again
+    recheck: float = PoolSettings.recheck  # fraction of an identity's ranges computed again once it is trusted
+    probation: int = PoolSettings.probation  # an identity's results are all verified until this many have been
     check_wait_s: float = 2.0  # a second opinion no other worker took this long, in a batch with
     # nothing else left, is computed by the coordinator (at once when no other worker has delivered lately)
     active_s: float = 5.0  # a worker seen this recently may still take a second opinion
@@ -73,7 +73,7 @@ class ItemPolicy:
     @classmethod
     def of(cls, pool: PoolSettings) -> "ItemPolicy":
         """The policy of a job whose pool settings are `pool`."""
-        return cls(target_s=pool.item_seconds, recheck=pool.recheck)
+        return cls(target_s=pool.item_seconds, recheck=pool.recheck, probation=pool.probation)
 
 
 @dataclass
@@ -86,7 +86,7 @@ class QueueStats:
     agent_steps: int = 0
     compute_s: float = 0.0  # seconds spent on accepted items (worker reports, capped by our clock)
     rechecks: int = 0  # second opinions leased
-    confirmed: int = 0  # ranges two workers agreed on
+    confirmed: int = 0  # ranges a trusted worker computed the same
     mismatches: int = 0  # results that differed from another's
     evaluated: int = 0  # ranges and units the coordinator computed itself
 
@@ -99,7 +99,7 @@ class Accepted:
     body: bytes
     agent_steps: int
     worker: str
-    confirmed: str | None = None  # the worker that computed the same, or COORDINATOR
+    confirmed: str | None = None  # the trusted worker that computed the same, or COORDINATOR
 
 
 class Batch:
@@ -143,6 +143,8 @@ class Batch:
         self.checks: list[list] = []  # [start, count, since]: ranges waiting for a second opinion to be leased
         self.checking: set[int] = set()  # range starts whose second opinion is queued or out
         self.critical_ok = critical is None  # the critical units were confirmed by the coordinator
+        self.unverified: dict[str, list[tuple[int, int]]] = {}  # set when it closes: the ranges of identities the
+        # job did not start that no trusted computation confirmed, by identity (a client can audit them later)
 
     @property
     def finished(self) -> bool:

@@ -1,14 +1,19 @@
 """The queue's defence: which accepted results are computed again, and what a difference does.
 
-The first results of every identity (`probation`) and a fraction (`recheck`) of every other range,
-chosen by a keyed hash of the range, get a second opinion from another worker that has delivered
-(or from the coordinator, when none can give it in time); a batch's critical units (a
-generation's elites) are computed by the coordinator itself once every unit is in.  Two results
-that differ are settled by the batch's in-process evaluator; whoever was wrong is quarantined (no
-more items, results refused) and every result of its that an open batch uses is computed again.
-A range that keeps failing on workers is computed by the coordinator, and the workers that
-reported it are quarantined.  The trusted identities (the workers the job started) are never
-checked.  Evaluation is deterministic, so none of this changes a result.
+Only the job itself confirms a result: a worker it started (`trusted`) or the coordinator's own
+evaluation.  Two identities that agree prove nothing (identities cost nothing: one attacker may
+hold thousands).  So every result of an identity on probation (fewer than `probation` of its
+results verified so far) is computed again by the job before its batch closes: by a trusted
+worker (a second opinion leased to it), or by the coordinator when none can give it in time.  Of
+an identity past its probation a keyed-hash choice of `recheck` of its ranges is, and a batch's
+critical units (a generation's elites) are computed by the coordinator once every unit is in;
+what no trusted computation confirmed is named in the closed batch's `unverified`, so that its
+client can audit it once an identity is found out (coordinator/ga/run.py goes back to the first
+generation a liar changed).  Two results that differ are settled by the batch's in-process
+evaluator; whoever was wrong is quarantined (no more items, results refused) and every result
+of its that an open batch uses is computed again.  A range that keeps failing on workers is
+computed by the coordinator, and the workers that reported it are quarantined.  The trusted
+identities are never checked.  Evaluation is deterministic, so none of this changes a result.
 
 The checks see the queue's scheduling through a narrow `LeaseBook` (queue.py implements it): the
 open batches, the leases on a range, and what to do with a lease, a credit or a requeue.
@@ -74,32 +79,34 @@ class Checks:
 
     # ----------------------------------------------------------------- second opinions
     def accepted(self, b: Batch, lease: Lease, now: float) -> None:
-        """The range of `lease` was just accepted: copies still out become its second opinion if
-        it is to be checked (else one is queued), or are pointless now if it is not."""
-        others = self.book.holders(b, lease.start)
-        peer = self.peers.of(lease.worker)
-        wanted = b.evaluator is not None and lease.worker not in self.peers.trusted and (
-            peer.delivered <= self.policy.probation or self.chosen(b, lease.start, lease.count))
-        if wanted:
-            for v in others:
+        """The range of `lease` was just accepted.  If it is to be checked, a trusted worker's
+        copy still out becomes its second opinion (else one is queued); other copies are
+        pointless now (an unproven identity's late result may still prove it)."""
+        trusted = self.peers.trusted
+        wanted = b.evaluator is not None and lease.worker not in trusted and (
+            not self.peers.earned(lease.worker) or self.chosen(b, lease.start, lease.count))
+        checkers = 0
+        for v in self.book.holders(b, lease.start):
+            if wanted and v.worker in trusted:
                 v.check = True
-            b.checking.add(lease.start)
-            if not others:
-                self.want(b, lease.start, lease.count, now)
-            return
-        for v in others:
+                checkers += 1
+                continue
             self.book.remove(v.item)
             if not self.peers.proven(v.worker):  # its late result may still prove it
                 self.outrun[v.item] = (v, b.accepted[lease.start])
                 while len(self.outrun) > MAX_OUTRUN:
                     self.outrun.popitem(last=False)
+        if wanted:
+            b.checking.add(lease.start)
+            if not checkers:
+                self.want(b, lease.start, lease.count, now)
 
     def late(self, res: Result, now: float) -> bool:
         """A result for an unproven identity's copy that another worker's result outran.  Equal to
         the accepted one, it counts as delivered (else a far worker, whose every range a proven
-        one copies and finishes first in short generations, would never be proven); the same as a
-        second opinion while its batch is open, so a different one is settled by the coordinator.
-        Returns False: the range was accepted already."""
+        one copies and finishes first in short generations, would never be proven); while its
+        batch is open a different one is settled by the coordinator.  Returns False: the range
+        was accepted already."""
         lease, acc = self.outrun[res.item]
         if not hmac.compare_digest(lease.token, res.lease) or res.batch != lease.batch.id or lease.worker in self.peers.liars:
             self.stats.refused += 1  # (kept: a forgery cannot take the holder's credit away)
@@ -107,7 +114,6 @@ class Checks:
         del self.outrun[res.item]
         b = lease.batch
         if b.evaluator is not None and b.id in self.book.batches and b.accepted.get(lease.start) is acc:
-            b.checking.add(lease.start)  # a second opinion (it confirms, or is settled)
             self.opinion(lease, res, now)
         elif bytes(res.body) == acc.body and int(res.agent_steps) == acc.agent_steps:
             self.book.credit(lease.worker, res, lease, now)
@@ -116,19 +122,19 @@ class Checks:
         return False
 
     def opinion(self, lease: Lease, res: Result, now: float) -> bool:
-        """A second opinion on an accepted range: the same result confirms it, another is settled
-        by the coordinator's own evaluation."""
+        """Another result for an accepted range: the same from a trusted worker confirms it (the
+        same from another identity only counts as delivered); a different one is settled by the
+        coordinator's own evaluation."""
         b = lease.batch
         self.book.remove(lease.item)
         acc = b.accepted.get(lease.start)
-        if acc is None or lease.start not in b.checking or acc.worker == lease.worker:
+        if acc is None or acc.worker == lease.worker or (lease.check and lease.start not in b.checking):
             self.stats.ignored += 1
             return False
         self.book.credit(lease.worker, res, lease, now)
         if bytes(res.body) == acc.body and int(res.agent_steps) == acc.agent_steps:
-            acc.confirmed = lease.worker
-            self.stats.confirmed += 1
-            self.checked(b, lease.start)
+            if lease.worker in self.peers.trusted:
+                self._confirm(b, lease.start, acc, lease.worker)
             return True
         self.stats.mismatches += 1
         truth = self.evaluate(b, lease.start, lease.count, "two workers' results differ")
@@ -141,11 +147,17 @@ class Checks:
             self.correct(b, lease.start, body, agent_steps)
             self.quarantine(first, f"its result for {units} differs from the coordinator's")
         else:  # the first was true: the range is settled
-            acc.confirmed = COORDINATOR
-            self.checked(b, lease.start)
+            self._confirm(b, lease.start, acc, COORDINATOR)
         if (body, agent_steps) != (bytes(res.body), int(res.agent_steps)):
             self.quarantine(lease.worker, f"its second opinion on {units} differs from the coordinator's")
         return True
+
+    def _confirm(self, b: Batch, start: int, acc: Accepted, by: str) -> None:
+        """The job itself (trusted worker `by`, or COORDINATOR) computed the same as `acc`."""
+        acc.confirmed = by
+        self.stats.confirmed += by != COORDINATOR
+        self.peers.verify(acc.worker)
+        self.checked(b, start)
 
     def want(self, b: Batch, start: int, count: int, now: float | None = None) -> None:
         """Queue a second opinion on an accepted range."""
@@ -154,7 +166,10 @@ class Checks:
             b.checks.append([start, count, self.book.now if now is None else now])
 
     def wanted_of(self, worker: str, open_: list[Batch]):
-        """A queued second opinion that `worker` may give (not on its own result): (batch, start, count)."""
+        """A queued second opinion that `worker` may give (a trusted worker, not on its own
+        result): (batch, start, count)."""
+        if worker not in self.peers.trusted:
+            return None
         for b in open_:
             for k, (start, count, _) in enumerate(b.checks):
                 acc = b.accepted.get(start)
@@ -197,8 +212,7 @@ class Checks:
             self.quarantine(worker, f"its result for units {start}..{start + count - 1} of batch {b.id} differs "
                                     f"from the coordinator's")
         else:
-            acc.confirmed = COORDINATOR
-            self.checked(b, start)
+            self._confirm(b, start, acc, COORDINATOR)
 
     def correct(self, b: Batch, start: int, body: bytes, agent_steps: int) -> None:
         """Replace an accepted range's result by the coordinator's own."""
@@ -244,7 +258,8 @@ class Checks:
     # ----------------------------------------------------------------- quarantine
     def quarantine(self, worker: str, why: str) -> None:
         """`worker` gave a false result: it gets no more items, its results are refused, and every
-        result of it that an open batch uses (not confirmed by the coordinator) is computed again."""
+        result of it that an open batch uses (not confirmed by the coordinator) is computed again.
+        (Its results in closed batches are its client's to audit: Batch.unverified.)"""
         if not self.peers.quarantine(worker, why):
             return
         n = self.limit("liar")  # an attacker's identities cost nothing: its lines are bounded
@@ -278,7 +293,7 @@ class Checks:
     # ----------------------------------------------------------------- a batch whose units are all in
     def settle(self, now: float) -> None:
         """Finish the checks of every batch whose units are all in.  A second opinion that no
-        other worker can give (none has delivered lately) or took for `check_wait_s` is computed
+        trusted worker can give (none was seen lately) or took for `check_wait_s` is computed
         by the coordinator.  Then the critical units (a generation's elites): each one not in a
         range two workers agreed on is computed by the coordinator and compared unit by unit; a
         difference quarantines the range's worker."""
@@ -290,7 +305,7 @@ class Checks:
                 acc = b.accepted.get(start)
                 if acc is None or start not in b.checking or self.book.holders(b, start):
                     continue
-                if active is None:  # workers that could still give a second opinion
+                if active is None:  # trusted workers that could still give a second opinion
                     active = self.peers.active(now)
                 if not active - {acc.worker} or now - since > self.policy.check_wait_s:
                     self._self_check(b, start, count)

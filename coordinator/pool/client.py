@@ -101,6 +101,12 @@ class Submission:
         return self.batch.items
 
     @property
+    def unverified(self) -> dict[str, list[tuple[int, int]]]:
+        """Once closed: the ranges (start, count) of identities the job did not start that no
+        trusted computation confirmed, by identity (empty for a trusted pool)."""
+        return self.batch.unverified
+
+    @property
     def requeued(self) -> int:
         return self.batch.requeued
 
@@ -133,6 +139,11 @@ class PoolClient:
         """Close a finished batch (one waited for along with others, as a study does)."""
         if self.server is not None:
             self.server.queue.close(sub.batch)
+
+    def liars(self) -> set[str]:
+        """The identities the pool found out (quarantined) so far: a client audits what their
+        closed batches used of them (Submission.unverified)."""
+        return set() if self.server is None else set(self.server.queue.peers.liars)
 
     def run(self, work: Work, stream: str, **kw) -> Submission:
         """Submit `work` and wait for it."""

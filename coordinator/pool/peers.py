@@ -3,8 +3,11 @@
 An identity is one the job gave out (coordinator/pool/server.py).  A new one may hold one item at
 a time; one that has delivered `max_held`; every lease of it that expires costs one, and once
 none is left it is suspended for a while (doubling).  The identities the job started itself are
-`trusted` (their results are never checked); a `liar` (quarantined: it gave a false result) and a
-`dropped` one (its items kept failing) get nothing more.
+`trusted` (their results are never checked).  Any other identity is on probation until
+`probation` of its results were `verified` (computed the same by the job itself: a trusted worker
+or the coordinator); then it has `earned` trust, and only a share of its results is checked.  A
+`liar` (quarantined: it gave a false result) and a `dropped` one (its items kept failing) get
+nothing more.
 """
 from __future__ import annotations
 
@@ -19,6 +22,7 @@ class Peer:
     """What the queue knows of one identity."""
 
     delivered: int = 0  # results accepted
+    verified: int = 0  # of them, computed the same by the job itself (a trusted worker or the coordinator)
     errors: int = 0  # errors since its last accepted result
     strikes: int = 0  # leases that expired since its last accepted result
     suspended_until: float = 0.0
@@ -79,6 +83,14 @@ class Peers:
     def proven(self, worker: str) -> bool:
         return self.of(worker).delivered > 0
 
+    def verify(self, worker: str) -> None:
+        """A result of `worker` was computed the same by the job itself."""
+        self.of(worker).verified += 1
+
+    def earned(self, worker: str) -> bool:
+        """Whether `worker` is past its probation: trusted, or `probation` of its results verified."""
+        return worker in self.trusted or self.of(worker).verified >= self.policy.probation
+
     def quarantine(self, worker: str, why: str) -> bool:
         """Mark `worker` a liar; False if it was one already."""
         if worker in self.liars:
@@ -88,6 +100,6 @@ class Peers:
         return True
 
     def active(self, now: float) -> set[str]:
-        """The workers that could still give a second opinion: delivered, seen lately, in good standing."""
-        return {w for w, p in self.records.items() if p.delivered and now - p.last_seen < self.policy.active_s
+        """The trusted workers that could still give a second opinion: seen lately, in good standing."""
+        return {w for w in self.trusted if w in self.records and now - self.records[w].last_seen < self.policy.active_s
                 and w not in self.liars and w not in self.dropped}

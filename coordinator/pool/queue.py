@@ -15,7 +15,8 @@ Workers are the identities the job gave them (coordinator/pool/identities.py), a
 hold depends on what it has delivered (peers.py): an identity that has delivered nothing gets one
 small item (at most remaining / (2 x new_share) units).  When nothing is left to hand out but leased
 items, a worker that has delivered gets a backup copy of an item only unproven identities hold,
-or of one out far longer than usual (a straggler); the first result wins.  Which results are
+or of one out far longer than usual (a straggler); the first result wins.  Second opinions go to
+the workers the job started (trusted) only.  Which results are
 computed again, and what a difference does, is checks.py's: this file schedules, that one defends,
 and they meet in a narrow interface (checks.LeaseBook, which the queue implements).
 
@@ -31,7 +32,7 @@ from typing import Callable
 
 from common.wire.envelope import LEASE_BYTES, Item, Result
 
-from .batch import Accepted, Batch, ItemPolicy, Lease, QueueStats
+from .batch import COORDINATOR, Accepted, Batch, ItemPolicy, Lease, QueueStats
 from .checks import Checks
 from .peers import Peers
 
@@ -121,8 +122,12 @@ class WorkQueue:
         return batch
 
     def close(self, batch: Batch) -> None:
-        """Forget `batch` (finished or abandoned) and its leases."""
-        self.batches.pop(batch.id, None)
+        """Forget `batch` (finished or abandoned) and its leases; name in `batch.unverified` the
+        ranges that identities the job did not start gave and no trusted computation confirmed."""
+        if self.batches.pop(batch.id, None) is not None:
+            for start, acc in sorted(batch.accepted.items()):
+                if acc.confirmed is None and acc.worker not in self.peers.trusted and acc.worker != COORDINATOR:
+                    batch.unverified.setdefault(acc.worker, []).append((start, acc.count))
         for k in [k for k, v in self.leases.items() if v.batch is batch]:
             self.remove(k)
 
@@ -215,7 +220,7 @@ class WorkQueue:
                 b.retry.insert(0, (start + cap, count - cap))
                 count = cap
             got = (b, start, count)
-        if got is None and proven:  # second opinions go to workers that have delivered
+        if got is None:  # second opinions go to trusted workers (Checks.wanted_of)
             got = self.checks.wanted_of(worker, open_)
             check = got is not None
         if got is None:
@@ -256,9 +261,9 @@ class WorkQueue:
                 continue
             holders = [self.leases[k] for k in items]
             first = min(holders, key=lambda v: v.issued)
-            if first.check:
+            if first.check:  # a copy of a second opinion is one too: a trusted worker's only
                 acc = b.accepted.get(start)
-                if start not in b.checking or acc is None or acc.worker == worker:
+                if start not in b.checking or acc is None or acc.worker == worker or worker not in self.peers.trusted:
                     continue
             elif b.done[start]:
                 continue

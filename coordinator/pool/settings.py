@@ -1,5 +1,5 @@
 """The pool's settings (flags, or keys of a run's TOML file): the local workers, the time of an
-item and the share of results computed twice.  A job's chunk policy is built from them
+item and how the results of workers the job did not start are checked.  A job's chunk policy is built from them
 (`queue.ItemPolicy.of`).  Nothing here changes results."""
 from __future__ import annotations
 
@@ -21,10 +21,13 @@ class PoolSettings:
                            lo=-1, hi=MAX_PROCESSES)
     item_seconds: float = setting(0.25, "compute time wanted per work item, in seconds (longer in pools of more "
                                   f"than item_seconds x {ITEMS_PER_S:.0f} workers)", lo=0.001, hi=600.0)
-    recheck: float = setting(0.03, "fraction of the results of every worker this job did not start computed again on "
-                             "another worker, to catch false ones (besides their first results and the "
-                             "generation's elites they computed)",
+    recheck: float = setting(0.03, "fraction of the results of a worker this job did not start, past its probation, "
+                             "computed again by the job itself (its own workers or the coordinator) to catch "
+                             "false ones (besides the generation's elites it computed)",
                              lo=0.0, hi=1.0)
+    probation: int = setting(200, "results of an identity this job did not start that are all computed again by the "
+                             "job itself (its own workers or the coordinator) before it is trusted to be checked "
+                             "only at `recheck`", lo=0, hi=1_000_000)
 
     def __post_init__(self):
         check(self)
