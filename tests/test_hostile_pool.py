@@ -2,15 +2,14 @@
 identity to make a range "fail on 3 workers", requests under an honest worker's name and forged
 proofs of its identity, 40 hoarders beside 2 honest workers, a flood of malformed requests, and
 scores the score rule does not allow.  Each run ends with the history of an undisturbed one."""
-import contextlib
 import json
 import time
 
 import numpy as np
 import pytest
 
-from helpers import (Procs, assert_same_run, attacking, client_session, decoded, free_port, generation_of,
-                     reference_run, undisturbed_run)
+from helpers import (assert_same_run, attacking, client_session, decoded, free_port, generation_of,
+                     reference_run)
 from worker.loop import Credentials
 
 RUN = ["--name", "hp", "--seed", "23", "--population", "120", "--generations", "12"]
@@ -116,43 +115,34 @@ def _hoarders(port, stop, counts, n=40):
             time.sleep(0.05)
 
 
-RUN_HOARD = ["--name", "hh", "--seed", "24", "--population", "300", "--generations", "50"]
+RUN_HOARD = ["--name", "hh", "--seed", "24", "--population", "300", "--generations", "30"]
+reference_hoard = reference_run(RUN_HOARD, "reference_hoard")
 
 
 @pytest.mark.slow
-def test_forty_hoarders_beside_two_honest_workers_cost_under_half_the_run_time(procs, tmp_path):
-    """Today: hoarders keep a run from finishing (each lease lasts 30 s and they take it again).
-    Now: a new identity holds one item, and when only held items are left the workers that
-    delivered get copies of them at once; the status lists only workers that delivered."""
-    (tmp_path / "ref").mkdir()
-    ref_dir, _ = undisturbed_run(tmp_path / "ref", RUN_HOARD)
-
-    def timed(attack: bool):
-        (tmp_path / ("attacked" if attack else "plain")).mkdir()
-        ps = Procs(tmp_path / ("attacked" if attack else "plain"))
-        counts = {"asked": 0, "held": 0, "rows": 0}
-        try:
-            port = free_port()
-            out = tmp_path / ("attacked" if attack else "plain") / "runs"
-            c = ps.coordinator(out, *RUN_HOARD, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
-            ps.worker(port)
-            ps.worker(port)
-            with attacking(_hoarders, port, counts) if attack else contextlib.nullcontext():
-                c.wait_line(lambda l: (generation_of(l) or 0) >= 1)
-                t0 = time.monotonic()
-                assert c.wait(600) == 0, c.stderr()
-                wall = time.monotonic() - t0
-        finally:
-            ps.close()
-        assert_same_run(ref_dir, out / "hh-24")
-        return wall, counts, json.loads(c.all_lines[-1])["summary"]
-
-    plain, _, _ = timed(False)
-    attacked, counts, summary = timed(True)
-    print(f"hoarders: undisturbed {plain:.2f} s, with 40 hoarders {attacked:.2f} s ({attacked / plain:.2f} x); "
-          f"{counts['held']} items taken by hoarders")
+def test_forty_hoarders_beside_two_honest_workers_hold_nothing_anyone_waits_for(reference_hoard, procs, tmp_path):
+    """Hoarders take items and never answer, every other ask under a new identity.  An identity
+    that has delivered nothing gets a copy of a range a worker that delivered holds, so nobody
+    waits for it; the item it took and never answered counts against it until the lease's
+    deadline.  No lease of the run is waited out, the history is an undisturbed run's, and the
+    status lists only workers that delivered.  (The time it costs is a benchmark's:
+    benchmarks/hoarders.py.)"""
+    port = free_port()
+    out = tmp_path / "runs"
+    c = procs.coordinator(out, *RUN_HOARD, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    procs.worker(port)
+    procs.worker(port)
+    counts = {"asked": 0, "held": 0, "rows": 0}
+    with attacking(_hoarders, port, counts):
+        c.wait_line(lambda l: (generation_of(l) or 0) >= 1)
+        assert c.wait(600) == 0, c.stderr()
+    assert_same_run(reference_hoard, out / "hh-24")
+    summary = json.loads(c.all_lines[-1])["summary"]
+    events = [json.loads(line) for line in (out / "hh-24" / "events.jsonl").read_text().splitlines()]
+    print(f"40 hoarders: {counts['held']} items taken by them in {counts['asked']} asks; "
+          f"{summary['duplicates']} copies")
     assert counts["held"] > 100, counts  # the hoarders did hold items
-    assert attacked <= 1.5 * plain + 1.0, (attacked, plain)
+    assert not [e for e in events if e["event"] == "lease_expired"]  # none was waited out
     assert summary["workers"] == 2 and counts["rows"] <= 2  # the status lists who delivered only
 
 

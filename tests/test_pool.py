@@ -207,6 +207,61 @@ def test_items_only_unproven_identities_hold_are_copied_at_once_for_a_worker_tha
     assert q.request("hoarder-new", t) is None  # an unproven identity gets no copies
 
 
+def test_hoarders_under_new_identities_holding_every_range_before_anyone_delivered_hold_nothing_back():
+    """Issue 27, the run's first second: identities cost nothing, so hoarders asking under a new
+    one each time take every range of a batch (and copies of them) before any honest worker
+    asks.  An honest newcomer still gets a copy of a range only such identities hold (the fewest
+    copies first: copies of identities that delivered nothing are not limited for a newcomer),
+    proves itself with it, and finishes the batch on copies; no lease is waited out."""
+    q = Q(ItemPolicy(min_units=4))
+    got = []
+    q.start(make_batch(120, got))
+    k = 0
+    t = 0.0
+    for k in range(2000):  # fresh ranges first, then copies of them (a newcomer's are not limited)
+        assert q.request(f"sybil-{k}", t) is not None
+    assert q.batch.next_start == 120
+    while not q.batch.finished:
+        it = q.request("honest", t)
+        assert it is not None, "the honest newcomer was left without work"
+        assert q.result(R(q, it[0], it[2]), t)
+        t += 0.001
+    assert t < q.policy.lease_min_s and q.expire(t) == 0 and q.stats.requeued == 0
+    covered = np.zeros(120, int)
+    for s_, c in got:
+        covered[s_:s_ + c] += 1
+    assert (covered == 1).all()
+
+
+def test_a_hoarder_whose_item_was_finished_by_a_copy_takes_no_new_one_until_its_lease_ends():
+    """Issue 27: an identity that has delivered nothing and never answers holds one item per
+    lease time, not one per batch: its item, copied and finished by another worker, still counts
+    against it in the next batch until its result comes or its deadline passes; then it is
+    struck and suspended like any holder of an expired lease.  A late answer frees it at once."""
+    q = Q()
+    q.start(make_batch(100, []))
+    deliver_one(q, "honest")
+    hoarded = q.request("hoarder", 0.2)
+    quiet = q.request("slow", 0.2)  # another newcomer, one that will answer late
+    assert hoarded is not None and quiet is not None
+    t = 0.3
+    while not q.batch.finished:
+        it = q.request("honest", t)
+        assert q.result(R(q, it[0], it[2]), t)
+        t += 0.001
+    q.close(q.batch)
+    q.start(make_batch(100, []))
+    assert q.request("hoarder", t) is None and q.request("slow", t) is None  # what they took still counts
+    q.result(R(q, quiet[0], quiet[2], token=q.tokens[quiet[0]]), t)  # the slow one answers, late
+    assert q.request("slow", t) is not None
+    deadline = q.owed[hoarded[0]].deadline
+    assert q.request("hoarder", deadline - 0.1) is None
+    q.expire(deadline + 0.1)
+    assert not q.owed and q.peers.of("hoarder").strikes == 1
+    assert q.request("hoarder", deadline + 0.2) is None  # suspended, as after any expired lease
+    assert q.request("hoarder", deadline + 0.2 + q.policy.suspend_s + 1) is not None
+
+
 @pytest.mark.parametrize("evaluator", [False, True])
 def test_a_new_identity_outrun_by_its_backup_copy_is_proven_by_its_equal_late_result(evaluator):
     """A far worker in short generations: it takes its one item, a proven worker gets a copy at

@@ -50,6 +50,9 @@ class LeaseBook(Protocol):
 
     def remove(self, item: int) -> Lease | None: ...
 
+    def take_back(self, item: int) -> Lease | None:
+        """Remove a lease whose range another result finished (it may still count for its holder)."""
+
     def credit(self, worker: str, res: Result, lease: Lease, now: float) -> None:
         """`worker` delivered `res` for `lease`: its record and the stream's unit time."""
 
@@ -91,7 +94,7 @@ class Checks:
                 v.check = True
                 checkers += 1
                 continue
-            self.book.remove(v.item)
+            self.book.take_back(v.item)
             if not self.peers.proven(v.worker):  # its late result may still prove it
                 self.outrun[v.item] = (v, b.accepted[lease.start])
                 while len(self.outrun) > MAX_OUTRUN:
@@ -135,6 +138,8 @@ class Checks:
         if bytes(res.body) == acc.body and int(res.agent_steps) == acc.agent_steps:
             if lease.worker in self.peers.trusted:
                 self._confirm(b, lease.start, acc, lease.worker)
+            elif acc.worker in self.peers.trusted or acc.confirmed is not None:
+                self.peers.verify(lease.worker)  # the same as the job's own result: it counts for its probation
             return True
         self.stats.mismatches += 1
         truth = self.evaluate(b, lease.start, lease.count, "two workers' results differ")

@@ -27,6 +27,7 @@ class Peer:
     strikes: int = 0  # leases that expired since its last accepted result
     suspended_until: float = 0.0
     held: int = 0  # leases out now
+    owed: int = 0  # leases taken back unanswered that still count against it (queue.WorkQueue.take_back)
     last_seen: float = -math.inf
 
 
@@ -51,7 +52,7 @@ class Peers:
     def forget(self, worker: str) -> None:
         """Drop what is known of an identity that holds nothing (the server's table is bounded)."""
         p = self.records.get(worker)
-        if p is not None and not p.held and worker not in self.liars:
+        if p is not None and not p.held and not p.owed and worker not in self.liars:
             del self.records[worker]
             self.delivering.discard(worker)
 
@@ -81,7 +82,8 @@ class Peers:
         self.delivering.add(worker)
 
     def proven(self, worker: str) -> bool:
-        return self.of(worker).delivered > 0
+        """Trusted, or it has delivered a result."""
+        return worker in self.trusted or self.of(worker).delivered > 0
 
     def verify(self, worker: str) -> None:
         """A result of `worker` was computed the same by the job itself."""

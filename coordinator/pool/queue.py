@@ -12,10 +12,12 @@ when the liveliness token of the identity that holds it disappears (the server w
 the lease times out.
 
 Workers are the identities the job gave them (coordinator/pool/identities.py), and what one may
-hold depends on what it has delivered (peers.py): an identity that has delivered nothing gets one
-small item (at most remaining / (2 x new_share) units).  When nothing is left to hand out but leased
-items, a worker that has delivered gets a backup copy of an item only unproven identities hold,
-or of one out far longer than usual (a straggler); the first result wins.  Second opinions go to
+hold depends on what it has delivered (peers.py): an identity that has delivered nothing gets a
+copy of a range a trusted or proven worker holds (nobody waits for it), or, when none holds one,
+one small item (at most remaining / (2 x new_share) units); what it took and never answered
+counts against it until the lease's deadline (`take_back`).  When nothing is left to hand out but
+leased items, any worker gets a backup copy of an item only unproven identities hold, and one
+that has delivered a copy of one out far longer than usual (a straggler); the first result wins.  Second opinions go to
 the workers the job started (trusted) only.  Which results are
 computed again, and what a difference does, is checks.py's: this file schedules, that one defends,
 and they meet in a narrow interface (checks.LeaseBook, which the queue implements).
@@ -88,6 +90,8 @@ class WorkQueue:
         self.events = events or (lambda kind, **kw: None)
         self.batches: dict[int, Batch] = {}  # open batches by id
         self.leases: dict[int, Lease] = {}
+        self.owed: dict[int, Lease] = {}  # leases of identities that never delivered, taken back unanswered:
+        # each still counts against what its holder may hold until its result comes or its deadline passes
         self.ranges: dict[tuple[int, int], set[int]] = {}  # (batch id, start) -> items leased on it
         self.next_item = 1
         self.next_batch = 1
@@ -129,7 +133,7 @@ class WorkQueue:
                 if acc.confirmed is None and acc.worker not in self.peers.trusted and acc.worker != COORDINATOR:
                     batch.unverified.setdefault(acc.worker, []).append((start, acc.count))
         for k in [k for k, v in self.leases.items() if v.batch is batch]:
-            self.remove(k)
+            self.take_back(k)
 
     def blob(self, digest: bytes) -> bytes | None:
         """A blob of an open batch, by its digest."""
@@ -178,6 +182,30 @@ class WorkQueue:
             p.held = max(0, p.held - 1)
         return lease
 
+    def take_back(self, item: int) -> Lease | None:
+        """Remove a lease whose range is done without its holder's result.  If the holder never
+        delivered, the lease still counts against what it may hold until its result comes or
+        its deadline passes (a strike then, as for any lease that expires): an identity that
+        takes items and never answers holds one item per lease time, not one per batch."""
+        lease = self.remove(item)
+        if lease is not None and not self.peers.proven(lease.worker):
+            self.owed[item] = lease
+            self.peers.of(lease.worker).owed += 1
+        return lease
+
+    def _settle_owed(self, res: Result) -> None:
+        """A result or error for an owed lease, with its token: it no longer counts."""
+        lease = self.owed.get(res.item)
+        if lease is not None and hmac.compare_digest(lease.token, res.lease):
+            self._release(res.item)
+
+    def _release(self, item: int) -> Lease:
+        lease = self.owed.pop(item)
+        p = self.peers.records.get(lease.worker)
+        if p is not None:
+            p.owed = max(0, p.owed - 1)
+        return lease
+
     def holders(self, b: Batch, start: int) -> list[Lease]:
         return [self.leases[k] for k in self.ranges.get((b.id, start), ())]
 
@@ -205,14 +233,18 @@ class WorkQueue:
         peer = self.peers.of(worker)
         peer.last_seen = now
         open_ = self._open()
-        if not open_ or peer.held >= self.peers.allowance(worker, now):
+        if not open_ or peer.held + peer.owed >= self.peers.allowance(worker, now):
             return None
-        proven = peer.delivered > 0
-        new = not proven and worker not in self.peers.trusted  # what it may take is bounded
+        new = not self.peers.proven(worker)  # what it may take is bounded
         fresh = sum(x.n - x.next_start + sum(c for _, c in x.retry) for x in open_)
         check = False
         got = None
-        b = next((b for b in open_ if b.retry), None)
+        if new:  # while trusted or proven workers hold ranges, a newcomer only copies one: nobody waits for it
+            lease = self._shadow(worker)
+            if lease is not None:
+                got = (lease.batch, lease.start, lease.count)
+                self.stats.duplicates += 1
+        b = None if got is not None else next((b for b in open_ if b.retry), None)
         if b is not None:
             start, count = b.retry.pop(0)
             cap = self.sizer.new_cap(fresh) if new else count
@@ -230,8 +262,8 @@ class WorkQueue:
                 got = (b, b.next_start, count)
                 b.next_start += count
                 self._turn += 1
-        if got is None and proven:
-            lease = self._backup(now, worker)
+        if got is None:
+            lease = self._backup(now, worker, new)
             if lease is not None:
                 got, check = (lease.batch, lease.start, lease.count), lease.check
                 self.stats.duplicates += 1
@@ -249,12 +281,39 @@ class WorkQueue:
         b.items += 1
         return Item(self.job, item, b.id, token, b.kind, b.body(start, count), auth=auth).encode()
 
-    def _backup(self, now: float, worker: str) -> Lease | None:
-        """A lease to copy for `worker` (who has delivered) when nothing else is left: first the
-        oldest range that only unproven identities hold (a hoarder cannot hold a batch back),
-        then the oldest that has been out far longer than usual (a straggler)."""
+    def _shadow(self, worker: str) -> Lease | None:
+        """A lease to copy for `worker`, an identity that has delivered nothing: the newest range
+        a trusted worker holds (an equal result then counts as verified), else one a worker that
+        has delivered holds.  Its copy delays nothing: the range's holder delivers it anyway.
+        None when no such worker holds a range (the run's first second: then it takes a
+        small range of its own)."""
+        best, best_key = None, None
+        for (bid, start), items in self.ranges.items():
+            b = self.batches.get(bid)
+            if b is None or b.error is not None or b.done[start]:
+                continue
+            holders = [self.leases[k] for k in items]
+            if any(v.worker == worker or v.check for v in holders):
+                continue
+            for v in holders:
+                trusted = v.worker in self.peers.trusted
+                if self.peers.proven(v.worker):
+                    key = (trusted, v.issued)
+                    if best_key is None or key > best_key:
+                        best, best_key = v, key
+        return best
+
+    def _backup(self, now: float, worker: str, new: bool = False) -> Lease | None:
+        """A lease to copy for `worker` when nothing else is left: first a range that only
+        identities that have delivered nothing hold (a hoarder cannot hold a batch back), the one
+        with the fewest copies and the oldest of those; then, for a worker that has delivered
+        (not `new`), the oldest out far longer than usual (a straggler).  The copies of identities
+        that delivered nothing are not counted against `max_copies`, and a newcomer's are not
+        limited: identities cost nothing, so hoarders could otherwise fill every copy of every
+        range in a run's first second, before anyone has delivered, and leave honest newcomers
+        nothing to prove themselves with."""
         p = self.policy
-        urgent = late = None
+        urgent = late = urgent_key = None
         for (bid, start), items in self.ranges.items():
             b = self.batches.get(bid)
             if b is None or b.error is not None or not items:
@@ -267,12 +326,14 @@ class WorkQueue:
                     continue
             elif b.done[start]:
                 continue
-            if any(v.worker == worker for v in holders) or len(holders) >= p.max_copies:
+            if any(v.worker == worker for v in holders):
                 continue
-            if not any(self.peers.proven(v.worker) for v in holders):
-                if urgent is None or first.issued < urgent.issued:
-                    urgent = first
-            else:
+            vouched = sum(self.peers.proven(v.worker) for v in holders)
+            if not vouched:
+                key = (len(holders), first.issued)
+                if urgent_key is None or key < urgent_key:
+                    urgent, urgent_key = first, key
+            elif not new and vouched < p.max_copies:
                 wait = max(p.straggler_min_s, p.straggler_factor * self.sizer.expected_s(b, first.count))
                 if now - first.issued > wait and (late is None or first.issued < late.issued):
                     late = first
@@ -292,6 +353,7 @@ class WorkQueue:
 
     def result(self, res: Result, now: float) -> bool:
         """Store a result; False (not used) if it is unknown, stale, forged, a duplicate or invalid."""
+        self._settle_owed(res)
         if res.item in self.checks.outrun and res.item not in self.leases:
             return self.checks.late(res, now)
         lease = self._lease_of(res)
@@ -327,6 +389,7 @@ class WorkQueue:
         failed MAX_FAILURES times is computed by the coordinator: an error there gives the batch
         up; a result is accepted and the reporters are quarantined.  False if the error is not
         the holder's."""
+        self._settle_owed(res)
         lease = self._lease_of(res)
         if lease is None:
             return False
@@ -378,6 +441,8 @@ class WorkQueue:
     def expire(self, now: float) -> int:
         """Requeue leases past their deadline (a strike against their holder); returns how many."""
         late = [k for k, v in self.leases.items() if v.deadline < now]
+        for k in [k for k, v in self.owed.items() if v.deadline < now]:
+            self.peers.strike(self._release(k).worker, now)
         before = self.stats.requeued
         for k in late:
             self.peers.strike(self.leases[k].worker, now)
