@@ -244,3 +244,30 @@ def test_hoarders_present_before_any_honest_worker_hold_little_and_no_lease_is_w
     assert not [e for e in events if e["event"] == "lease_expired"]
     summary = json.loads(c.all_lines[-1])["summary"]
     assert summary["workers"] == 2 and summary["duplicates"] > 0  # the hoarders' items were copied
+
+
+@pytest.mark.slow
+def test_hoarders_present_at_a_resume_before_any_honest_worker_hold_nothing_back(reference, procs, tmp_path):
+    """Issue 27: a run stopped after 5 generations is resumed with 40 hoarders (every other ask
+    under a new identity) asking before any honest worker exists.  They take every range of the
+    resumed generation and copies of them; the honest workers, newcomers too, copy those, prove
+    themselves and finish: no lease is waited out, and the history is an undisturbed run's."""
+    first = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "1", "--stop-after", "5")
+    assert first.wait(300) == 0, first.stderr()
+    run_dir = tmp_path / "runs" / "hp-23"
+    port = free_port()
+    c = procs.start(["-m", "coordinator", "run", "--resume", str(run_dir), "--quiet", "--jsonl", "--workers", "0",
+                     "--listen", f"tcp/127.0.0.1:{port}"], "resumed")
+    counts = {"asked": 0, "held": 0, "rows": 0}
+    with attacking(_hoarders, port, counts):
+        end = time.monotonic() + 60
+        while counts["held"] < 40 and time.monotonic() < end:  # the hoarders hold items first
+            time.sleep(0.1)
+        assert counts["held"] >= 40, counts
+        procs.worker(port)
+        procs.worker(port)
+        assert c.wait(300) == 0, c.stderr()
+    assert_same_run(reference, run_dir)
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    assert [e["generation"] for e in events if e["event"] == "resumed"] == [6]
+    assert not [e for e in events if e["event"] == "lease_expired"]
