@@ -42,6 +42,7 @@ if command -v py-spy >/dev/null; then
   git worktree remove --force "$OUT/old" || true
 fi
 "$PY" benchmarks/hoarders.py | tail -1
+"$PY" benchmarks/hoarders.py --rotating | tail -1
 "$PY" benchmarks/checks_cost.py --population 1000 --generations 20 --repeats 2 | tail -9
 "$PY" benchmarks/zenoh_latency.py | tail -2
 if [ "$(id -u)" = 0 ]; then "$PY" benchmarks/latency.py 2>/dev/null | tail -7; fi   # network namespaces: root

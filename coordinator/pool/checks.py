@@ -297,14 +297,17 @@ class Checks:
 
     # ----------------------------------------------------------------- a batch whose units are all in
     def settle(self, now: float) -> None:
-        """Finish the checks of every batch whose units are all in.  A second opinion that no
+        """Finish the checks of every batch whose units are all in: a second opinion that no
         trusted worker can give (none was seen lately) or took for `check_wait_s` is computed
-        by the coordinator.  Then the critical units (a generation's elites): each one not in a
-        range two workers agreed on is computed by the coordinator and compared unit by unit; a
-        difference quarantines the range's worker."""
+        by the coordinator.  While units are still out and no trusted worker can give one, the
+        coordinator computes one queued second opinion per call, beside the workers, so that
+        few are left when the last unit comes in.  Then the critical units (a generation's
+        elites): each one not in a confirmed range is computed by the coordinator and compared
+        unit by unit; a difference quarantines the range's worker."""
         active = None
+        early = 1  # second opinions computed here in this call while units are out
         for b in list(self.book.batches.values()):
-            if b.error is not None or b.n_done < b.n:
+            if b.error is not None:
                 continue
             for start, count, since in list(b.checks):
                 acc = b.accepted.get(start)
@@ -312,10 +315,16 @@ class Checks:
                     continue
                 if active is None:  # trusted workers that could still give a second opinion
                     active = self.peers.active(now)
-                if not active - {acc.worker} or now - since > self.policy.check_wait_s:
-                    self._self_check(b, start, count)
-                    if b.error is not None:
-                        return
+                alone = not active - {acc.worker}
+                if b.n_done < b.n:
+                    if not alone or not early:
+                        break
+                    early -= 1
+                elif not alone and now - since <= self.policy.check_wait_s:
+                    continue
+                self._self_check(b, start, count)
+                if b.error is not None:
+                    return
             if b.critical_ok or b.checking or b.n_done < b.n:
                 continue
             if not self._critical(b):
