@@ -254,10 +254,10 @@ def test_a_hoarder_whose_item_was_finished_by_a_copy_takes_no_new_one_until_its_
     assert q.request("hoarder", t) is None and q.request("slow", t) is None  # what they took still counts
     q.result(R(q, quiet[0], quiet[2], token=q.tokens[quiet[0]]), t)  # the slow one answers, late
     assert q.request("slow", t) is not None
-    deadline = q.owed[hoarded[0]].deadline
+    deadline = q.peers.owed[hoarded[0]].deadline
     assert q.request("hoarder", deadline - 0.1) is None
     q.expire(deadline + 0.1)
-    assert not q.owed and q.peers.of("hoarder").strikes == 1
+    assert not q.peers.owed and q.peers.of("hoarder").strikes == 1
     assert q.request("hoarder", deadline + 0.2) is None  # suspended, as after any expired lease
     assert q.request("hoarder", deadline + 0.2 + q.policy.suspend_s + 1) is not None
 

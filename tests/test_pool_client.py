@@ -63,10 +63,10 @@ def test_results_come_back_in_unit_order_and_each_part_once():
                         part_done=lambda k, rows: told.append((k, rows["v"].copy())),
                         progress=lambda done, n: progress.append((done, n)))
     items = []
-    for w in range(20):  # new identities hold one item each: every item is out before any result
-        raw = q.request(f"w{w}", 0.0)
-        if raw is not None:
-            items.append((f"w{w}", Item.decode(raw)))
+    for w in range(20):  # new identities hold one item each: every range is out before any result
+        if sub.batch.next_start == 20:
+            break  # (after that a newcomer gets a copy of one)
+        items.append((f"w{w}", Item.decode(q.request(f"w{w}", 0.0))))
     assert len(items) > 3 and not sub.finished
     for w, it in reversed(items):  # results in the reverse order of the units
         res = Result("job", it.item, it.batch, it.lease, "ok", agent_steps=5, elapsed_s=0.01, body=squares(it.body))

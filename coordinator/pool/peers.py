@@ -11,10 +11,11 @@ nothing more.
 """
 from __future__ import annotations
 
+import hmac
 import math
 from dataclasses import dataclass
 
-from .batch import ItemPolicy
+from .batch import ItemPolicy, Lease
 
 
 @dataclass
@@ -27,7 +28,7 @@ class Peer:
     strikes: int = 0  # leases that expired since its last accepted result
     suspended_until: float = 0.0
     held: int = 0  # leases out now
-    owed: int = 0  # leases taken back unanswered that still count against it (queue.WorkQueue.take_back)
+    owed: int = 0  # leases taken back unanswered that still count against it (Peers.owe)
     last_seen: float = -math.inf
 
 
@@ -42,6 +43,7 @@ class Peers:
         self.dropped: set[str] = set()  # workers whose items failed repeatedly: they get no more
         self.liars: dict[str, str] = {}  # quarantined workers -> why
         self.trusted: set[str] = set()  # workers this job started itself: none of their results is checked
+        self.owed: dict[int, Lease] = {}  # item -> a lease of an identity that never delivered, taken back unanswered
 
     def of(self, worker: str) -> Peer:
         p = self.records.get(worker)
@@ -65,6 +67,34 @@ class Peers:
             return 0
         base = 1 if p.delivered == 0 else self.policy.max_held
         return max(1, base - p.strikes)
+
+    def owe(self, lease: Lease) -> None:
+        """`lease` was taken back without its holder's result (another finished its range, or its
+        batch closed).  If the holder never delivered, the lease still counts against what it
+        may hold until its result comes or its deadline passes (a strike then, as for any lease
+        that expires): an identity that takes items and never answers holds one item per lease
+        time, not one per batch."""
+        if not self.proven(lease.worker):
+            self.owed[lease.item] = lease
+            self.of(lease.worker).owed += 1
+
+    def answered(self, res) -> None:
+        """A result or an error came: if it is for an owed lease, with its token, that no longer counts."""
+        lease = self.owed.get(res.item)
+        if lease is not None and hmac.compare_digest(lease.token, res.lease):
+            self._release(res.item)
+
+    def expire(self, now: float) -> None:
+        """Owed leases past their deadline: a strike against their holders."""
+        for k in [k for k, v in self.owed.items() if v.deadline < now]:
+            self.strike(self._release(k).worker, now)
+
+    def _release(self, item: int) -> Lease:
+        lease = self.owed.pop(item)
+        p = self.records.get(lease.worker)
+        if p is not None:
+            p.owed = max(0, p.owed - 1)
+        return lease
 
     def strike(self, worker: str, now: float) -> None:
         """A lease of `worker` expired."""

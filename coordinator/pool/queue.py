@@ -36,6 +36,7 @@ from common.wire.envelope import LEASE_BYTES, Item, Result
 
 from .batch import COORDINATOR, Accepted, Batch, ItemPolicy, Lease, QueueStats
 from .checks import Checks
+from .copies import backup, shadow
 from .peers import Peers
 
 MAX_FAILURES = 3  # error reports for one range: the coordinator computes it itself
@@ -90,8 +91,6 @@ class WorkQueue:
         self.events = events or (lambda kind, **kw: None)
         self.batches: dict[int, Batch] = {}  # open batches by id
         self.leases: dict[int, Lease] = {}
-        self.owed: dict[int, Lease] = {}  # leases of identities that never delivered, taken back unanswered:
-        # each still counts against what its holder may hold until its result comes or its deadline passes
         self.ranges: dict[tuple[int, int], set[int]] = {}  # (batch id, start) -> items leased on it
         self.next_item = 1
         self.next_batch = 1
@@ -183,27 +182,11 @@ class WorkQueue:
         return lease
 
     def take_back(self, item: int) -> Lease | None:
-        """Remove a lease whose range is done without its holder's result.  If the holder never
-        delivered, the lease still counts against what it may hold until its result comes or
-        its deadline passes (a strike then, as for any lease that expires): an identity that
-        takes items and never answers holds one item per lease time, not one per batch."""
+        """Remove a lease whose range is done without its holder's result (if the holder never
+        delivered, it still counts against it for a while: Peers.owe)."""
         lease = self.remove(item)
-        if lease is not None and not self.peers.proven(lease.worker):
-            self.owed[item] = lease
-            self.peers.of(lease.worker).owed += 1
-        return lease
-
-    def _settle_owed(self, res: Result) -> None:
-        """A result or error for an owed lease, with its token: it no longer counts."""
-        lease = self.owed.get(res.item)
-        if lease is not None and hmac.compare_digest(lease.token, res.lease):
-            self._release(res.item)
-
-    def _release(self, item: int) -> Lease:
-        lease = self.owed.pop(item)
-        p = self.peers.records.get(lease.worker)
-        if p is not None:
-            p.owed = max(0, p.owed - 1)
+        if lease is not None:
+            self.peers.owe(lease)
         return lease
 
     def holders(self, b: Batch, start: int) -> list[Lease]:
@@ -240,7 +223,7 @@ class WorkQueue:
         check = False
         got = None
         if new:  # while trusted or proven workers hold ranges, a newcomer only copies one: nobody waits for it
-            lease = self._shadow(worker)
+            lease = shadow(self, worker)
             if lease is not None:
                 got = (lease.batch, lease.start, lease.count)
                 self.stats.duplicates += 1
@@ -263,7 +246,7 @@ class WorkQueue:
                 b.next_start += count
                 self._turn += 1
         if got is None:
-            lease = self._backup(now, worker, new)
+            lease = backup(self, now, worker, new)
             if lease is not None:
                 got, check = (lease.batch, lease.start, lease.count), lease.check
                 self.stats.duplicates += 1
@@ -281,64 +264,6 @@ class WorkQueue:
         b.items += 1
         return Item(self.job, item, b.id, token, b.kind, b.body(start, count), auth=auth).encode()
 
-    def _shadow(self, worker: str) -> Lease | None:
-        """A lease to copy for `worker`, an identity that has delivered nothing: the newest range
-        a trusted worker holds (an equal result then counts as verified), else one a worker that
-        has delivered holds.  Its copy delays nothing: the range's holder delivers it anyway.
-        None when no such worker holds a range (the run's first second: then it takes a
-        small range of its own)."""
-        best, best_key = None, None
-        for (bid, start), items in self.ranges.items():
-            b = self.batches.get(bid)
-            if b is None or b.error is not None or b.done[start]:
-                continue
-            holders = [self.leases[k] for k in items]
-            if any(v.worker == worker or v.check for v in holders):
-                continue
-            for v in holders:
-                trusted = v.worker in self.peers.trusted
-                if self.peers.proven(v.worker):
-                    key = (trusted, v.issued)
-                    if best_key is None or key > best_key:
-                        best, best_key = v, key
-        return best
-
-    def _backup(self, now: float, worker: str, new: bool = False) -> Lease | None:
-        """A lease to copy for `worker` when nothing else is left: first a range that only
-        identities that have delivered nothing hold (a hoarder cannot hold a batch back), the one
-        with the fewest copies and the oldest of those; then, for a worker that has delivered
-        (not `new`), the oldest out far longer than usual (a straggler).  The copies of identities
-        that delivered nothing are not counted against `max_copies`, and a newcomer's are not
-        limited: identities cost nothing, so hoarders could otherwise fill every copy of every
-        range in a run's first second, before anyone has delivered, and leave honest newcomers
-        nothing to prove themselves with."""
-        p = self.policy
-        urgent = late = urgent_key = None
-        for (bid, start), items in self.ranges.items():
-            b = self.batches.get(bid)
-            if b is None or b.error is not None or not items:
-                continue
-            holders = [self.leases[k] for k in items]
-            first = min(holders, key=lambda v: v.issued)
-            if first.check:  # a copy of a second opinion is one too: a trusted worker's only
-                acc = b.accepted.get(start)
-                if start not in b.checking or acc is None or acc.worker == worker or worker not in self.peers.trusted:
-                    continue
-            elif b.done[start]:
-                continue
-            if any(v.worker == worker for v in holders):
-                continue
-            vouched = sum(self.peers.proven(v.worker) for v in holders)
-            if not vouched:
-                key = (len(holders), first.issued)
-                if urgent_key is None or key < urgent_key:
-                    urgent, urgent_key = first, key
-            elif not new and vouched < p.max_copies:
-                wait = max(p.straggler_min_s, p.straggler_factor * self.sizer.expected_s(b, first.count))
-                if now - first.issued > wait and (late is None or first.issued < late.issued):
-                    late = first
-        return urgent or late
-
     # ----------------------------------------------------------------- what comes back
     def _lease_of(self, res: Result) -> Lease | None:
         """The lease `res` answers, if it carries that lease's token and its batch is open."""
@@ -353,7 +278,7 @@ class WorkQueue:
 
     def result(self, res: Result, now: float) -> bool:
         """Store a result; False (not used) if it is unknown, stale, forged, a duplicate or invalid."""
-        self._settle_owed(res)
+        self.peers.answered(res)
         if res.item in self.checks.outrun and res.item not in self.leases:
             return self.checks.late(res, now)
         lease = self._lease_of(res)
@@ -389,7 +314,7 @@ class WorkQueue:
         failed MAX_FAILURES times is computed by the coordinator: an error there gives the batch
         up; a result is accepted and the reporters are quarantined.  False if the error is not
         the holder's."""
-        self._settle_owed(res)
+        self.peers.answered(res)
         lease = self._lease_of(res)
         if lease is None:
             return False
@@ -441,8 +366,7 @@ class WorkQueue:
     def expire(self, now: float) -> int:
         """Requeue leases past their deadline (a strike against their holder); returns how many."""
         late = [k for k, v in self.leases.items() if v.deadline < now]
-        for k in [k for k, v in self.owed.items() if v.deadline < now]:
-            self.peers.strike(self._release(k).worker, now)
+        self.peers.expire(now)
         before = self.stats.requeued
         for k in late:
             self.peers.strike(self.leases[k].worker, now)
