@@ -162,8 +162,9 @@ class GARun:
     those identities out, every result of it in the ledger is computed again here, oldest first,
     and at the first that differs the run goes back to that generation: its rows, best genomes
     and checkpoint are rewound and it is evaluated again (a `rolled_back` event).  A generation
-    follows from its parents and the seed, so the ledger keeps the parents (tens of kB), not
-    populations."""
+    follows from its parents and the seed, so the ledger keeps the parents (29 kB with 10 elites)
+    and the unconfirmed ranges' scores (16 bytes a genome), not populations: at most about 45 kB
+    a generation, and nothing for a pool of the job's own workers."""
 
     def __init__(self, rd: RunDir, writer: "Writer"):
         self.rd, self.spec, self.writer = rd, rd.spec, writer
@@ -283,7 +284,8 @@ class GARun:
         scores = b.results["scores"]
         if b.unverified:
             self.ledger[g] = Unverified(state, {w: list(r) for w, r in b.unverified.items()},
-                                        {s0: scores[s0:s0 + n].copy() for rs in b.unverified.values() for s0, n in rs})
+                                        {s0: scores[s0:s0 + n].astype(np.int32) for rs in b.unverified.values()
+                                         for s0, n in rs})  # (int32: a score is at most a few thousand)
         if self.audit():
             self.submission = None
             return None
