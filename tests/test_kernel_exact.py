@@ -121,23 +121,60 @@ def test_batch_results_do_not_depend_on_batch_composition(workload):
         assert alone.steps[0] == together.steps[k] and alone.crashes[0] == together.crashes[k]
 
 
-def test_the_vector_width_chosen_is_the_one_that_runs():
+# Run in a process of its own: records the object code numba loads (from its cache) or compiles
+# for the kernel, runs the kernel once, and prints where it wrote that code, one file a line.
+_RECORD_MACHINE_CODE = """
+import sys
+from numba.core.codegen import CPUCodeLibrary
+code = []
+loaded, compiled = CPUCodeLibrary._object_getbuffer_hook.__func__, CPUCodeLibrary._object_compiled_hook.__func__
+def from_cache(cls, module):
+    buf = loaded(cls, module)
+    if buf:
+        code.append(buf)
+    return buf
+def compiled_here(cls, module, buf):
+    code.append(buf)
+    return compiled(cls, module, buf)
+CPUCodeLibrary._object_getbuffer_hook = classmethod(from_cache)
+CPUCodeLibrary._object_compiled_hook = classmethod(compiled_here)
+import numpy as np
+from common.model.evaluate import evaluate_episodes
+from common.model.genome import random_genomes
+from common.model.jit import simd_bits
+evaluate_episodes(random_genomes(np.random.default_rng(0), 2), [0, 1], [3, 0], [0, 4])
+print(simd_bits())
+for i, buf in enumerate(code):
+    with open(f"{sys.argv[1]}/{i}.o", "wb") as f:
+        f.write(buf)
+    print(f"{sys.argv[1]}/{i}.o")
+"""
+
+
+def test_the_vector_width_chosen_is_the_one_that_runs(tmp_path):
     """Where the CPU has AVX-512 the kernel is compiled for 512-bit vectors (zmm registers in
-    the machine code that ran); elsewhere for the narrower width of the machine."""
+    the machine code that ran); elsewhere for the narrower width of the machine.  The machine
+    code is the one a fresh process ran, from numba's cache (as a worker runs it) or compiled
+    there, disassembled with objdump (binutils; tests/run installs it)."""
+    import shutil
+    import subprocess
+    import sys
+
     import llvmlite.binding as ll
 
-    from common.model import kernel
     from common.model.jit import simd_bits
+    from helpers import ROOT
 
-    from common.model.jit import njit
-
-    evaluate_episodes(random_genomes(np.random.default_rng(0), 2), [0, 1], [3, 0], [0, 4])  # compiled, run
-    sig = kernel._run.signatures[0]
-    fresh = njit(error_model="numpy")(kernel._run.py_func)  # the same code, compiled here (cached code hides its asm)
-    fresh.compile(sig)
-    asm = fresh.inspect_asm(sig)
+    objdump = shutil.which("objdump")
+    assert objdump, "objdump is needed for this test (tests/run installs Debian's binutils)"
+    out = subprocess.run([sys.executable, "-c", _RECORD_MACHINE_CODE, str(tmp_path)], capture_output=True,
+                         text=True, check=True, cwd=ROOT, timeout=600).stdout.split()
+    bits, objects = int(out[0]), out[1:]
+    asm = "".join(subprocess.run([objdump, "-d", "--no-show-raw-insn", o], capture_output=True, text=True,
+                                 check=True).stdout for o in objects)
+    assert "common5model6kernel4_run" in asm  # the kernel's own code is among what was disassembled
     has_512 = bool(ll.get_host_cpu_features().get("avx512f"))
-    assert simd_bits() == (512 if has_512 else 256)
+    assert bits == simd_bits() == (512 if has_512 else 256)
     assert ("zmm" in asm) == (simd_bits() == 512)
 
 
