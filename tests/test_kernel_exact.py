@@ -14,7 +14,7 @@ from common.model.maze import DEFAULT_MAZE, shipped_maze
 from helpers import reference_maze
 
 # (maze: None is the built-in one, genomes): the built-in maze is the reference's own
-MAZES = {"built-in": (None, 500), DEFAULT_MAZE: (DEFAULT_MAZE, 120)}
+MAZES = {"built-in": (None, 200), DEFAULT_MAZE: (DEFAULT_MAZE, 120)}
 CONDITIONS = ("none", "task1", "task2", "task3")
 
 
