@@ -8,9 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import assert_same_run, free_port, generation_of, run_outcome, undisturbed_run
+from helpers import assert_same_run, free_port, generation_of, reference_run, run_outcome, undisturbed_run
 
 RUN = ["--name", "t", "--seed", "11", "--population", "120", "--generations", "10"]
+# two generations: the first population's items and offspring items, for the test whose every
+# item takes three failure reports (about 5 s a generation)
+SHORT = ["--name", "t", "--seed", "11", "--population", "120", "--generations", "2"]
+short_reference = reference_run(SHORT, "short_reference")
 
 
 @pytest.fixture(scope="module")
@@ -311,18 +315,19 @@ def test_sweep_sharing_the_pool_with_a_run_mixes_nothing(reference, procs, tmp_p
     assert np.array_equal(got, local)
 
 
-def test_items_reported_failed_everywhere_are_computed_by_the_coordinator(reference, procs, tmp_path):
+def test_items_reported_failed_everywhere_are_computed_by_the_coordinator(short_reference, procs, tmp_path):
     """Workers report items they cannot compute; the coordinator requeues them and, after the
     same range was reported failed three times, computes it itself (issue 20: a batch never gives
     up on workers' say-so): the run ends with the undisturbed history, the reporters quarantined.
-    (A range the coordinator cannot compute either stops the run with its error: test_pool.py.)"""
+    (A range the coordinator cannot compute either stops the run with its error: test_pool.py.)
+    Two generations: the initial population's items and offspring items."""
     import zenoh
 
     from common.wire.envelope import Item, Request, Result, decode_reply
     from common.wire.zconfig import make_config
 
     port = free_port()
-    c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
+    c = procs.coordinator(tmp_path / "runs", *SHORT, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
     failed = 0
     with zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
         token = s.liveliness().declare_token("tmaze/worker/broken-1")
@@ -342,7 +347,7 @@ def test_items_reported_failed_everywhere_are_computed_by_the_coordinator(refere
             time.sleep(0.05)
         token.undeclare()
     assert c.wait(120) == 0, c.stderr()
-    assert_same_run(reference[0], tmp_path / "runs" / "t-11")
+    assert_same_run(short_reference, tmp_path / "runs" / "t-11")
     summary = json.loads(c.all_lines[-1])["summary"]
     assert summary["liars"] and summary["evaluated_in_process"] > 0 and "is quarantined" in c.stderr()
     assert "Traceback" not in c.stderr() and failed >= 3
