@@ -1,7 +1,7 @@
 """Hosts, partitions and latency (issue 20, item 6): the router, the coordinator and two workers
 each in a Linux network namespace of its own on a bridge the test makes (tests/netns.py),
 started with docker-compose.yml's commands and configs (docker-compose.tls.yml's for TLS).
-During a real run a worker host's link is cut for 40 s, the coordinator host's for 10 s, one
+During a real run a worker host's link is cut for 20 s (twice zenoh's 10 s lease), the coordinator host's for 10 s, one
 worker reaches the router through a proxy that delays every byte 50 ms each way, and a run goes
 through the TLS router; each run must end with the history of an undisturbed run.
 
@@ -18,13 +18,13 @@ import pytest
 import netns
 from helpers import assert_same_run, generation_of, undisturbed_run
 
-# a run that outlasts a 40 s cut of one of its two workers with time to spare, and a short one
-LONG = {"RUN_NAME": "cut", "RUN_SEED": "5", "POPULATION": "120", "GENERATIONS": "1000"}
+# a run that outlasts a 20 s cut of one of its two workers with time to spare, and a short one
+LONG = {"RUN_NAME": "cut", "RUN_SEED": "5", "POPULATION": "120", "GENERATIONS": "600"}
 SHORT = {"RUN_NAME": "ns", "RUN_SEED": "7", "POPULATION": "120", "GENERATIONS": "80"}
 # the paper's population: a generation is several round trips of 100 ms long, so that a worker that
 # far away gets its share (with 120 genomes a generation is over before its first result arrives)
 WAN = {"RUN_NAME": "wan", "RUN_SEED": "2", "POPULATION": "1000", "GENERATIONS": "15"}
-WORKER_CUT_S = 40.0
+WORKER_CUT_S = 20.0  # longer than zenoh's lease (10 s): the worker is dropped, then comes back
 COORDINATOR_CUT_S = 10.0
 DELAY_MS = 50.0
 
@@ -180,7 +180,7 @@ def test_namespaces_are_separate_hosts_and_removed_afterwards(tmp_path):
 
 @needs_namespaces
 @pytest.mark.slow
-def test_a_worker_host_cut_off_for_40_s_comes_back_and_the_run_is_unchanged(references, net, tmp_path):
+def test_a_worker_host_cut_off_for_20_s_comes_back_and_the_run_is_unchanged(references, net, tmp_path):
     ref = references("long")
     dep, h = _topology(net, tmp_path)
     dep.router()
