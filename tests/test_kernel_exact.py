@@ -2,6 +2,7 @@
 tokens perceived) on random genomes, in every condition, with zero and noisy inputs: in the
 built-in maze (the reference's own hand-built grid) and in a new run's maze (the reference
 given its grid, ends and token cells)."""
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -55,7 +56,9 @@ def workload(request):
     name, n = MAZES[request.param]
     g, eps = _workload(n)
     chunks = [eps[i::8] for i in range(8)]
-    with ProcessPoolExecutor(2) as pool:
+    # spawned, not forked: a fork of this process, whose other tests left Zenoh's and numba's
+    # threads running, can copy a lock one of them holds and wait on it for ever
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
         parts = list(pool.map(_reference_chunk, [(g, c, name) for c in chunks]))
     expected = [None] * len(eps)
     for i, part in enumerate(parts):

@@ -1,6 +1,7 @@
 """The score's readings (docs/MODEL.md section 9): the task-3 gate (`gate`) and the crash count
 (`crashes`) are run settings, and the kernel scores every combination exactly as the reference
 (tests/reference.py) does, in the built-in maze and both shipped 3-wide mazes."""
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from itertools import product
 
@@ -85,7 +86,9 @@ def workload(request):
     """(maze, genomes, the reference's scores and episodes of each genome) in one maze."""
     maze = None if request.param is None else shipped_maze(request.param)
     g = _pick(maze)
-    with ProcessPoolExecutor(2) as pool:
+    # spawned, not forked: a fork of this process, whose other tests left Zenoh's and numba's
+    # threads running, can copy a lock one of them holds and wait on it for ever
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
         ref_out = list(pool.map(_reference_genome, [(x, request.param) for x in g]))
     return maze, g, ref_out
 
