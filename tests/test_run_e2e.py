@@ -98,7 +98,24 @@ def test_a_killed_local_worker_process_has_its_leases_requeued_by_its_identitys_
     print(f"a killed local worker's identity token went {gone[0]['time'] - killed:.3f} s after the kill")
 
 
+def _items_by_worker(port: int) -> dict[str, int]:
+    """Results accepted from each worker, from the job's status."""
+    from common.wire.status import JobStatus
+    from helpers import client_session
+
+    with client_session(port) as s:
+        for r in s.get("tmaze/job/*/status", timeout=5):
+            if r.ok is not None:
+                return {w.id: w.items for w in JobStatus.decode(r.ok.payload.to_bytes()).workers}
+    return {}
+
+
 def test_worker_joining_mid_run_gets_work(procs, tmp_path):
+    """A worker that joins a running GA's pool gets items from then on: between two looks at
+    the job's status, 20 generations apart, both workers delivered more.  (The run is stopped,
+    Ctrl-C, after that: its 400 generations only leave room for the late worker.)"""
+    import signal
+
     port = free_port()
     run = ["--name", "late", "--seed", "5", "--population", "120", "--generations", "400"]
     c = procs.coordinator(tmp_path / "runs", *run, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
@@ -107,13 +124,15 @@ def test_worker_joining_mid_run_gets_work(procs, tmp_path):
     procs.worker(port)
     line = c.wait_line(lambda l: '"workers": 2' in l, timeout=60)
     joined_at = generation_of(line)
-    assert c.wait() == 0, c.stderr()
     assert joined_at < 400, "the late worker joined only at the very end"
-    timing = (tmp_path / "runs" / "late-5" / "timing.csv").read_text().splitlines()[1:]
-    # once there, the second worker shares the work: generations get faster
-    before = [float(r.split(",")[1]) for r in timing[: max(1, joined_at - 1)]]
-    after = [float(r.split(",")[1]) for r in timing[joined_at + 5:]]
-    assert after and np.median(after) < np.median(before[1:] or before)
+    c.wait_line(lambda l: (generation_of(l) or 0) >= joined_at + 5)
+    first = _items_by_worker(port)
+    c.wait_line(lambda l: (generation_of(l) or 0) >= joined_at + 25)
+    then = _items_by_worker(port)
+    c.kill(signal.SIGINT)
+    assert c.wait() == 130, c.stderr()
+    assert len(first) == 2 and then.keys() == first.keys(), (first, then)
+    assert all(then[w] > first[w] for w in first), (first, then)
 
 
 def test_coordinator_killed_then_resumed(reference, procs, tmp_path):
@@ -288,6 +307,8 @@ def test_sweep_sharing_the_pool_with_a_run_mixes_nothing(reference, procs, tmp_p
     """A sweep joins a running GA's pool: the run's generations are still those of the
     undisturbed reference (draws depend on seed and generation only), and the sweep's numbers
     equal the same episodes computed in-process."""
+    import signal
+
     from common.model.genome import load_genome
     from coordinator.analysis.sweeps import Sweeper, sweep_single
 
@@ -303,7 +324,9 @@ def test_sweep_sharing_the_pool_with_a_run_mixes_nothing(reference, procs, tmp_p
                      "--quiet"], "sweep")
     assert s.wait(300) == 0, s.stderr()
     assert c.p.poll() is None, "the run ended before the sweep: no overlap was tested"
-    assert c.wait() == 0, c.stderr()
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 10)  # then the run is stopped (Ctrl-C): its
+    c.kill(signal.SIGINT)  # 400 generations only leave room for the sweep
+    assert c.wait() == 130, c.stderr()
     ref_hist, ref_best = run_outcome(reference[0])
     hist, best = run_outcome(tmp_path / "runs" / "t-11")
     assert hist.splitlines()[:11] == ref_hist.splitlines()
