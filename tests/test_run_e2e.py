@@ -15,6 +15,9 @@ RUN = ["--name", "t", "--seed", "11", "--population", "120", "--generations", "1
 # item takes three failure reports (about 5 s a generation)
 SHORT = ["--name", "t", "--seed", "11", "--population", "120", "--generations", "2"]
 short_reference = reference_run(SHORT, "short_reference")
+# forty: room for both local workers to have delivered before one is killed, however slowly they start
+LONG = ["--name", "t", "--seed", "11", "--population", "120", "--generations", "40"]
+long_reference = reference_run(LONG, "long_reference")
 
 
 @pytest.fixture(scope="module")
@@ -78,20 +81,23 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def test_a_killed_local_worker_process_has_its_leases_requeued_by_its_identitys_token(reference, procs, tmp_path):
+def test_a_killed_local_worker_process_has_its_leases_requeued_by_its_identitys_token(long_reference, procs,
+                                                                                      tmp_path):
     """Issue 27: the identities of the workers a job starts itself are given at their start; a
     local compute process killed mid-run takes its identity tokens with its session, so the job
     requeues its leases as soon as the router tells it (event identity_gone), not after their
     30 s timeout; the run equals an undisturbed one."""
-    c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "2")
-    c.wait_line(lambda l: (generation_of(l) or 0) >= 2)
+    c = procs.coordinator(tmp_path / "runs", *LONG, "--workers", "2")
+    # both compute processes have delivered (so both hold their tokens: one still compiling the
+    # kernel, as on a fresh clone beside other tests, would have none to lose)
+    c.wait_line(lambda l: (generation_of(l) or 0) >= 2 and '"workers": 2' in l)
     (worker,) = [p for p in _children(c.p.pid) if b"worker" in Path(f"/proc/{p}/cmdline").read_bytes()]
     compute = [p for p in _children(worker) if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()]
     assert len(compute) == 2
     killed = time.time()
     os.kill(compute[0], 9)
     assert c.wait() == 0, c.stderr()
-    assert_same_run(reference[0], tmp_path / "runs" / "t-11")
+    assert_same_run(long_reference, tmp_path / "runs" / "t-11")
     events = [json.loads(l) for l in (tmp_path / "runs" / "t-11" / "events.jsonl").read_text().splitlines()]
     gone = [e for e in events if e["event"] == "identity_gone" and e["time"] >= killed - 0.01]
     assert gone and gone[0]["worker"].startswith("local-"), events[-5:]
