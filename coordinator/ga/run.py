@@ -236,18 +236,19 @@ class GARun:
         self.audited |= liars
         for g in sorted(self.ledger):
             e = self.ledger[g]
-            for w in sorted(liars & e.ranges.keys()):
+            suspects = sorted(liars & e.ranges.keys())
+            work = self.work(e.state) if suspects else None
+            for w in suspects:
                 for start, count in e.ranges.pop(w):
-                    if not self._same(e, start, count):
+                    if not self._same(work, e, start, count):
                         self._go_back(g, w, start, count)
                         return True
             if not e.ranges:
                 del self.ledger[g]
         return False
 
-    def _same(self, e: Unverified, start: int, count: int) -> bool:
-        """Whether units start.. of generation `e` score here as the ledger says they did."""
-        work = self.work(e.state)
+    def _same(self, work: GAWork, e: Unverified, start: int, count: int) -> bool:
+        """Whether units start.. of generation `e` (its `work`) score here as the ledger says they did."""
         body, _ = self.client.evaluator.compute(work.kind, work.body(start, count), work.blobs.__getitem__)
         return np.array_equal(work.read(body)["scores"], e.scores[start])
 

@@ -249,10 +249,7 @@ class RunDir:
                 self._headers()
                 return 1, GA(self.spec.ga, self.spec.maze.load().positions).init().given
             gen, pop = self.load_checkpoint()
-            rows = [r for r in self._rows("history.csv")[1:] if r and int(r[0]) < gen]
-            digest = hashlib.sha256()
-            for r in rows:
-                digest.update(_row_text(r))
+            rows, digest = self._history_before(gen)
             if len(rows) != gen - 1 or digest.hexdigest() != self._checkpoint_history:
                 raise RunDirError(f"{self.path}: history.csv does not belong to checkpoint.npz (a mix of runs?); "
                                   "refusing to resume, nothing was changed")
@@ -303,6 +300,14 @@ class RunDir:
         except (OSError, ValueError, csv.Error) as exc:
             raise RunDirError(f"{p} is unreadable ({type(exc).__name__}: {exc})") from None
 
+    def _history_before(self, generation: int):
+        """history.csv's rows of generations < `generation`, and their digest (the checkpoint's)."""
+        rows = [r for r in self._rows("history.csv")[1:] if r and int(r[0]) < generation]
+        digest = hashlib.sha256()
+        for r in rows:
+            digest.update(_row_text(r))
+        return rows, digest
+
     def truncate_rows(self, name: str, before_generation: int, header=None) -> None:
         """Keep the header (or write `header`: a column added since the run began leaves its
         earlier rows short) and rows of generations < before_generation (resume)."""
@@ -314,10 +319,7 @@ class RunDir:
     def rewind(self, generation: int) -> None:
         """Forget generations >= `generation` (a run going back to it): their rows of history.csv
         and timing.csv and their best genomes."""
-        rows = [r for r in self._rows("history.csv")[1:] if r and int(r[0]) < generation]
-        digest = hashlib.sha256()
-        for r in rows:
-            digest.update(_row_text(r))
+        _, digest = self._history_before(generation)
         self.truncate_rows("history.csv", generation)
         self.truncate_rows("timing.csv", generation, TIMING_COLUMNS)
         self._history = digest

@@ -17,10 +17,11 @@ copy of a range a trusted or proven worker holds (nobody waits for it), or, when
 one small item (at most remaining / (2 x new_share) units); what it took and never answered
 counts against it until the lease's deadline (`take_back`).  When nothing is left to hand out but
 leased items, any worker gets a backup copy of an item only unproven identities hold, and one
-that has delivered a copy of one out far longer than usual (a straggler); the first result wins.  Second opinions go to
-the workers the job started (trusted) only.  Which results are
-computed again, and what a difference does, is checks.py's: this file schedules, that one defends,
-and they meet in a narrow interface (checks.LeaseBook, which the queue implements).
+that has delivered a copy of one out far longer than usual (a straggler; copies.py chooses); the
+first result wins.  Second opinions go to the workers the job started (trusted) only.  Which
+results are computed again, and what a difference does, is checks.py's: this file schedules,
+that one defends, and they meet in a narrow interface (checks.LeaseBook, which the queue
+implements).
 
 Time is the coordinator's own: an item's duration is measured from its lease to its result; a
 worker's report of its compute time is believed only up to that.
@@ -34,7 +35,7 @@ from typing import Callable
 
 from common.wire.envelope import LEASE_BYTES, Item, Result
 
-from .batch import COORDINATOR, Accepted, Batch, ItemPolicy, Lease, QueueStats
+from .batch import Accepted, Batch, ItemPolicy, Lease, QueueStats
 from .checks import Checks
 from .copies import backup, shadow
 from .peers import Peers
@@ -128,8 +129,8 @@ class WorkQueue:
         """Forget `batch` (finished or abandoned) and its leases; name in `batch.unverified` the
         ranges that identities the job did not start gave and no trusted computation confirmed."""
         if self.batches.pop(batch.id, None) is not None:
-            for start, acc in sorted(batch.accepted.items()):
-                if acc.confirmed is None and acc.worker not in self.peers.trusted and acc.worker != COORDINATOR:
+            for start, acc in sorted(batch.accepted.items()):  # (what the coordinator computed is confirmed)
+                if acc.confirmed is None and acc.worker not in self.peers.trusted:
                     batch.unverified.setdefault(acc.worker, []).append((start, acc.count))
         for k in [k for k, v in self.leases.items() if v.batch is batch]:
             self.take_back(k)
