@@ -103,3 +103,62 @@ def test_a_trial_whose_token_is_never_in_view_takes_the_trunks_outcome():
     assert not res.perceived.any()
     assert (res.steps == 500).all() and (res.judgment == 0).all() and (res.crashes == none.crashes[stall]).all()
     assert res.simulated == 500 and res.agent_steps == k * 500
+
+
+def _first_in_view(positions, cells):
+    """The first step whose window (before the move) holds one of `cells`; None if none does."""
+    for t, (r, c) in enumerate(positions):
+        if any(abs(tr - r) <= 1 and abs(tc - c) <= 1 for tr, tc in cells):
+            return t
+    return None
+
+
+def _token_cells(m, t, p):
+    off, cnt = m.offsets_array()
+    return [(int(m.anchor[0]) + p - 1 + int(off[t, k, 0]), int(m.anchor[1]) + int(off[t, k, 1])) for k in range(cnt[t])]
+
+
+def test_a_pair_follows_its_first_tokens_trial_until_its_second_token_is_in_view():
+    """A group of token L at Position a and the pair (L at a, R at b < a): the pair is that
+    trial's kid, so it is simulated only from the step its R first enters the window of the
+    single-token trial's path (steps counted from the traced episodes)."""
+    from common.model.evaluate import trace_episode
+
+    m = MAZES["stem3-climb60-bar"]
+    checked = 0
+    for g in EVOLVED[::7]:
+        for a, b in ((25, 10), (30, 2), (12, 11)):
+            single = trace_episode(g, a, 0, maze=m)
+            pair = trace_episode(g, a, b, maze=m)
+            s_a = _first_in_view(single["positions"], _token_cells(m, 0, a))
+            s_b = _first_in_view(single["positions"][:-1], _token_cells(m, 1, b))
+            if s_a is None or s_b is None or _first_in_view(single["positions"], _token_cells(m, 1, b)) <= s_a:
+                continue
+            res = evaluate_episodes(g[None], [0, 0], [a, a], [0, b], maze=m)
+            assert res.simulated == single["steps"] + pair["steps"] - s_b
+            assert _same(res, evaluate_episodes(g[None], [0, 0], [a, a], [0, b], maze=m, share=False))
+            checked += 1
+    assert checked >= 5
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1), maze=st.sampled_from(sorted(MAZES)), crashes=st.sampled_from(
+    ["per-step", "per-contact"]), k=st.integers(1, 8))
+def test_fingerprint_like_groups_give_every_outcome_alone(seed, maze, crashes, k):
+    """A genome's no-token trial, one-token trials at a few Positions and every pair of them, in
+    a shuffled order (so a pair's one-token trial may come before or after it, or be missing),
+    shared or not: the same outcomes."""
+    rng = np.random.default_rng(seed)
+    m = MAZES[maze]
+    g = _genomes(rng, 3)
+    pos = rng.choice(np.arange(1, m.positions + 1), size=min(k, m.positions), replace=False)
+    conds = [(0, 0)] + [(p, 0) for p in pos] + [(0, p) for p in pos] + [(a, b) for a in pos for b in pos]
+    conds = [conds[i] for i in rng.permutation(len(conds)) if rng.random() < 0.85]
+    gi = np.repeat(np.arange(3), len(conds))
+    left = np.tile([a for a, _ in conds], 3)
+    right = np.tile([b for _, b in conds], 3)
+    p = ModelParams(crashes=crashes)
+    shared = evaluate_episodes(g, gi, left, right, None, m, p, share=True)
+    alone = evaluate_episodes(g, gi, left, right, None, m, p, share=False)
+    assert _same(shared, alone)
+    assert shared.simulated <= alone.simulated

@@ -108,7 +108,8 @@ def run_episodes(genomes: np.ndarray, eps: Episodes, n: int, maze: MazeArrays, n
                  share: bool = True) -> tuple[int, int]:
     """Episodes 0..n-1 of `eps` into `out`; returns (agent-steps of the episodes, agent-steps
     simulated: fewer where consecutive episodes of one genome and initial input share a prefix)."""
-    steps, _, simulated = _run(genomes, eps, n, maze, net, out, _NO_GATE, _NO_SCORES, _NO_TRACE, share)
+    steps, _, simulated = _run(genomes, eps, n, maze, net, out, _NO_GATE, _NO_SCORES, _NO_TRACE, share,
+                               _workspace(eps, n, maze, _NO_GATE, share))
     return steps, simulated
 
 
@@ -119,7 +120,7 @@ def run_population(genomes: np.ndarray, eps: Episodes, maze: MazeArrays, net: Ne
     genome's task scores to `scores` (N, 3).  Returns (agent-steps of the episodes, episodes
     run, agent-steps simulated)."""
     n = genomes.shape[0] * (gate.k1 + gate.k2)
-    return _run(genomes, eps, n, maze, net, out, gate, scores, _NO_TRACE, share)
+    return _run(genomes, eps, n, maze, net, out, gate, scores, _NO_TRACE, share, _workspace(eps, n, maze, gate, share))
 
 
 def run_traced(genome: np.ndarray, left: int, right: int, x0: np.ndarray, maze: MazeArrays, net: Net,
@@ -129,7 +130,8 @@ def run_traced(genome: np.ndarray, left: int, right: int, x0: np.ndarray, maze: 
     eps = Episodes(np.zeros(1, np.int64), np.array([left], np.int64), np.array([right], np.int64),
                    np.ascontiguousarray(x0, dtype=np.float64).reshape(1, N_IN))
     out = outcomes(1)
-    _run(genome.reshape(1, GENOME_LEN), eps, 1, maze, net, out, _NO_GATE, _NO_SCORES, trace, False)
+    _run(genome.reshape(1, GENOME_LEN), eps, 1, maze, net, out, _NO_GATE, _NO_SCORES, trace, False,
+         _workspace(eps, 1, maze, _NO_GATE, False))
     return int(out.judgment[0]), int(out.steps[0]), int(out.crashes[0]), int(out.perceived[0])
 
 
@@ -225,11 +227,10 @@ def _motor(o0, o1, o2):
     return m
 
 
-@njit(inline="always")
 def _zeros_aligned(n):
-    """n zeros starting on a 64-byte boundary. numba aligns arrays to 32 bytes only, so half the
-    processes would otherwise run every 512-bit load of the state across two cache lines (about
-    20 % slower: the "two levels" once seen on the test machine)."""
+    """n zeros starting on a 64-byte boundary. numpy and numba align arrays to 16 or 32 bytes
+    only, so half the processes would otherwise run every 512-bit load of the state across two
+    cache lines (about 20 % slower: the "two levels" once seen on the test machine)."""
     buf = np.zeros(n + 8)
     skip = ((64 - buf.ctypes.data % 64) % 64) // 8
     return buf[skip:skip + n]
@@ -237,8 +238,8 @@ def _zeros_aligned(n):
 
 class Lanes(NamedTuple):
     """Per lane: the agent's cell, its counts so far, its sensor code, its episode, its
-    episode's token cells and, for a trunk, its group and how many of its trials have not
-    branched yet."""
+    episode's token cells; for a trunk, its group and how many of its trials have not branched
+    yet; for an episode with kids, their block in `Share.kid_ord`."""
 
     pos_r: np.ndarray
     pos_c: np.ndarray
@@ -254,13 +255,20 @@ class Lanes(NamedTuple):
     tok_t: np.ndarray
     trunk: np.ndarray  # the lane's group if it runs the group's trunk, else -1
     pend: np.ndarray  # a trunk's trials not branched yet
+    kid_a: np.ndarray  # the lane's episode's kids are kid_ord[kid_a:kid_b]
+    kid_b: np.ndarray
+    gen: np.ndarray  # the genome whose weights the lane holds (-1: none yet)
 
 
 class Share(NamedTuple):
     """The trunks of a batch (docs/MODEL.md section 11, "Shared prefixes"): group k holds episodes
     start[k]..end[k]-1, consecutive ones of one genome and one initial input; `lo`, `hi` are each
-    episode's token rows; `branched` marks an episode whose trunk has handed it on; the queue of
-    branches waiting for a lane holds each one's episode and the trunk's state where it branched."""
+    episode's token rows; `branched` says where an episode is (PENDING on its trunk, KID of one
+    of its group's one-token episodes, or handed on); the queue of branches waiting for a lane
+    holds each one's episode and the state where it branched.  A kid (a two-token episode whose
+    first token in view is the whole of another episode's) follows that episode, its parent,
+    until its second token, `xt` at Position `xp` (rows xlo..xhi), enters the window; a parent
+    f's kids are kid_ord[kid_a[f]:kid_b[f]]."""
 
     start: np.ndarray
     end: np.ndarray
@@ -268,21 +276,39 @@ class Share(NamedTuple):
     hi: np.ndarray
     branched: np.ndarray
     snap_x: np.ndarray  # (slots, SNAP): inputs x, then the plastic rows of W1
-    snap_i: np.ndarray  # (slots, 6): episode, row, column, steps, crashes, refused
-    ctr: np.ndarray  # queue head, queue length, next group, groups
+    snap_i: np.ndarray  # (slots, 7): episode, row, column, steps, crashes, refused, perceived
+    ctr: np.ndarray  # queue head, queue length, next group, groups, kids recorded
+    kid_ord: np.ndarray
+    kid_a: np.ndarray
+    kid_b: np.ndarray
+    xt: np.ndarray
+    xp: np.ndarray
+    xlo: np.ndarray
+    xhi: np.ndarray
+    now: np.ndarray  # scratch: the episodes branching at this step of a trunk
+    vin: np.ndarray  # scratch: which of an episode's tokens are in view (1 L, 2 R)
 
 
 SNAP = N_IN + N_SENS * N_IN  # what a trunk's step changes in the state: x and W1's plastic rows
-_HEAD, _QUEUED, _NEXT, _GROUPS = 0, 1, 2, 3
+_HEAD, _QUEUED, _NEXT, _GROUPS, _KIDS = 0, 1, 2, 3, 4
+PENDING, KID, HANDED = 0, 2, 1  # where an episode of a group is (Share.branched)
 
 
 @njit(inline="always")
-def _load(lane, e, st, genomes, eps, maze, ln):
-    """Start episode e in `lane`: fresh genome weights, initial input, start cell, tokens."""
+def _load(lane, e, st, genomes, eps, maze, ln, plastic):
+    """Start episode e in `lane`: the genome's weights (its plastic rows only with `plastic`, and
+    the rest only if the lane held another genome: a step changes nothing else), initial input,
+    start cell, tokens."""
     L = LANES
-    g = genomes[eps.genome[e]]
-    for q in range(GENOME_LEN):
-        st[(GENOME0 + q) * L + lane] = g[q]
+    gi = eps.genome[e]
+    g = genomes[gi]
+    if plastic:
+        for q in range(SNAP - N_IN):
+            st[(GENOME0 + q) * L + lane] = g[q]
+    if ln.gen[lane] != gi:
+        for q in range(SNAP - N_IN, GENOME_LEN):
+            st[(GENOME0 + q) * L + lane] = g[q]
+        ln.gen[lane] = gi
     for j in range(N_IN):
         st[(X0 + j) * L + lane] = eps.x0[e, j]
     ln.pos_r[lane] = maze.start_r
@@ -293,6 +319,8 @@ def _load(lane, e, st, genomes, eps, maze, ln):
     ln.seen[lane] = 0
     ln.episode[lane] = e
     ln.trunk[lane] = -1
+    ln.kid_a[lane] = 0
+    ln.kid_b[lane] = 0
     ln.ntok[lane] = _place_tokens(eps.left[e], eps.right[e], maze, ln.tok_r, ln.tok_c, ln.tok_t, lane)
 
 
@@ -312,17 +340,31 @@ def _token_rows(left, right, maze):
 
 
 @njit(inline="always")
-def _in_view(e, r, c, eps, maze):
-    """Whether a cell of episode e's tokens is in the window around (r, c)."""
-    for t in range(2):
-        p = eps.left[e] if t == 0 else eps.right[e]
-        if p > 0:
-            for k in range(maze.tok_cnt[t]):
-                dr = maze.anchor_r + p - 1 + maze.tok_off[t, k, 0] - r
-                dc = maze.anchor_c + maze.tok_off[t, k, 1] - c
-                if -1 <= dr <= 1 and -1 <= dc <= 1:
-                    return True
+def _tok_in_view(p, t, r, c, maze):
+    """Whether a cell of token t (0 L, 1 R) at Position p > 0 is in the window around (r, c)."""
+    for k in range(maze.tok_cnt[t]):
+        dr = maze.anchor_r + p - 1 + maze.tok_off[t, k, 0] - r
+        dc = maze.anchor_c + maze.tok_off[t, k, 1] - c
+        if -1 <= dr <= 1 and -1 <= dc <= 1:
+            return True
     return False
+
+
+@njit(inline="always")
+def _view(e, r, c, eps, maze):
+    """Which of episode e's tokens are in the window around (r, c): 1 L, 2 R, 3 both."""
+    v = 0
+    if eps.left[e] > 0 and _tok_in_view(eps.left[e], 0, r, c, maze):
+        v = 1
+    if eps.right[e] > 0 and _tok_in_view(eps.right[e], 1, r, c, maze):
+        v |= 2
+    return v
+
+
+@njit(inline="always")
+def _tokens(e, eps):
+    """Episode e's tokens: 1 L, 2 R, 3 both."""
+    return (1 if eps.left[e] > 0 else 0) | (2 if eps.right[e] > 0 else 0)
 
 
 @njit(inline="always")
@@ -334,7 +376,9 @@ def _add_group(sh, eps, maze, start, end):
     sh.ctr[_GROUPS] = k + 1
     for e in range(start, end):
         sh.lo[e], sh.hi[e] = _token_rows(eps.left[e], eps.right[e], maze)
-        sh.branched[e] = 0
+        sh.branched[e] = PENDING
+        sh.kid_a[e] = 0
+        sh.kid_b[e] = 0
 
 
 @njit(inline="always")
@@ -348,7 +392,7 @@ def _same_start(eps, a, b):
     return True
 
 
-@njit(inline="always")
+@njit(_nrt=False)
 def _take(lane, st, genomes, eps, maze, ln, sh):
     """Load the next work into `lane`: a waiting branch first, else the next group (its one
     episode, or its trunk: no tokens, every episode of the group pending).  False if none."""
@@ -358,7 +402,7 @@ def _take(lane, st, genomes, eps, maze, ln, sh):
         sh.ctr[_HEAD] = (slot + 1) % sh.snap_i.shape[0]
         sh.ctr[_QUEUED] -= 1
         e = sh.snap_i[slot, 0]
-        _load(lane, e, st, genomes, eps, maze, ln)
+        _load(lane, e, st, genomes, eps, maze, ln, False)
         for j in range(N_IN):
             st[(X0 + j) * L + lane] = sh.snap_x[slot, j]
         for q in range(N_SENS * N_IN):
@@ -368,12 +412,15 @@ def _take(lane, st, genomes, eps, maze, ln, sh):
         ln.steps[lane] = sh.snap_i[slot, 3]
         ln.crashes[lane] = sh.snap_i[slot, 4]
         ln.refused[lane] = sh.snap_i[slot, 5]
+        ln.seen[lane] = sh.snap_i[slot, 6]
+        ln.kid_a[lane] = sh.kid_a[e]
+        ln.kid_b[lane] = sh.kid_b[e]
         return True
     k = sh.ctr[_NEXT]
     if k >= sh.ctr[_GROUPS]:
         return False
     sh.ctr[_NEXT] = k + 1
-    _load(lane, sh.start[k], st, genomes, eps, maze, ln)
+    _load(lane, sh.start[k], st, genomes, eps, maze, ln, True)
     size = sh.end[k] - sh.start[k]
     if size > 1:
         ln.ntok[lane] = 0
@@ -383,32 +430,88 @@ def _take(lane, st, genomes, eps, maze, ln, sh):
 
 
 @njit(inline="always")
-def _branch_off(lane, st, eps, maze, ln, sh):
-    """A trunk at the start of a step: each of its pending episodes whose token is now in the
-    window branches off (the trunk's state queued with it).  Returns the episodes still pending."""
+def _queue(e, lane, st, ln, sh):
+    """Episode e goes on from lane's state at the start of this step: queued for a lane."""
     L = LANES
+    sh.branched[e] = HANDED
+    slots = sh.snap_i.shape[0]
+    slot = (sh.ctr[_HEAD] + sh.ctr[_QUEUED]) % slots
+    sh.ctr[_QUEUED] += 1
+    for j in range(N_IN):
+        sh.snap_x[slot, j] = st[(X0 + j) * L + lane]
+    for q in range(N_SENS * N_IN):
+        sh.snap_x[slot, N_IN + q] = st[(GENOME0 + q) * L + lane]
+    sh.snap_i[slot, 0] = e
+    sh.snap_i[slot, 1] = ln.pos_r[lane]
+    sh.snap_i[slot, 2] = ln.pos_c[lane]
+    sh.snap_i[slot, 3] = ln.steps[lane]
+    sh.snap_i[slot, 4] = ln.crashes[lane]
+    sh.snap_i[slot, 5] = ln.refused[lane]
+    sh.snap_i[slot, 6] = ln.seen[lane]
+
+
+@njit(_nrt=False)
+def _branch_off(lane, st, eps, maze, ln, sh):
+    """A trunk at the start of a step: each of its pending episodes with a token now in the
+    window branches off (the trunk's state queued with it), except a two-token episode of which
+    only one token is in view and whose group has that token's one-token episode branching now:
+    it becomes that episode's kid.  Returns the episodes still pending."""
     k = ln.trunk[lane]
     r = ln.pos_r[lane]
     c = ln.pos_c[lane]
+    m = 0
     for e in range(sh.start[k], sh.end[k]):
-        if sh.branched[e] or sh.hi[e] < r - 1 or sh.lo[e] > r + 1 or not _in_view(e, r, c, eps, maze):
+        if sh.branched[e] != PENDING or sh.hi[e] < r - 1 or sh.lo[e] > r + 1:
             continue
-        sh.branched[e] = 1
-        ln.pend[lane] -= 1
-        slots = sh.snap_i.shape[0]
-        slot = (sh.ctr[_HEAD] + sh.ctr[_QUEUED]) % slots
-        sh.ctr[_QUEUED] += 1
-        for j in range(N_IN):
-            sh.snap_x[slot, j] = st[(X0 + j) * L + lane]
-        for q in range(N_SENS * N_IN):
-            sh.snap_x[slot, N_IN + q] = st[(GENOME0 + q) * L + lane]
-        sh.snap_i[slot, 0] = e
-        sh.snap_i[slot, 1] = r
-        sh.snap_i[slot, 2] = c
-        sh.snap_i[slot, 3] = ln.steps[lane]
-        sh.snap_i[slot, 4] = ln.crashes[lane]
-        sh.snap_i[slot, 5] = ln.refused[lane]
+        v = _view(e, r, c, eps, maze)
+        if v:
+            sh.now[m] = e
+            sh.vin[e] = v
+            m += 1
+    if m == 0:
+        return ln.pend[lane]
+    ln.pend[lane] -= m
+    for i in range(m):  # the episodes whose every token is in view, each with its kids
+        f = sh.now[i]
+        if sh.vin[f] != _tokens(f, eps):
+            continue
+        sh.kid_a[f] = sh.ctr[_KIDS]
+        if sh.vin[f] != 3:
+            for j in range(m):
+                e = sh.now[j]
+                v = sh.vin[e]
+                if sh.branched[e] != PENDING or v != _tokens(f, eps) or v == _tokens(e, eps) or \
+                        (v == 1 and eps.left[e] != eps.left[f]) or (v == 2 and eps.right[e] != eps.right[f]):
+                    continue
+                sh.branched[e] = KID
+                sh.xt[e] = 1 if v == 1 else 0
+                sh.xp[e] = eps.right[e] if v == 1 else eps.left[e]
+                sh.xlo[e], sh.xhi[e] = _token_rows(sh.xp[e] if v == 2 else 0, sh.xp[e] if v == 1 else 0, maze)
+                sh.kid_ord[sh.ctr[_KIDS]] = e
+                sh.ctr[_KIDS] += 1
+        sh.kid_b[f] = sh.ctr[_KIDS]
+        _queue(f, lane, st, ln, sh)
+    for i in range(m):  # the rest: no one-token episode to follow
+        e = sh.now[i]
+        if sh.branched[e] == PENDING:
+            _queue(e, lane, st, ln, sh)
     return ln.pend[lane]
+
+
+@njit(_nrt=False)
+def _kids_off(lane, st, maze, ln, sh):
+    """A parent at the start of a step: each of its kids whose second token is now in the window
+    goes on from the parent's state."""
+    r = ln.pos_r[lane]
+    c = ln.pos_c[lane]
+    for q in range(ln.kid_a[lane], ln.kid_b[lane]):
+        e = sh.kid_ord[q]
+        if sh.branched[e] != KID or sh.xhi[e] < r - 1 or sh.xlo[e] > r + 1:
+            continue
+        if _tok_in_view(sh.xp[e], sh.xt[e], r, c, maze):
+            _queue(e, lane, st, ln, sh)
+    while ln.kid_a[lane] < ln.kid_b[lane] and sh.branched[sh.kid_ord[ln.kid_a[lane]]] != KID:
+        ln.kid_a[lane] += 1
 
 
 @njit(inline="always")
@@ -482,7 +585,7 @@ def _score(e, judg, seen, crashes, eps, gate, scores, left_todo, arrived, first3
     return n_ep
 
 
-@njit(inline="always")
+@njit(_nrt=False)
 def _fill_hole(lane, last, st, ln):
     """Lane `last` (not moved yet this step) moves into the idle `lane`."""
     L = LANES
@@ -493,52 +596,102 @@ def _fill_hole(lane, last, st, ln):
         ln.tok_c[q, lane] = ln.tok_c[q, last]
         ln.tok_t[q, lane] = ln.tok_t[q, last]
     for a in (ln.pos_r, ln.pos_c, ln.steps, ln.crashes, ln.refused, ln.seen, ln.code, ln.episode, ln.ntok, ln.trunk,
-              ln.pend):
+              ln.pend, ln.kid_a, ln.kid_b, ln.gen):
         a[lane] = a[last]
 
 
-@njit(cache=True, error_model="numpy", nogil=True)  # nogil: a worker's other thread keeps watch meanwhile
-def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace, share):
+@njit(_nrt=False)
+def _end(lane, judg, n_ep, first3, share, eps, maze, gate, out, scores, left_todo, arrived, ln, sh):
+    """Lane's episode has ended with judgment `judg`: its outcome, and those of its kids that never
+    saw their second token (or, for a trunk, of its episodes that never saw a token), recorded
+    and scored; task-3 groups the gate opens appended.  Returns (episodes, their agent-steps)."""
+    k = ln.trunk[lane]
+    first_q = ln.kid_a[lane] - 1 if k < 0 else sh.start[k]
+    last_q = ln.kid_b[lane] if k < 0 else sh.end[k]
+    sn = ln.seen[lane] if k < 0 else 0
+    ended = 0
+    for q in range(first_q, last_q):
+        if k >= 0:
+            e = q
+            if sh.branched[e] != PENDING:
+                continue
+        elif q < ln.kid_a[lane]:
+            e = ln.episode[lane]
+        else:
+            e = sh.kid_ord[q]
+            if sh.branched[e] != KID:
+                continue
+        _finish(out, e, judg, ln.steps[lane], ln.crashes[lane], sn)
+        ended += ln.steps[lane]
+        appended = _score(e, judg, sn, ln.crashes[lane], eps, gate, scores, left_todo, arrived, first3, n_ep)
+        if appended > n_ep:
+            if share:
+                _add_group(sh, eps, maze, n_ep, appended)
+            else:
+                for q2 in range(n_ep, appended):
+                    _add_group(sh, eps, maze, q2, q2 + 1)
+            n_ep = appended
+    return n_ep, ended
+
+
+class Work(NamedTuple):
+    """The scratch arrays of one call of `_run`, made by `_workspace` (the compiled core allocates
+    nothing: it runs without numba's reference counting, whose atomic increments and decrements
+    of every array a helper touched took about a third of its time)."""
+
+    st: np.ndarray  # the lanes' flat network state (codegen.py), on a cache line
+    ln: Lanes
+    sh: Share
+    left_todo: np.ndarray  # population mode: each genome's task-1 and task-2 trials still running
+    arrived: np.ndarray  # ARRIVED_1 | ARRIVED_2 of each genome
+
+
+def _workspace(eps: Episodes, n_ep: int, maze: MazeArrays, gate: Gate, share: bool) -> Work:
+    """Scratch for `_run` on episodes 0..n_ep-1 of `eps` (and the task-3 episodes a gate may add).
+    The queue of branches has room for LANES times the biggest group: a new group starts only
+    when the queue is empty, so at most LANES groups have episodes waiting, each once."""
+    L = LANES
+    k12 = gate.k1 + gate.k2
+    n_gen = 0 if k12 == 0 else n_ep // k12
+    cap = eps.genome.shape[0]
+    biggest = gate.left3.shape[1] if k12 > 0 else 1
+    if share and n_ep > 1:  # runs of consecutive episodes of one genome and one initial input
+        gi, x0 = eps.genome[:n_ep], eps.x0[:n_ep]
+        cut = np.flatnonzero((gi[1:] != gi[:-1]) | (x0[1:] != x0[:-1]).any(axis=1)) + 1
+        biggest = max(biggest, int(np.diff(cut, prepend=0, append=n_ep).max()))
+    slots = L * biggest if share else 1
+    ntok_max = 2 * maze.tok_off.shape[1]
+    z = np.zeros
+    ln = Lanes(*(z(L, np.int64) for _ in range(9)), *(z((ntok_max, L), np.int64) for _ in range(3)),
+               np.full(L, -1, np.int64), *(z(L, np.int64) for _ in range(3)), np.full(L, -1, np.int64))
+    sh = Share(z(cap + 1, np.int64), z(cap + 1, np.int64), z(cap, np.int64), z(cap, np.int64), z(cap, np.int8),
+               z((slots, SNAP)), z((slots, 7), np.int64), z(5, np.int64), *(z(cap, np.int64) for _ in range(8)),
+               z(cap, np.int8))
+    return Work(_zeros_aligned(ROWS * L), ln, sh, np.full(n_gen, k12, dtype=np.int64), z(n_gen, np.int64))
+
+
+@njit(cache=True, error_model="numpy", nogil=True, _nrt=False)  # nogil: a worker's other thread keeps watch
+def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace, share, work):
     """Run episodes 0..n_ep-1 (and, with a gate, the task-3 episodes it appends).  With `share`,
     consecutive episodes of one genome and one initial input run their shared prefix once: their
     trunk (the episode without tokens) runs until each one's token first enters the window, and
     the episode goes on from a copy of the trunk's state there (or takes the trunk's outcome, its
-    token never seen).  Returns (agent-steps of the episodes, episodes run, agent-steps simulated)."""
+    token never seen); a two-token episode whose first token in view is another episode's one
+    token goes on from that episode's state when its second token enters the window.  Returns
+    (agent-steps of the episodes, episodes run, agent-steps simulated)."""
     if n_ep == 0:
         return 0, 0, 0
     L = LANES
     k12 = gate.k1 + gate.k2
     n_gen = 0 if k12 == 0 else n_ep // k12  # genomes whose task-3 trials may be appended
     first3 = n_gen * k12  # episodes from here on are task 3
-    left_todo = np.full(n_gen, k12, dtype=np.int64)
-    arrived = np.zeros(n_gen, dtype=np.int64)
+    left_todo, arrived = work.left_todo, work.arrived
     record = trace.pos.shape[0] > 0  # one episode, recorded step by step
-    # the lanes' state: the flat network state (codegen.py) and the per-lane arrays
-    st = _zeros_aligned(ROWS * L)
-    ntok_max = 2 * maze.tok_off.shape[1]
-    z = np.zeros
-    ln = Lanes(z(L, np.int64), z(L, np.int64), z(L, np.int64), z(L, np.int64), z(L, np.int64), z(L, np.int64),
-               z(L, np.int64), z(L, np.int64), z(L, np.int64), z((ntok_max, L), np.int64),
-               z((ntok_max, L), np.int64), z((ntok_max, L), np.int64), np.full(L, -1, np.int64), z(L, np.int64))
+    st, ln, sh = work.st, work.ln, work.sh
     pos_r, pos_c, steps, crashes, refused, seen, code = ln.pos_r, ln.pos_c, ln.steps, ln.crashes, ln.refused, \
         ln.seen, ln.code
     # the groups: consecutive episodes of one genome and initial input (one each without sharing);
     # a genome's task-3 episodes, appended through the gate, are one more group
-    cap = eps.genome.shape[0]
-    n_groups = cap + 1
-    sh_start = z(n_groups, np.int64)
-    sh_end = z(n_groups, np.int64)
-    sh_lo = z(cap, np.int64)
-    sh_hi = z(cap, np.int64)
-    ctr = z(4, np.int64)
-    biggest = gate.left3.shape[1] if k12 > 0 else 1
-    a = 0
-    for e in range(1, n_ep + 1):
-        if e == n_ep or not share or record or not _same_start(eps, a, e):
-            biggest = max(biggest, e - a)
-            a = e
-    slots = L * biggest if share else 1
-    sh = Share(sh_start, sh_end, sh_lo, sh_hi, z(cap, np.int8), z((slots, SNAP)), z((slots, 6), np.int64), ctr)
     a = 0
     for e in range(1, n_ep + 1):
         if e == n_ep or not share or record or not _same_start(eps, a, e):
@@ -564,6 +717,8 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace, share):
                 if lane < n:
                     _fill_hole(lane, n, st, ln)
                 continue
+            if ln.kid_a[lane] < ln.kid_b[lane]:
+                _kids_off(lane, st, maze, ln, sh)
             lane += 1
         if n == 0:
             break
@@ -590,23 +745,9 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace, share):
             if judg == NONE and steps[lane] < net.t_max:
                 lane += 1
                 continue
-            k = ln.trunk[lane]
-            first_e = ln.episode[lane] if k < 0 else sh.start[k]
-            last_e = ln.episode[lane] + 1 if k < 0 else sh.end[k]
-            for e in range(first_e, last_e):  # the episode, or a trunk's episodes that never saw a token
-                if k >= 0 and sh.branched[e]:
-                    continue
-                sn = seen[lane] if k < 0 else 0
-                _finish(out, e, judg, steps[lane], crashes[lane], sn)
-                episode_steps += steps[lane]
-                appended = _score(e, judg, sn, crashes[lane], eps, gate, scores, left_todo, arrived, first3, n_ep)
-                if appended > n_ep:
-                    if share:
-                        _add_group(sh, eps, maze, n_ep, appended)
-                    else:
-                        for q in range(n_ep, appended):
-                            _add_group(sh, eps, maze, q, q + 1)
-                    n_ep = appended
+            n_ep, ended = _end(lane, judg, n_ep, first3, share, eps, maze, gate, out, scores, left_todo, arrived, ln,
+                               sh)
+            episode_steps += ended
             if _take(lane, st, genomes, eps, maze, ln, sh):
                 lane += 1
                 continue
