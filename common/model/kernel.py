@@ -12,9 +12,12 @@ over lanes.  Each lane holds its own copy of its genome (plastic rows included),
 mixes genomes, tasks and initial inputs.  A lane whose episode ends takes the next waiting
 episode; when none is left, the last live lane moves into the hole so live lanes stay packed
 (idle lanes keep computing, harmlessly, until the batch is done).  `_run` is the loop over
-steps; each part of a step is a helper inlined into it (`inline="always"`).  A helper called for
-every lane at every step takes and returns scalars only (`_motor`, `_move`; the traced run's
-`_record` aside): one that wrote the lane arrays itself made the kernel about a fifth slower.
+steps; each part of a step is a helper inlined into it (`inline="always"`), and the rare paths
+(taking work, branching, an episode's end, a hole) are functions compiled apart, so that the
+loop stays small.  A helper called for every lane at every step takes and returns scalars only
+(`_motor`, `_move`; the traced run's `_record` aside).  The core allocates nothing (its scratch
+comes from `_workspace`) and is compiled without numba's reference counting, whose atomic
+increments and decrements around every array a helper touched took about a third of its time.
 
 Arithmetic follows the reference order (bias first, then products in order j = 0, 1, ...; no
 fused multiply-add).  The one difference from the reference is exp (`fastexp.py`), within about
