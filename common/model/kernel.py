@@ -12,9 +12,9 @@ over lanes.  Each lane holds its own copy of its genome (plastic rows included),
 mixes genomes, tasks and initial inputs.  A lane whose episode ends takes the next waiting
 episode; when none is left, the last live lane moves into the hole so live lanes stay packed
 (idle lanes keep computing, harmlessly, until the batch is done).  `_run` is the loop over
-steps; each part of a step is a helper inlined into it (`inline="always"`), and the rare paths
-(taking work, branching, an episode's end, a hole) are functions compiled apart, so that the
-loop stays small.  A helper called for every lane at every step takes and returns scalars only
+steps; each part of a step is a helper inlined into it (`inline="always"`), except the hole's
+move (`_fill_hole`, once per lane at a batch's tail), compiled apart.  A helper called for
+every lane at every step takes and returns scalars only
 (`_motor`, `_move`; the traced run's `_record` aside).  The core allocates nothing (its scratch
 comes from `_workspace`) and is compiled without numba's reference counting, whose atomic
 increments and decrements around every array a helper touched took about a third of its time.
@@ -395,7 +395,7 @@ def _same_start(eps, a, b):
     return True
 
 
-@njit(_nrt=False)
+@njit(inline="always")
 def _take(lane, st, genomes, eps, maze, ln, sh):
     """Load the next work into `lane`: a waiting branch first, else the next group (its one
     episode, or its trunk: no tokens, every episode of the group pending).  False if none."""
@@ -453,7 +453,7 @@ def _queue(e, lane, st, ln, sh):
     sh.snap_i[slot, 6] = ln.seen[lane]
 
 
-@njit(_nrt=False)
+@njit(inline="always")
 def _branch_off(lane, st, eps, maze, ln, sh):
     """A trunk at the start of a step: each of its pending episodes with a token now in the
     window branches off (the trunk's state queued with it), except a two-token episode of which
@@ -501,7 +501,7 @@ def _branch_off(lane, st, eps, maze, ln, sh):
     return ln.pend[lane]
 
 
-@njit(_nrt=False)
+@njit(inline="always")
 def _kids_off(lane, st, maze, ln, sh):
     """A parent at the start of a step: each of its kids whose second token is now in the window
     goes on from the parent's state."""
@@ -603,7 +603,7 @@ def _fill_hole(lane, last, st, ln):
         a[lane] = a[last]
 
 
-@njit(_nrt=False)
+@njit(inline="always")
 def _end(lane, judg, n_ep, first3, share, eps, maze, gate, out, scores, left_todo, arrived, ln, sh):
     """Lane's episode has ended with judgment `judg`: its outcome, and those of its kids that never
     saw their second token (or, for a trunk, of its episodes that never saw a token), recorded
