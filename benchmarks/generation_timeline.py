@@ -5,7 +5,7 @@ wall time goes outside the workers' compute: from the batch's opening to its fir
 from its last accepted result to its end, and the coordinator's own computing in it (the
 second opinions and the elites it confirms).
 
-    python benchmarks/generation_timeline.py [--workers 2] [--generations 12] [--population 1000]
+    python benchmarks/generation_timeline.py [--workers 2] [--generations 12] [--population 1000] [--maze NAME]
 
 Runs a GA in this process with local workers; the figures are medians over generations 3..G.
 """
@@ -23,6 +23,7 @@ def main(argv=None) -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--generations", type=int, default=12)
     ap.add_argument("--population", type=int, default=1000)
+    ap.add_argument("--maze", help="a shipped maze or a maze file (default: the built-in maze)")
     args = ap.parse_args(argv)
 
     from coordinator.ga import run as garun
@@ -71,7 +72,7 @@ def main(argv=None) -> None:
     WorkQueue.request = request
     TMazeEvaluator.compute, TMazeEvaluator.compute_units = timed(TMazeEvaluator.compute), timed(TMazeEvaluator.compute_units)
     spec = RunSpec().with_flat({"name": "timeline", "generations": args.generations, "population": args.population,
-                                "maze": BUILTIN_MAZE})
+                                "maze": args.maze or BUILTIN_MAZE})
     with tempfile.TemporaryDirectory() as tmp:
         garun.run(spec, Transport(PoolSettings(workers=args.workers)), out=Path(tmp), quiet=True)
     subs = [t for k, t in marks if k == "submit"]

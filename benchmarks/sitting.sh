@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Every figure of docs/PERFORMANCE.md's machine tables in one go (about 6 minutes on the 2-core Intel test machine
-# of 2026-12-15, 25 on the AMD EPYC one of 2026-12-17),
+# Every figure of docs/PERFORMANCE.md's machine tables in one go (about 25 minutes on the AMD EPYC machine of
+# 2026-12-17; the issue-26 lines at its end, 20 more on the Intel one of 2026-12-22),
 # so that the whole-run and study figures share the machine state of the kernel figure.
 #   bash benchmarks/sitting.sh [OUT_DIR]      (OUT_DIR: scratch space, default a temporary directory)
 set -euo pipefail
@@ -33,7 +33,7 @@ time "$PY" -m coordinator analyze "$OUT/paper/tmaze-1" --out "$OUT/analysis" | t
 # shared prefixes (issue 26): the kernel and a run against the code before them, and the fingerprints
 "$PY" benchmarks/kernel_ab.py --rev ecae85a~1 --unshared --run "$OUT/k40/tmaze-1" --rounds 3 | tail -5
 "$PY" benchmarks/run_ab.py --rev ecae85a~1 --rounds 3 --generations 30 --maze stem3-climb60-bar
-"$PY" benchmarks/fingerprint_ab.py --runs 3 --rounds 3
+"$PY" benchmarks/fingerprint_ab.py --runs 10 --rounds 3 --rev 803c8bc --rev ecae85a~1   # 803c8bc: before kids
 # one worker's profile in the pool, the code before shared prefixes and today's (py-spy: pip install py-spy)
 if command -v py-spy >/dev/null; then
   git worktree add -f "$OUT/old" ecae85a~1 >/dev/null 2>&1 || true
@@ -51,4 +51,18 @@ rm -rf "$OUT/default"
 /usr/bin/time -v "$PY" -m coordinator run --out "$OUT/default" --quiet 2>&1 | grep -E "^run |Elapsed|Maximum resident"
 cmp "$OUT/default/tmaze-1/history.csv" docs/study/reconstruction-full/runs/s3c60-bar-1/history.csv \
   && echo "history identical to the reconstruction study's seed-1 run"
+# issue 26 on the paper scale: the same run in the code before shared prefixes (generations 2-1500 of
+# each), the kernel on its last population, and a 3-seed study of the default cell
+git worktree add -f "$OUT/old26" ecae85a~1 >/dev/null 2>&1 || true
+rm -rf "$OUT/default-old"
+(cd "$OUT/old26" && PYTHONPATH="$OUT/old26" "$PY" -m coordinator run --maze stem3-climb60-bar --out "$OUT/default-old" --quiet)
+git worktree remove --force "$OUT/old26" || true
+for d in default default-old; do
+  "$PY" -c "import sys; sys.path.insert(0, 'benchmarks'); from run_rate import steady; s = steady('$OUT/$d/tmaze-1'); \
+print('$d: generations 2-1500 in', round(s['wall_s'], 1), 's,', round(s['steps_per_s'] / 1e6, 2), 'M/s')"
+done
+"$PY" benchmarks/kernel_ab.py --rev ecae85a~1 --unshared --run "$OUT/default/tmaze-1" --rounds 3 | tail -5
+sed -e 's/^seeds = .*/seeds = "1-3"/' -e "s#^maze = \"#maze = \"$PWD/#" studies/reconstruction-full.toml > "$OUT/study3.toml"
+rm -rf "$OUT/study3"
+"$PY" -m coordinator study "$OUT/study3.toml" --out "$OUT/study3" --quiet | tail -1
 date -u

@@ -588,7 +588,7 @@ def test_a_trusted_worker_giving_false_second_opinions_is_caught_and_the_batch_f
 
 
 def test_a_first_start_says_its_local_workers_are_starting_not_that_none_is_connected(caplog):
-    """While the job's own workers compile the kernel (a minute or two on a fresh machine), the
+    """While the job's own workers compile the kernel (two or three minutes on a fresh machine), the
     warning names them and says why, once (the wait warns every 30 s); with no local workers it
     asks for `worker --connect` as before."""
     import logging

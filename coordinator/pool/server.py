@@ -365,7 +365,7 @@ class PoolServer:
             if started < STARTING_NOTICE_S or int(started // 300) > int((started - 30) // 300):
                 log.warning("the %d local workers are starting (%.0f s so far): on a machine's first start, and after "
                             "an update of the model's code, numba compiles the kernel once and caches it on disk, "
-                            "which takes a minute or two (more on a busy machine)", self.local_workers, started)
+                            "which takes two or three minutes (more on a busy machine)", self.local_workers, started)
         else:
             log.warning("no worker connected to %s for %.0f s; waiting (start `worker --connect ...`)",
                         self.ns, waited_s)
