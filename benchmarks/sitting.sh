@@ -6,6 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
+case $PY in /*) ;; */*) PY="$PWD/$PY" ;; esac   # an absolute path: one line below runs in another tree
 OUT=${1:-$(mktemp -d)}
 # every run here is in the maze the figures are measured in (the built-in one, a new run's maze until issue 17)
 MAZE=$("$PY" -c 'from common.model.maze import BUILTIN_MAZE; print(BUILTIN_MAZE)')
