@@ -66,4 +66,6 @@ done
 sed -e 's/^seeds = .*/seeds = "1-3"/' -e "s#^maze = \"#maze = \"$PWD/#" studies/reconstruction-full.toml > "$OUT/study3.toml"
 rm -rf "$OUT/study3"
 "$PY" -m coordinator study "$OUT/study3.toml" --out "$OUT/study3" --quiet | tail -1
+"$PY" benchmarks/generation_timeline.py --workers 2 --generations 30 --maze stem3-climb60-bar
+"$PY" benchmarks/cpu_by_thread.py --workers 2 --generations 60 | grep -E "^60 gen|python|ended|all"
 date -u
