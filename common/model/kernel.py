@@ -15,9 +15,9 @@ episode; when none is left, the last live lane moves into the hole so live lanes
 steps; each part of a step is a helper inlined into it (`inline="always"`), except the hole's
 move (`_fill_hole`, once per lane at a batch's tail), compiled apart.  A helper called for
 every lane at every step takes and returns scalars only
-(`_motor`, `_move`; the traced run's `_record` aside).  The core allocates nothing (its scratch
-comes from `_workspace`) and is compiled without numba's reference counting, whose atomic
-increments and decrements around every array a helper touched took about a third of its time.
+(`_motor`, `_move`; the traced run's `_record` aside).  The core allocates nothing (its groups
+and scratch come from `_workspace`) and is compiled without numba's reference counting
+(docs/MODEL.md section 11 says why).
 
 Arithmetic follows the reference order (bias first, then products in order j = 0, 1, ...; no
 fused multiply-add).  The one difference from the reference is exp (`fastexp.py`), within about
@@ -385,17 +385,6 @@ def _add_group(sh, eps, maze, start, end):
 
 
 @njit(inline="always")
-def _same_start(eps, a, b):
-    """Episodes a and b start alike: the same genome and the same initial inputs."""
-    if eps.genome[a] != eps.genome[b]:
-        return False
-    for j in range(N_IN):
-        if eps.x0[a, j] != eps.x0[b, j]:
-            return False
-    return True
-
-
-@njit(inline="always")
 def _take(lane, st, genomes, eps, maze, ln, sh):
     """Load the next work into `lane`: a waiting branch first, else the next group (its one
     episode, or its trunk: no tokens, every episode of the group pending).  False if none."""
@@ -476,14 +465,15 @@ def _branch_off(lane, st, eps, maze, ln, sh):
     ln.pend[lane] -= m
     for i in range(m):  # the episodes whose every token is in view, each with its kids
         f = sh.now[i]
-        if sh.vin[f] != _tokens(f, eps):
+        tf = _tokens(f, eps)
+        if sh.vin[f] != tf:
             continue
         sh.kid_a[f] = sh.ctr[_KIDS]
-        if sh.vin[f] != 3:
+        if tf != 3:  # a one-token episode: its kids see that same token, and only it, now
             for j in range(m):
                 e = sh.now[j]
                 v = sh.vin[e]
-                if sh.branched[e] != PENDING or v != _tokens(f, eps) or v == _tokens(e, eps) or \
+                if sh.branched[e] != PENDING or v != tf or _tokens(e, eps) != 3 or \
                         (v == 1 and eps.left[e] != eps.left[f]) or (v == 2 and eps.right[e] != eps.right[f]):
                     continue
                 sh.branched[e] = KID
@@ -638,10 +628,10 @@ def _end(lane, judg, n_ep, first3, share, eps, maze, gate, out, scores, left_tod
 
 
 class Work(NamedTuple):
-    """The scratch arrays of one call of `_run`, made by `_workspace` (the compiled core allocates
-    nothing: it runs without numba's reference counting, whose atomic increments and decrements
-    of every array a helper touched took about a third of its time)."""
+    """The groups and scratch arrays of one call of `_run`, made by `_workspace` (the compiled
+    core allocates nothing)."""
 
+    cuts: np.ndarray  # group k of the given episodes is cuts[k]..cuts[k+1]-1
     st: np.ndarray  # the lanes' flat network state (codegen.py), on a cache line
     ln: Lanes
     sh: Share
@@ -650,18 +640,19 @@ class Work(NamedTuple):
 
 
 def _workspace(eps: Episodes, n_ep: int, maze: MazeArrays, gate: Gate, share: bool) -> Work:
-    """Scratch for `_run` on episodes 0..n_ep-1 of `eps` (and the task-3 episodes a gate may add).
-    The queue of branches has room for LANES times the biggest group: a new group starts only
-    when the queue is empty, so at most LANES groups have episodes waiting, each once."""
+    """Groups and scratch for `_run` on episodes 0..n_ep-1 of `eps` (and the task-3 episodes a
+    gate may add).  A group is a run of consecutive episodes of one genome and one initial
+    input (each episode alone without `share`).  The queue of branches has room for LANES times
+    the biggest group: a new group starts only when the queue is empty, so at most LANES groups
+    have episodes waiting, each once."""
     L = LANES
     k12 = gate.k1 + gate.k2
     n_gen = 0 if k12 == 0 else n_ep // k12
     cap = eps.genome.shape[0]
-    biggest = gate.left3.shape[1] if k12 > 0 else 1
-    if share and n_ep > 1:  # runs of consecutive episodes of one genome and one initial input
-        gi, x0 = eps.genome[:n_ep], eps.x0[:n_ep]
-        cut = np.flatnonzero((gi[1:] != gi[:-1]) | (x0[1:] != x0[:-1]).any(axis=1)) + 1
-        biggest = max(biggest, int(np.diff(cut, prepend=0, append=n_ep).max()))
+    gi, x0 = eps.genome[:n_ep], eps.x0[:n_ep]
+    new = (gi[1:] != gi[:-1]) | (x0[1:] != x0[:-1]).any(axis=1) if share else np.ones(max(n_ep - 1, 0), bool)
+    cuts = np.concatenate([[0], np.flatnonzero(new) + 1, [n_ep]]).astype(np.int64) if n_ep else np.zeros(1, np.int64)
+    biggest = max(gate.left3.shape[1] if k12 > 0 else 1, int(np.diff(cuts).max(initial=1)))
     slots = L * biggest if share else 1
     ntok_max = 2 * maze.tok_off.shape[1]
     z = np.zeros
@@ -670,7 +661,7 @@ def _workspace(eps: Episodes, n_ep: int, maze: MazeArrays, gate: Gate, share: bo
     sh = Share(z(cap + 1, np.int64), z(cap + 1, np.int64), z(cap, np.int64), z(cap, np.int64), z(cap, np.int8),
                z((slots, SNAP)), z((slots, 7), np.int64), z(5, np.int64), *(z(cap, np.int64) for _ in range(8)),
                z(cap, np.int8))
-    return Work(_zeros_aligned(ROWS * L), ln, sh, np.full(n_gen, k12, dtype=np.int64), z(n_gen, np.int64))
+    return Work(cuts, _zeros_aligned(ROWS * L), ln, sh, np.full(n_gen, k12, dtype=np.int64), z(n_gen, np.int64))
 
 
 @njit(cache=True, error_model="numpy", nogil=True, _nrt=False)  # nogil: a worker's other thread keeps watch
@@ -693,13 +684,9 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace, share, work):
     st, ln, sh = work.st, work.ln, work.sh
     pos_r, pos_c, steps, crashes, refused, seen, code = ln.pos_r, ln.pos_c, ln.steps, ln.crashes, ln.refused, \
         ln.seen, ln.code
-    # the groups: consecutive episodes of one genome and initial input (one each without sharing);
-    # a genome's task-3 episodes, appended through the gate, are one more group
-    a = 0
-    for e in range(1, n_ep + 1):
-        if e == n_ep or not share or record or not _same_start(eps, a, e):
-            _add_group(sh, eps, maze, a, e)
-            a = e
+    # the groups (`_workspace`); a genome's task-3 episodes, appended through the gate, are one more
+    for k in range(work.cuts.shape[0] - 1):
+        _add_group(sh, eps, maze, work.cuts[k], work.cuts[k + 1])
     total_steps = 0  # lane-steps simulated
     episode_steps = 0  # the episodes' own steps
     n = 0  # live lanes are 0..n-1
