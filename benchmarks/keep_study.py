@@ -3,6 +3,8 @@ than one sitting resumes on a fresh checkout without computing its finished runs
 
     python benchmarks/keep_study.py studies/reconstruction-full            # finished runs -> docs/study/reconstruction-full/runs/
     python benchmarks/keep_study.py studies/reconstruction-full --restore  # and back, before `coordinator study` resumes
+    python benchmarks/keep_study.py studies/selection --restore --kept docs/study/readings/runs --only 'bar-[0-9]*'
+                                                        # another study's runs of the same specs, by name
 
 A finished run is one whose fingerprints are saved for its own spec: what `coordinator study`
 skips.  Kept of it (about 100 kB): settings.json, history.csv, events.jsonl, fingerprints.npz
@@ -14,6 +16,7 @@ copy is checked against the spec hash its settings.json holds.
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import shutil
 import sys
 from pathlib import Path
@@ -57,7 +60,7 @@ def copy_run(src: Path, dst: Path, gens: list[int]) -> None:
     tmp.rename(dst)
 
 
-def main(study: Path, kept: Path, restore: bool) -> int:
+def main(study: Path, kept: Path, restore: bool, only: list[str] = (), skip: list[str] = ()) -> int:
     src, dst = (kept, study / "runs") if restore else (study / "runs", kept)
     if not src.is_dir():
         print(f"nothing to {'restore' if restore else 'keep'}: {src} is not a directory")
@@ -65,6 +68,10 @@ def main(study: Path, kept: Path, restore: bool) -> int:
     dst.mkdir(parents=True, exist_ok=True)
     n = 0
     for run in sorted(p for p in src.iterdir() if p.is_dir() and not p.name.endswith(".part")):
+        if only and not any(fnmatch.fnmatchcase(run.name, pat) for pat in only):
+            continue
+        if any(fnmatch.fnmatchcase(run.name, pat) for pat in skip):
+            continue
         gens = finished(run)
         if gens is None:
             continue
@@ -84,6 +91,10 @@ if __name__ == "__main__":
     ap.add_argument("study", type=Path, help="the study's directory (studies/NAME)")
     ap.add_argument("--kept", type=Path, default=None, help="where kept runs live (default docs/study/NAME/runs)")
     ap.add_argument("--restore", action="store_true", help="copy kept runs back into the study")
+    ap.add_argument("--only", action="append", default=[], metavar="GLOB",
+                    help="only the runs whose directory names match (repeatable)")
+    ap.add_argument("--skip", action="append", default=[], metavar="GLOB",
+                    help="not the runs whose directory names match (repeatable): runs kept elsewhere")
     a = ap.parse_args()
     kept = a.kept or Path("docs/study") / a.study.name / "runs"
-    sys.exit(main(a.study, kept, a.restore))
+    sys.exit(main(a.study, kept, a.restore, a.only, a.skip))
