@@ -46,7 +46,9 @@ def test_same_seed_same_run_with_more_workers(reference, procs, tmp_path, worker
     assert c.wait() == 0, c.stderr()
     assert_same_run(reference[0], tmp_path / "runs" / "t-11")
     summary = json.loads(c.all_lines[-1])["summary"]
-    assert summary["workers"] == workers
+    # how many of the workers got an item before the run's few seconds were over is the machine's
+    # business (issue 39: a second worker still starting can find the run done); the run is not
+    assert 1 <= summary["workers"] <= workers
     assert 9 <= summary["blobs_served"] <= 9 * workers  # parents once per worker and generation at most
     # the workers the coordinator started itself hold the identities it gave them: none of their
     # results is computed twice, yet the run equals the external workers' below, all checked
