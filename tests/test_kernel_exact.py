@@ -221,3 +221,28 @@ def test_lane_state_starts_on_a_cache_line():
     for n in (1, 7, 376 * 16, 10_001):
         a = kernel._zeros_aligned(n)
         assert a.ctypes.data % 64 == 0 and a.shape == (n,) and not a.any()
+
+
+def test_every_use_of_the_kernel_runs_one_compiled_specialisation():
+    """numba compiles the core once per combination of its arguments' array types (layout,
+    read-only or not), and each combination costs a first start as long as the first (about
+    20 s): whatever arrays a caller hands in (read-only, Fortran order, broadcast, each genome's
+    own arrangements, given episodes, a traced one), the kernel runs one specialisation."""
+    from common.evolve import genome_arrangements
+    from common.model import kernel
+    from common.model.evaluate import evaluate_episodes, score_population, trace_episode
+    from common.model.genome import random_genomes
+
+    rng = np.random.default_rng(3)
+    g = random_genomes(rng, 6)
+    ro = g.copy()
+    ro.flags.writeable = False
+    shared = {"task1": [3, 9], "task2": [4], "task3": [[1, 30], [12, 5]]}
+    for genomes in (g, np.asfortranarray(g), ro, g[::2]):
+        score_population(genomes, shared)
+        score_population(genomes, genome_arrangements(1, 2, 3, 30, 0, len(genomes)))
+        score_population(genomes, shared, share=False)
+    evaluate_episodes(ro, [0, 1, 1], np.array([3, 0, 5]), 7, x0=np.full(12, 0.5))
+    evaluate_episodes(g, np.zeros(4, np.int64), 0, np.arange(1, 5)[::-1], x0=np.asfortranarray(np.full((4, 12), 0.4)))
+    trace_episode(ro[0], left=3, x0=np.full(12, 0.5))
+    assert len(kernel._run.signatures) == 1, kernel._run.signatures

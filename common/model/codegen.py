@@ -49,24 +49,27 @@ def generate() -> str:
         "import numpy as np",
         "",
         "from .fastexp import sigmoid",
-        "from .jit import njit",
+        "from .jit import VEC, njit",
         "",
         f"LANES = {LANES}",
         f"ROWS = {ROWS}",
         f"X0, GENOME0, O0, CODE0 = {X0}, {GENOME0}, {O0}, {CODE0}",
         "",
         "",
-        '@njit(inline="always", error_model="numpy")',
-        "def lanes_step(st, nlanes, beta, mu):",
-        '    """Steps 2-5 and 7 of docs/MODEL.md section 4 for lanes 0..nlanes-1 of the flat state `st`."""',
+        '@njit(error_model="numpy", _nrt=False)',
+        "def lanes_step(st, nvec, beta, mu):",
+        '    """Steps 2-5 and 7 of docs/MODEL.md section 4 for lanes 0..nvec*VEC-1 of the flat state `st`."""',
         "    omm = 1.0 - mu",
-        "    for b in range(nlanes):",
+        "    for v in range(nvec):",
+        "        for lane in range(VEC):  # a constant trip count: one SIMD vector of lanes",
+        "            b = v * VEC + lane",
     ]
 
     def at(row: int) -> str:
         return f"st[{row} * LANES + b]"
 
-    w = out.append
+    def w(line: str) -> None:  # the body of the loop over a vector's lanes
+        out.append("    " + line)
     for j in range(N_IN):
         w(f"        x{j} = {at(X0 + j)}")
     w(f"        c = np.int32({at(CODE0)})")

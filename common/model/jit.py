@@ -65,4 +65,6 @@ def simd_bits() -> int:
     return 512 if "+avx512f" in feats and _PREFER_512 in feats else 256
 
 
-__all__ = ["njit", "simd_bits"]
+VEC = max(1, simd_bits() // 64)  # float64 values per SIMD vector of the compiled code
+
+__all__ = ["VEC", "njit", "simd_bits"]

@@ -12,12 +12,15 @@ over lanes.  Each lane holds its own copy of its genome (plastic rows included),
 mixes genomes, tasks and initial inputs.  A lane whose episode ends takes the next waiting
 episode; when none is left, the last live lane moves into the hole so live lanes stay packed
 (idle lanes keep computing, harmlessly, until the batch is done).  `_run` is the loop over
-steps; each part of a step is a helper inlined into it (`inline="always"`), except the hole's
-move (`_fill_hole`, once per lane at a batch's tail), compiled apart.  A helper called for
-every lane at every step takes and returns scalars only
-(`_motor`, `_move`; the traced run's `_record` aside).  The core allocates nothing (its groups
-and scratch come from `_workspace`) and is compiled without numba's reference counting
-(docs/MODEL.md section 11 says why).
+steps; each part of a step is a helper inlined into it (`inline="always"`), except two compiled
+apart: the network step (`lanes_step`, once per step for all lanes: its straight-line body
+inlined made numba's own passes, before LLVM, four times slower to compile) and the hole's move
+(`_fill_hole`, once per lane at a batch's tail).  A helper called for every lane at every step
+takes and returns scalars only (`_motor`, `_move`; the traced run's `_record` aside).  The core
+allocates nothing (its groups and scratch come from `_workspace`) and is compiled without
+numba's reference counting (docs/MODEL.md section 11 says why).  The entry points hand it
+C-contiguous, writable arrays only (`_plain`), so that every caller runs one compiled
+specialisation: each one more would cost a machine's first start as long again.
 
 Arithmetic follows the reference order (bias first, then products in order j = 0, 1, ...; no
 fused multiply-add).  The one difference from the reference is exp (`fastexp.py`), within about
@@ -29,7 +32,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .jit import njit, simd_bits
+from .jit import VEC, njit
 from ._step import CODE0, GENOME0, LANES, O0, ROWS, X0, lanes_step
 from .constants import LEFT, NONE, RIGHT, SEEN_L, SEEN_R
 from .genome import GENOME_LEN, N_IN, N_SENS
@@ -97,7 +100,6 @@ def outcomes(n: int) -> Outcomes:
     return Outcomes(np.zeros(n, np.int8), np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int8))
 
 
-VEC = max(1, simd_bits() // 64)  # float64 values per SIMD vector of the compiled code
 
 _NO_INT2 = np.zeros((0, 0), dtype=np.int64)
 _NO_GATE = Gate(0, 0, _NO_INT2, _NO_INT2, np.zeros(3, dtype=np.int64), 0)
@@ -107,10 +109,26 @@ _NO_TRACE = Trace(np.zeros((0, 2), dtype=np.int64), np.zeros((0, 3)))
 
 # ------------------------------------------------------------------------------ entry points
 
+def _plain(x):
+    """`x` (an array, or a NamedTuple of arrays and numbers) with every array C-contiguous and
+    writable, copied only where it is not: numba compiles `_run` once per combination of array
+    layouts and flags, and each specialisation costs as long as the first (tens of seconds)."""
+    if isinstance(x, np.ndarray):
+        return x if x.flags.c_contiguous and x.flags.writeable else np.array(x, order="C")
+    if isinstance(x, tuple):
+        return type(x)(*(_plain(v) for v in x))
+    return x
+
+
+def _inputs(genomes, eps, maze, gate):
+    return _plain(genomes), _plain(eps), _plain(maze), _plain(gate)
+
+
 def run_episodes(genomes: np.ndarray, eps: Episodes, n: int, maze: MazeArrays, net: Net, out: Outcomes,
                  share: bool = True) -> tuple[int, int]:
     """Episodes 0..n-1 of `eps` into `out`; returns (agent-steps of the episodes, agent-steps
     simulated: fewer where consecutive episodes of one genome and initial input share a prefix)."""
+    genomes, eps, maze, _ = _inputs(genomes, eps, maze, _NO_GATE)
     steps, _, simulated = _run(genomes, eps, n, maze, net, out, _NO_GATE, _NO_SCORES, _NO_TRACE, share,
                                _workspace(eps, n, maze, _NO_GATE, share))
     return steps, simulated
@@ -123,6 +141,7 @@ def run_population(genomes: np.ndarray, eps: Episodes, maze: MazeArrays, net: Ne
     genome's task scores to `scores` (N, 3).  Returns (agent-steps of the episodes, episodes
     run, agent-steps simulated)."""
     n = genomes.shape[0] * (gate.k1 + gate.k2)
+    genomes, eps, maze, gate = _inputs(genomes, eps, maze, gate)
     return _run(genomes, eps, n, maze, net, out, gate, scores, _NO_TRACE, share, _workspace(eps, n, maze, gate, share))
 
 
@@ -133,7 +152,8 @@ def run_traced(genome: np.ndarray, left: int, right: int, x0: np.ndarray, maze: 
     eps = Episodes(np.zeros(1, np.int64), np.array([left], np.int64), np.array([right], np.int64),
                    np.ascontiguousarray(x0, dtype=np.float64).reshape(1, N_IN))
     out = outcomes(1)
-    _run(genome.reshape(1, GENOME_LEN), eps, 1, maze, net, out, _NO_GATE, _NO_SCORES, trace, False,
+    genomes, eps, maze, _ = _inputs(genome.reshape(1, GENOME_LEN), eps, maze, _NO_GATE)
+    _run(genomes, eps, 1, maze, net, out, _NO_GATE, _NO_SCORES, trace, False,
          _workspace(eps, 1, maze, _NO_GATE, False))
     return int(out.judgment[0]), int(out.steps[0]), int(out.crashes[0]), int(out.perceived[0])
 
@@ -719,7 +739,7 @@ def _run(genomes, eps, n_ep, maze, net, out, gate, scores, trace, share, work):
         # 2-5, 7: the network, all lanes at once
         # live lanes are packed: the idle tail is skipped in whole vectors (a partial vector would
         # run scalar); idle lanes compute on stale state that _take overwrites before any use
-        lanes_step(st, (n + VEC - 1) // VEC * VEC, net.beta, net.mu)
+        lanes_step(st, (n + VEC - 1) // VEC, net.beta, net.mu)
         total_steps += n
         # 6, 8: move, end of episode
         lane = 0
