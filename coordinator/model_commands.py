@@ -172,17 +172,19 @@ def cmd_bench(args) -> int:
     if args.run is not None:
 
         try:
-            res = bench_run(args.run, share=not args.no_share)
+            res = bench_run(args.run, share=not args.no_share, cores=args.cores)
         except RunDirError as exc:
             raise CLIError(str(exc)) from None
         if args.json:
-            print(json.dumps({k: res[k] for k in ("agent_steps_per_s_1core", "generation", "genomes", "agent_steps",
-                                                  "simulated_steps")}))
+            print(json.dumps({k: res[k] for k in ("agent_steps_per_s_1core", "agent_steps_per_s_all", "cores",
+                                                  "generation", "genomes", "agent_steps", "simulated_steps")}))
         else:
             print(f"machine: {res['machine']}")
             print(f"workload: {res['workload']}")
             print(f"1 core : {res['agent_steps_per_s_1core'] / 1e6:8.2f} M agent-steps/s (K_run; "
                   f"{100 * res['simulated_steps'] / max(1, res['agent_steps']):.0f} % of them simulated)")
+            print(f"{res['cores']} cores: {res['agent_steps_per_s_all'] / 1e6:8.2f} M agent-steps/s (threads of one "
+                  f"process: the most a run's pool can deliver here)")
         return 0
     res = bench_kernel(seconds=args.seconds, cores=args.cores, share=not args.no_share)
     if args.json:

@@ -131,4 +131,4 @@ def test_the_chunk_policy_is_built_from_the_pool_settings():
     assert (given.target_s, given.recheck) == (0.7, 0.2)
     assert {k: v for k, v in vars(given).items() if k not in ("target_s", "recheck")} == \
            {k: v for k, v in vars(default).items() if k not in ("target_s", "recheck")}
-    assert f"x {default.items_per_s:.0f} workers" in fields(PoolSettings)[1].metadata["help"]
+    assert f"x {default.items_per_s:.0f} workers" in {f.name: f for f in fields(PoolSettings)}["item_seconds"].metadata["help"]

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import functools
 import logging
 import multiprocessing as mp
 import os
@@ -36,6 +37,8 @@ class WorkerSettings:
 
     jobs: int = setting(min(os.cpu_count() or 1, MAX_PROCESSES), "evaluation processes to run", lo=1, hi=MAX_PROCESSES,
                         short="-j", shown="all cores")
+    threads: int = setting(1, "compute threads per process: each item is cut and shared among them (the kernel "
+                           "runs without the GIL)", lo=1, hi=MAX_PROCESSES)
     warn_after: float = setting(NO_JOB_WARN_S, "warn every WARN_AFTER seconds while no job answers, e.g. when the "
                                 "router cannot be reached or refuses us (0: never)", lo=0.0, hi=86_400.0)
     give_up_after: float = setting(GIVE_UP_S, "stop when no router is reached in GIVE_UP_AFTER seconds from the "
@@ -113,7 +116,7 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: i
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN if spawned else signal.SIG_DFL)  # a parent stops us with SIGTERM
 
-    from common.compute import prepare
+    from common.compute import Cores, prepare
     from common.model.warmup import warm_kernel
 
     warm_kernel()
@@ -137,8 +140,9 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: i
                 signal.signal(signal.SIGINT, signal.default_int_handler)
             logging.getLogger("worker").info("worker %s serving namespace %s", worker_id, args.namespace)
             try:
-                serve(session, args.namespace, worker_id, prepare, stop, args.max_items, watch,
-                      identities=[identity] if identity is not None else [])
+                cores = Cores(args.threads)
+                serve(session, args.namespace, worker_id, functools.partial(prepare, cores=cores), stop,
+                      args.max_items, watch, identities=[identity] if identity is not None else [])
             except OverBudget:
                 logging.getLogger("worker").error("an item ran over its time budget; this process exits so that "
                                                   "a fresh one takes over (the kernel cannot be interrupted)")

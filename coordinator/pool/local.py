@@ -11,16 +11,18 @@ from common.wire.envelope import LOCAL_IDENTITIES_ENV, LocalIdentity
 
 
 def start_workers(n: int, connect: list[str], ns: str, zenoh_config: str | None = None,
-                  log_path: Path | None = None, identities: list[LocalIdentity] | None = None) -> subprocess.Popen | None:
-    """`worker --jobs n` connected to `connect`, in its own process group; None if n == 0.
-    `identities` (the job's, one per process) reach it in its environment, which only this
-    user can read (LOCAL_IDENTITIES_ENV, worker/cli.py)."""
+                  log_path: Path | None = None, identities: list[LocalIdentity] | None = None,
+                  threads: int = 1) -> subprocess.Popen | None:
+    """`worker --jobs n --threads threads` connected to `connect`, in its own process group;
+    None if n == 0.  `identities` (the job's, one per process) reach it in its environment,
+    which only this user can read (LOCAL_IDENTITIES_ENV, worker/cli.py)."""
     if n <= 0:
         return None
     env = dict(os.environ)
     if identities:
         env[LOCAL_IDENTITIES_ENV] = LocalIdentity.encode_all(identities)
-    cmd = [sys.executable, "-m", "worker", "--jobs", str(n), "--namespace", ns, "--log-level", "WARNING",
+    cmd = [sys.executable, "-m", "worker", "--jobs", str(n), "--threads", str(threads), "--namespace", ns,
+           "--log-level", "WARNING",
            "--parent-pid", str(os.getpid())]
     for ep in connect:
         cmd += ["--connect", ep]

@@ -85,12 +85,12 @@ def open_pool(transport: Transport, job: str, events=None, log_path=None, descri
         if describe is not None:
             server.describe = describe
         procs = None
-        n_local = transport.pool.local_workers()
+        n_local, threads = transport.pool.local_layout()
         try:
             if callable(log_path):
                 log_path = log_path()
             procs = start_workers(n_local, worker_eps, transport.namespace, transport.zenoh_config, log_path=log_path,
-                                  identities=server.local_identities(n_local))
+                                  identities=server.local_identities(n_local), threads=threads)
             server.local_workers = n_local if procs is not None else 0
             if events:
                 events("pool", job=job, local_workers=n_local, endpoints=worker_eps)

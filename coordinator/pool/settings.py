@@ -17,8 +17,10 @@ ITEMS_PER_S = 2000.0
 class PoolSettings:
     """The local side of the pool (flags, or keys of a run's TOML file)."""
 
-    workers: int = setting(-1, "local worker processes (-1: one per core; 0: none, wait for external ones)",
+    workers: int = setting(-1, "local worker cores (-1: every core; 0: none, wait for external ones)",
                            lo=-1, hi=MAX_PROCESSES)
+    worker_threads: int = setting(0, "compute threads per local worker process, each item shared among them "
+                                  "(0: one process for all the local cores)", lo=0, hi=MAX_PROCESSES)
     item_seconds: float = setting(0.25, "compute time wanted per work item, in seconds (longer in pools of more "
                                   f"than item_seconds x {ITEMS_PER_S:.0f} workers)", lo=0.001, hi=600.0)
     recheck: float = setting(0.03, "fraction of the results of a worker this job did not start, past its probation, "
@@ -33,4 +35,13 @@ class PoolSettings:
         check(self)
 
     def local_workers(self) -> int:
+        """The cores the job's own workers compute on."""
         return (os.cpu_count() or 1) if self.workers < 0 else self.workers
+
+    def local_layout(self) -> tuple[int, int]:
+        """(processes, threads per process) of the job's own workers: (0, 0) for none."""
+        n = self.local_workers()
+        if n == 0:
+            return 0, 0
+        threads = n if self.worker_threads == 0 else min(n, self.worker_threads)
+        return -(-n // threads), threads
