@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from coordinator.study.claims import AGENT1_CLAIMS, CLAIMS  # noqa: E402
 from coordinator.study.report import PAPER_AGENT1_TOTAL  # noqa: E402
 
-CSVS = ("claims.csv", "run_claims.csv", "metrics.csv", "screening.csv", "choice.txt")
+CSVS = ("claims.csv", "run_claims.csv", "metrics.csv", "screening.csv", "choice.txt", "pace.csv")
 
 
 def _rows(path: Path) -> list[dict]:
@@ -67,6 +67,7 @@ def main(study: Path, img: Path | None, copy: Path | None, per_run: bool = False
         keys = [c if a == "-" or a == rules[0] else f"{c}@{a}" for c, a in cols]
         print(f"| {cell} | " + " ".join(str(sum(int(r[k]) for r in rs)) for k in keys) + " |")
     _diagnostics(study, cells)
+    _pace(study, cells)
     if per_run:
         _per_run(study, runs, [c.id for c in CLAIMS], rules)
     if img is not None:
@@ -74,7 +75,30 @@ def main(study: Path, img: Path | None, copy: Path | None, per_run: bool = False
     if copy is not None:
         copy.mkdir(parents=True, exist_ok=True)
         for name in CSVS:
-            shutil.copy(study / name, copy / name)
+            if (study / name).exists():  # (pace.csv: studies tabled since issue 38)
+                shutil.copy(study / name, copy / name)
+
+
+def _pace(study: Path, cells: list[str]) -> None:
+    """The pace of evolution per cell (pace.csv): the runs whose best reaches 95 % of the maximum,
+    the median first generation it does (a run that never does counts as later than any), each
+    run's, and the best total at generation 100."""
+    if not (study / "pace.csv").exists():
+        return
+    from coordinator.study.report import median_generation
+
+    rows = _rows(study / "pace.csv")
+    print("\n| cell | runs at 95 % of the maximum | first generation at 95 %: median | by seed | "
+          "best total at generation 100: median [min, max] |")
+    print("|---|---|---|---|---|")
+    for cell in cells:
+        rs = sorted((r for r in rows if r["cell"] == cell), key=lambda r: int(r["seed"]))
+        if not rs:
+            continue
+        first = [None if r["first_95"] == "never" else int(r["first_95"]) for r in rs]
+        g100 = [int(r["best_gen100"]) for r in rs]
+        print(f"| {cell} | {sum(f is not None for f in first)} of {len(rs)} | {median_generation(first)} | "
+              f"{', '.join(r['first_95'] for r in rs)} | {np.median(g100):.0f} [{min(g100)}, {max(g100)}] |")
 
 
 def _per_run(study: Path, runs: list[dict], claim_ids: list[str], rules: list[str]) -> None:

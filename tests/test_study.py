@@ -73,8 +73,18 @@ def test_study_writes_its_runs_tables_and_page(reference, tmp_path):
     # a new run's maze meets every check, so both cells may be chosen (docs/REPLICATION.md's rule)
     assert len(screening) == 3 and screening[1].startswith(f"default,{DEFAULT_MAZE},1,2,")
     assert (reference / "choice.txt").read_text().strip() in ("default", "elites-1")
-    assert images_loaded_in_chromium(reference / "study.html", tmp_path) == (4, 4)
+    assert images_loaded_in_chromium(reference / "study.html", tmp_path) == (5, 5)
     page = (reference / "study.html").read_text()
+    # the pace of evolution, per run (issue 38): the first generation at 95 % of the maximum, as
+    # its history says, and the best total at generation 100 (of the last, in these 8-generation runs)
+    pace = [r.split(",") for r in (reference / "pace.csv").read_text().splitlines()]
+    assert pace[0] == ["cell", "seed", "first_95", "best_gen100"] and len(pace) == 1 + len(RUNS)
+    for cell, seed, first, g100 in pace[1:]:
+        h = [list(map(float, r.split(",")[:5])) for r in
+             (reference / "runs" / f"{cell}-{seed}" / "history.csv").read_text().splitlines()[1:]]
+        near = [int(g) for g, *_, total in h if total >= 0.95 * 4500]
+        assert first == (str(near[0]) if near else "never") and int(g100) == int(h[-1][4])
+    assert "first generation at 95 % of the maximum, by seed" in page
     # the page opens with what a researcher reads first: the claims x cells matrix, then the forest
     assert page.index('alt="Claims x cells') < page.index('alt="Claims across seeds') < page.index("Key numbers")
 
@@ -357,6 +367,14 @@ def test_basin_pairs_are_the_papers_four_and_a_fixed_sample():
     assert pairs[:4] == list(BASIN_PAPER) and len(pairs) == 64 == len(set(pairs))
     assert pairs == basin_pairs(30) and all(1 <= a <= 30 and 1 <= b <= 30 for a, b in pairs)
     assert len(basin_pairs(5)) == 25  # a small maze: every pair
+
+
+def test_the_median_first_generation_counts_a_run_that_never_got_there_as_later_than_any():
+    from coordinator.study.report import median_generation
+
+    assert median_generation([3, None, 5]) == "5"
+    assert median_generation([3, None, None]) == "never"
+    assert median_generation([4, 8]) == "6" and median_generation([]) == ""
 
 
 def test_the_choice_rule_of_the_full_study():

@@ -24,7 +24,10 @@ METRICS = ("cell", "seed", "generation", "agent", "best_total", "strategy", "sin
            "first_token_fraction", "task3_p_left", "default_judgment", "default_preference_fall")
 PAPER_AGENT1_TOTAL = 2900  # about the paper's Agent 1: 20 of 60 single-token trials correct (issue 17)
 SCREENING = ("cell", "maze", "checks_hold", "runs", "gen1_median", "gen1_min", "gen1_max", "gen100_median",
-             "gen100_min", "gen100_max", "reached_max", "first_max_median", "reproduced", "reproduced_second")
+             "gen100_min", "gen100_max", "reached_max", "first_max_median", "reproduced", "reproduced_second",
+             "reached_95", "first_95_median")
+PACE = ("cell", "seed", "first_95", "best_gen100")  # pace.csv: per run (issue 38)
+NEAR_MAX = 0.95  # "solved": the best total at least this share of the maximum
 
 
 def collect(study: StudySpec, out: Path) -> list[dict]:
@@ -94,6 +97,8 @@ def write_study(study: StudySpec, out: Path) -> Path:
                                    "wilson_hi", "verdict"], table)
     screening = screening_rows(study, runs, table)
     write_csv(out / "screening.csv", SCREENING, screening)
+    write_csv(out / "pace.csv", PACE, [[r["cell"], r["seed"], first_near_max(r) or "never", best_at(r, 100)]
+                                       for r in runs])
     chosen = choose_cell(screening)
     (out / "choice.txt").write_text((chosen or "none: no cell passes every maze check with finished runs") + "\n")
     figs = []
@@ -107,6 +112,10 @@ def write_study(study: StudySpec, out: Path) -> Path:
                      "one panel per cell.", _classes(study, runs, out)))
         figs.append(("Left: the first generation whose best total is the maximum. Right: the first generation "
                      "from which the run's final strategy class holds to the end.", _firsts(study, runs, out)))
+        figs.append((f"The pace of evolution, one point per run: left, the first generation whose best total is at "
+                     f"least {NEAR_MAX * 100:.0f} % of the maximum (log scale; never: at the right edge); right, the best "
+                     f"total at generation 100 (the paper's Agent 1: about {PAPER_AGENT1_TOTAL}).",
+                     _pace(study, runs, out)))
     text = {c.id: c.text for c in CLAIMS}
     numbers = [(f"{row[0]}: {row[1]} {text[row[1]]}" + ("" if row[2] == "-" else f" (Agent 1: {row[2]})"),
                 f"{row[3]} of {row[4]} runs ({row[5] or '-'}; 95 % CI {row[6]}..{row[7]}): {row[8]}") for row in table]
@@ -117,6 +126,13 @@ def write_study(study: StudySpec, out: Path) -> Path:
                  f"conditions; partial: single-token accuracy below {CLASS_RULES['discriminates']}; discriminating: "
                  f"follows-first-token (at least {CLASS_RULES['follows-first-token']} of unequal task-3 pairs judged by "
                  f"the token met first), any-L-left (task-3 P(left) at least {CLASS_RULES['any-L-left']}), other")]
+    for cell in study.cells:
+        rs = [r for r in runs if r["cell"] == cell.name]
+        if rs:
+            numbers.append((f"{cell.name}: first generation at {NEAR_MAX * 100:.0f} % of the maximum, by seed",
+                            ", ".join(f"{r['seed']}: {first_near_max(r) or 'never'}" for r in rs)))
+            numbers.append((f"{cell.name}: best total at generation 100, by seed",
+                            ", ".join(f"{r['seed']}: {best_at(r, 100)}" for r in rs)))
     numbers += [("rule set", f"{study.rules} (coordinator/study/claims.py: RULE_SETS)")]
     numbers += [("agents", f"Agent 1: {rule1} (and, for the Agent-1 claims, {rule2}); Agent 2: {study.agent2}"),
                 ("runs finished", f"{len(runs)} of {len(study.runs())}"),
@@ -140,6 +156,7 @@ def screening_rows(study: StudySpec, runs: list[dict], table: list) -> list[list
         g100 = [int(dict(zip(r["history"]["generation"].astype(int), r["history"]["best_total"].astype(int)))
                     .get(100, r["history"]["best_total"][-1])) for r in rs]
         firsts = [g for g in (first_maximum(r) for r in rs) if g is not None]
+        near = [first_near_max(r) for r in rs]
         mine = [t for t in table if t[0] == cell.name]
         one = sum(t[8] == "reproduced" for t in mine if t[2] in ("-", rule1))
         two = sum(t[8] == "reproduced" for t in mine if t[2] not in ("-", rule1)) + \
@@ -147,8 +164,32 @@ def screening_rows(study: StudySpec, runs: list[dict], table: list) -> list[list
         med = (lambda v: f"{np.median(v):.0f}" if v else "")
         rows.append([cell.name, cell.spec.maze.name, int(all(c.holds for c in checks)), len(rs),
                      med(g1), min(g1, default=""), max(g1, default=""), med(g100), min(g100, default=""),
-                     max(g100, default=""), len(firsts), med(firsts), one, two])
+                     max(g100, default=""), len(firsts), med(firsts), one, two,
+                     sum(g is not None for g in near), median_generation(near)])
     return rows
+
+
+def first_near_max(r) -> int | None:
+    """The first generation whose best total is at least NEAR_MAX of the maximum (None: never)."""
+    best = r["history"]["best_total"]
+    hit = np.flatnonzero(best >= NEAR_MAX * _max_total(r["spec"]))
+    return int(r["history"]["generation"][hit[0]]) if hit.size else None
+
+
+def best_at(r, generation: int) -> int:
+    """The best total of `generation` (of the last, if the run is shorter)."""
+    h = r["history"]
+    return int(dict(zip(h["generation"].astype(int), h["best_total"].astype(int))).get(generation, h["best_total"][-1]))
+
+
+def median_generation(gens: list) -> str:
+    """The median of first generations, a run that never got there counting as later than any
+    ("never" when the median is one of those); "" for no runs."""
+    if not gens:
+        return ""
+    v = sorted(np.inf if g is None else g for g in gens)
+    m = float(np.median(v))
+    return "never" if not np.isfinite(m) else f"{m:.0f}"
 
 
 def choose_cell(screening: list[list]) -> str | None:
@@ -283,6 +324,35 @@ def final_strategy_since(r) -> int:
     while k > 0 and classes[k - 1] == classes[-1]:
         k -= 1
     return gens[k]
+
+
+def _pace(study, runs, out: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    cells = [c for c in study.cells if any(r["cell"] == c.name for r in runs)]
+    last = max(c.spec.ga.generations for c in study.cells)
+    never = last * 1.6  # where "never" is drawn, past the last generation
+    rng = np.random.default_rng(0)  # the points' vertical jitter: display only
+    with plt.rc_context(F.STYLE):
+        fig, (a, b) = plt.subplots(1, 2, figsize=(7.2, max(2.4, 1.3 + 0.3 * len(cells))), layout="constrained",
+                                  sharey=True)
+        for k, cell in enumerate(cells):
+            rs = [r for r in runs if r["cell"] == cell.name]
+            y = k + rng.uniform(-0.18, 0.18, len(rs))
+            first = np.array([first_near_max(r) or never for r in rs], dtype=float)
+            a.scatter(first, y, s=12, color=np.where(first >= never, "#8c8c8c", "#1f5fbf"))
+            b.scatter([best_at(r, 100) for r in rs], y, s=12, color="#1f5fbf")
+        a.set_xscale("log")
+        a.axvline(last, color="#888888", lw=0.8, ls=":")
+        a.set_xlim(0.8, never * 1.3)
+        a.set_xlabel(f"first generation at {NEAR_MAX * 100:.0f} % of the maximum\n(never: right of the dotted line)")
+        b.axvline(PAPER_AGENT1_TOTAL, color="#d62728", lw=0.8, ls=":")
+        b.set_xlabel("best total at generation 100\n(dotted: the paper's Agent 1)")
+        a.set_yticks(range(len(cells)))
+        a.set_yticklabels([c.name for c in cells], fontsize=7)
+        a.set_ylim(len(cells) - 0.5, -0.5)
+        F.save_figure(fig, out, "pace")
+    return out / "pace.png"
 
 
 def _firsts(study, runs, out: Path) -> Path:
