@@ -99,6 +99,11 @@ def _pace(study: Path, cells: list[str]) -> None:
         g100 = [int(r["best_gen100"]) for r in rs]
         print(f"| {cell} | {sum(f is not None for f in first)} of {len(rs)} | {median_generation(first)} | "
               f"{', '.join(r['first_95'] for r in rs)} | {np.median(g100):.0f} [{min(g100)}, {max(g100)}] |")
+    near = [int(r["best_gen100"]) for r in rows if r["cell"] in cells]
+    lo, hi = 0.9 * PAPER_AGENT1_TOTAL, 1.1 * PAPER_AGENT1_TOTAL
+    print(f"\nRuns whose best total at generation 100 lies within 10 % of the paper's Agent 1 ({lo:.0f}-{hi:.0f}): "
+          f"{sum(lo <= v <= hi for v in near)} of {len(near)}; strictly between 2000 and 3500: "
+          f"{sum(2000 < v < 3500 for v in near)}; between 3500 and 4500: {sum(3500 < v < 4500 for v in near)}")
 
 
 def _per_run(study: Path, runs: list[dict], claim_ids: list[str], rules: list[str]) -> None:

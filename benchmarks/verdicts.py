@@ -21,6 +21,10 @@ STUDIES = [  # (label, directory, cells or None: every cell), in the order of th
     ("s3c60-bar, 20 x 1500 (reconstruction rules)", "docs/study/reconstruction-full", None),
     ("s3c60-bar, 20 x 1500 (readings rules)", "docs/study/reconstruction-full-readings", None),
     ("screening 8 x 300", "docs/study/readings", None),  # the readings screening (readings rules), by cell
+    # the selection screening (readings rules); its cells bar and bar-arrival are the readings screening's runs
+    ("selection 8 x 300", "docs/study/selection", ["bar-e2", "bar-e100", "bar-arrival-e2", "bar-arrival-e100", "bar-pg",
+                                                   "bar-pg-e2", "bar-pg-e100", "bar-arrival-pg", "bar-arrival-pg-e2",
+                                                   "bar-arrival-pg-e100"]),
 ]
 MARK = {"reproduced": "R", "not reproduced": "N"}
 

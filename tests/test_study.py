@@ -385,6 +385,20 @@ def test_the_choice_rule_of_the_full_study():
     assert choose_cell([row("a", 1, 5, 4, "2000"), row("b", 1, 5, 4, "3500")]) == "b"  # then closest to 2900
     assert choose_cell([row("a", 1, 5, 4, "3000"), row("b", 1, 5, 4, "2800")]) == "a"  # then the first listed
     assert choose_cell([row("default", 0, 9, 9, "2900")]) is None
+    # the selection screening's rule: only the cells that bring Agent 1 back compete (issue 38)
+    assert choose_cell([row("a", 1, 4, 4, "3500"), row("b", 1, 5, 1, "4500")], among={"a"}) == "a"
+    assert choose_cell([row("a", 1, 4, 4, "3500"), row("b", 1, 5, 1, "4500")], among=set()) is None
+
+
+def test_agent1_is_brought_back_by_c3_and_c12_both_reproduced_for_its_rule():
+    from coordinator.study.report import agent1_back
+
+    def rows(cell, c3, c12, rule="generation:100"):
+        return [[cell, "C3", rule, 0, 8, "", "", "", c3], [cell, "C12", rule, 0, 8, "", "", "", c12],
+                [cell, "C3", "first-partial", 0, 8, "", "", "", "reproduced"]]
+    table = rows("both", "reproduced", "reproduced") + rows("c3", "reproduced", "undecided") + \
+        rows("none", "not reproduced", "not reproduced") + rows("other-rule", "reproduced", "reproduced", "last")
+    assert agent1_back(table, "generation:100") == {"both"}
 
 
 def test_a_run_fingerprinted_before_first_sight_choices_gets_them_and_nothing_else(tmp_path):

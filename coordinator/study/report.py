@@ -99,8 +99,11 @@ def write_study(study: StudySpec, out: Path) -> Path:
     write_csv(out / "screening.csv", SCREENING, screening)
     write_csv(out / "pace.csv", PACE, [[r["cell"], r["seed"], first_near_max(r) or "never", best_at(r, 100)]
                                        for r in runs])
-    chosen = choose_cell(screening)
-    (out / "choice.txt").write_text((chosen or "none: no cell passes every maze check with finished runs") + "\n")
+    among = None if study.choice == "most-claims" else agent1_back(table, str(study.agent1))
+    chosen = choose_cell(screening, among)
+    why = "no cell passes every maze check with finished runs" if among is None else \
+        f"no cell brings the paper's Agent 1 back (C3 and C12 reproduced for {study.agent1})"
+    (out / "choice.txt").write_text((chosen or f"none: {why}") + "\n")
     figs = []
     if runs:
         figs.append(("Claims x cells: the fraction of runs in which each claim holds (colour), k/n and the verdict "
@@ -140,7 +143,7 @@ def write_study(study: StudySpec, out: Path) -> Path:
     return write_report(out, figs, numbers, title=f"Study {study.name}", notes=(
         f"{len(runs)} finished runs in {len(study.cells)} cells ({', '.join(c.name for c in study.cells)}). "
         "Every number comes from the run directories under runs/ (metrics.csv, run_claims.csv, claims.csv, "
-        "screening.csv)."), figures_first=True
+        "screening.csv, pace.csv)."), figures_first=True
     ).rename(out / "study.html")
 
 
@@ -192,12 +195,23 @@ def median_generation(gens: list) -> str:
     return "never" if not np.isfinite(m) else f"{m:.0f}"
 
 
-def choose_cell(screening: list[list]) -> str | None:
+AGENT1_BACK = ("C3", "C12")  # reproduced for the paper's Agent 1: a half-trained Agent 1 brought back
+
+
+def agent1_back(table: list, rule: str) -> set[str]:
+    """The cells that bring a half-trained Agent 1 back (docs/REPLICATION.md): C3 and C12 both
+    reproduced for the Agent 1 of `rule`."""
+    cells = {row[0] for row in table}
+    return {c for c in cells if all(any(r[0] == c and r[1] == cid and r[2] == rule and r[8] == "reproduced"
+                                        for r in table) for cid in AGENT1_BACK)}
+
+
+def choose_cell(screening: list[list], among: set[str] | None = None) -> str | None:
     """The rule fixed before the screening's numbers (docs/REPLICATION.md): among the cells whose
-    maze passes every check, the most claims reproduced under the paper's Agent 1, then under the
-    second Agent-1 rule, then the median generation-100 best total closest to 2,900, then the
-    cell listed first."""
-    ok = [(k, r) for k, r in enumerate(screening) if r[2] == 1 and r[3] > 0]
+    maze passes every check (and, given `among`, that are among those), the most claims
+    reproduced under the paper's Agent 1, then under the second Agent-1 rule, then the median
+    generation-100 best total closest to 2,900, then the cell listed first."""
+    ok = [(k, r) for k, r in enumerate(screening) if r[2] == 1 and r[3] > 0 and (among is None or r[0] in among)]
     if not ok:
         return None
     k, r = min(ok, key=lambda kr: (-kr[1][12], -kr[1][13], abs(float(kr[1][7]) - PAPER_AGENT1_TOTAL), kr[0]))

@@ -7,6 +7,7 @@
     [agents]
     agent1 = "generation:100"      # also "first-total-at-least:SCORE", "first-partial" and "last"
     agent2 = "last"
+    rules = "readings"             # the claims' rule set; choice = "agent1-back": who the choice rule picks among
     [[cell]]
     name = "default"
     [[cell]]
@@ -32,6 +33,7 @@ from ..spec import MAX_GENERATIONS, RunSpec
 from .claims import RULE_SETS
 
 CELL_KEYS = {"name", "seeds"}
+CHOICES = ("most-claims", "agent1-back")  # StudyOptions.choice
 MAX_SEEDS = 10_000
 
 
@@ -126,6 +128,9 @@ class StudyOptions:
                                      lo=1, hi=MAX_GENERATIONS, flag=False)
     rules: str = setting(RULE_SETS[0], "the rules the claims are judged by (coordinator/study/claims.py: RULE_SETS; "
                          "docs/REPLICATION.md)", choices=RULE_SETS, flag=False)
+    choice: str = setting(CHOICES[0], "which cells the choice rule picks a full study's cell among: every cell whose "
+                          "maze passes its checks (most-claims), or only those that bring the paper's Agent 1 back, "
+                          "C3 and C12 reproduced for it (agent1-back; docs/REPLICATION.md)", choices=CHOICES, flag=False)
 
     def __post_init__(self):
         check(self)
@@ -164,6 +169,7 @@ class StudySpec:
     agent2: AgentRule
     fingerprint_every: int
     rules: str = RULE_SETS[0]
+    choice: str = CHOICES[0]
 
     def runs(self) -> list[tuple[Cell, int]]:
         """Every (cell, seed), seeds first: the first seeds of every cell finish first."""
@@ -232,4 +238,4 @@ def parse_study(data: dict, where: str = "study") -> StudySpec:
         if cseeds is None:
             raise SettingsError(f"{cw}: no seeds (give seeds at the top or in the cell)")
         cells.append(Cell(cname, spec, cseeds))
-    return StudySpec(name, tuple(cells), a1, a2, options.fingerprint_every, options.rules)
+    return StudySpec(name, tuple(cells), a1, a2, options.fingerprint_every, options.rules, options.choice)
