@@ -1,6 +1,7 @@
 """Where the CPU of a run goes, per process and per thread (from /proc), against its wall time.
 
-    python benchmarks/cpu_by_thread.py [--workers 2] [--generations 40] [--out DIR]
+    python benchmarks/cpu_by_thread.py [--workers 2] [--generations 40] [--out DIR] [-- RUN FLAGS]
+    python benchmarks/cpu_by_thread.py --generations 300 -- --t-max 5     # the fixed cost of a generation
 
 Starts `coordinator run` (1000 genomes, its local workers) and samples the CPU time of every
 thread of the coordinator and of each of its descendants every 0.2 s.  What is counted is the
@@ -69,10 +70,12 @@ def main(argv=None) -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--generations", type=int, default=40)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("run_flags", nargs="*", help="more flags of `coordinator run` (after --; a later --maze wins)")
     a = ap.parse_args(argv)
     out = a.out or Path(tempfile.mkdtemp())
     proc = subprocess.Popen([sys.executable, "-m", "coordinator", "run", "--generations", str(a.generations),
-                             "--workers", str(a.workers), "--maze", BUILTIN_MAZE, "--out", str(out), "--quiet"],
+                             "--workers", str(a.workers), "--maze", BUILTIN_MAZE, "--out", str(out), "--quiet",
+                             *a.run_flags],
                             cwd=ROOT)
     threads: dict[tuple[int, int], tuple[str, float]] = {}  # (pid, tid) -> (name, cpu)
     totals: dict[int, float] = {}

@@ -34,8 +34,15 @@ def offspring(parents: np.ndarray, seed: int, generation: int, scale: float, sta
     if n > 0:
         rng = rng_for(seed, generation, MUTATE)
         rng.bit_generator.advance(k0 * genes)
-        idx = np.arange(k0, k0 + n) % e
-        rows[keep:] = parents[idx] + rng.uniform(-scale, scale, size=(n, genes))
+        # parents[k mod E] + rng.uniform(-scale, scale) row by row, computed in place: uniform(lo, hi) is
+        # lo + (hi - lo) * u for each double u of random(), and hi - lo = 2 * scale exactly, so these are the
+        # same bits without the three temporaries of the population's size (their page faults were most of it)
+        kids = rows[keep:]
+        rng.random(out=kids)
+        kids *= scale - (-scale)
+        kids += -scale
+        for r in range(min(e, n)):
+            kids[r::e] += parents[(k0 + r) % e]
     return rows
 
 

@@ -84,3 +84,22 @@ def test_ask_and_tell_once_each_and_the_state_is_frozen():
     assert s2.given is None  # asking for rows computed nothing into the state
     per = GA(GASettings(seed=4, population=60, arrangements="per-genome"), positions=30)
     assert per.ask(per.init()).arrangements is None
+
+
+def test_offspring_are_the_parents_plus_the_generations_uniform_draws_row_by_row():
+    """The mutation, as docs/MODEL.md section 7 defines it: child k (row E + k) is parent k mod E
+    plus row k of rng_for(seed, generation, MUTATE).uniform(-scale, scale, (K, 360)), bit for bit,
+    whatever rows an item rebuilds (common/evolve.py computes it in place)."""
+    from common.evolve import MUTATE, offspring, rng_for
+
+    rng = np.random.default_rng(4)
+    for trial in range(60):
+        e = int(rng.integers(1, 40))
+        parents = rng.uniform(-3, 3, (e, 360))
+        scale = float(rng.choice([0.01, 0.003, 2.5]))
+        total = e + int(rng.integers(1, 200))
+        kids = rng_for(9, trial, MUTATE).uniform(-scale, scale, size=(total - e, 360))
+        want = np.concatenate([parents, parents[np.arange(total - e) % e] + kids])
+        start = int(rng.integers(0, total))
+        count = int(rng.integers(1, total - start + 1))
+        assert np.array_equal(offspring(parents, 9, trial, scale, start, count), want[start:start + count]), trial

@@ -89,7 +89,7 @@ def test_a_killed_local_worker_process_has_its_leases_requeued_by_its_identitys_
     local compute process killed mid-run takes its identity tokens with its session, so the job
     requeues its leases as soon as the router tells it (event identity_gone), not after their
     30 s timeout; the run equals an undisturbed one."""
-    c = procs.coordinator(tmp_path / "runs", *LONG, "--workers", "2")
+    c = procs.coordinator(tmp_path / "runs", *LONG, "--workers", "2", "--worker-threads", "1")  # two processes
     # both compute processes have delivered (so both hold their tokens: one still compiling the
     # kernel, as on a fresh clone beside other tests, would have none to lose)
     c.wait_line(lambda l: (generation_of(l) or 0) >= 2 and '"workers": 2' in l)

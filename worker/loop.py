@@ -27,10 +27,12 @@ import signal
 import threading
 import time
 from collections import OrderedDict, deque
+from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FuturesTimeout
 
 import zenoh
 
-from common.ops import Call, StillWaiting, ThrottledLog
+from common.ops import StillWaiting, ThrottledLog
 from common.wire import keys
 from common.wire.codec import digest as blob_name
 from common.wire.envelope import MAX_PROOFS, Credential, Item, NoWork, ProtocolError, Proof, Request, Result, decode_reply
@@ -402,44 +404,88 @@ class OverBudget(Exception):
     must go (its job has been told)."""
 
 
-def run_item(prepare, item: Item, fetch=None, base_s: float = BUDGET_BASE_S, rate: float = BUDGET_MIN_RATE) -> Result:
-    """The Result of one item, or an error result if it cannot be computed (a bad item must not
-    kill the worker; its job is told).  `prepare(kind, body, fetch) -> (run, most agent-steps)`,
-    `fetch(digest) -> bytes` giving the blobs of the item's job: the item is decoded here (and
-    the blobs it names fetched) and computed on a helper thread, for at most base_s + steps /
-    rate seconds.
-    Meanwhile SIGTERM (and an unhandled Ctrl-C) end the process at once: the kernel cannot be
-    interrupted, and the job requeues a dead worker's items.  Raises OverBudget, with the error
-    result to deliver, when the time is up."""
+class Prepared:
+    """An item decoded (its genomes rebuilt, its blobs fetched) and ready to compute: `run()`
+    and its most agent-steps, or the error result of an item that cannot be computed; and the
+    seconds its preparation took (they count in its reported compute time)."""
+
+    __slots__ = ("item", "run", "steps", "error", "prep_s")
+
+    def __init__(self, item: Item, run=None, steps: int = 0, error: Result | None = None, prep_s: float = 0.0):
+        self.item, self.run, self.steps, self.error, self.prep_s = item, run, steps, error, prep_s
+
+
+def _error(item: Item, text: str) -> Result:
+    _refused(logging.ERROR, "item %s/%s cannot be computed: %s", item.job, item.item, text)
+    return Result(item.job, item.item, item.batch, item.lease, "error", error=text)
+
+
+def prepare_item(prepare, item: Item, fetch=None) -> Prepared:
+    """Decode `item` with `prepare(kind, body, fetch) -> (run, most agent-steps)` (`fetch(digest)
+    -> bytes` gives the blobs of the item's job); a bad item becomes its error result, it must
+    not kill the worker (its job is told)."""
     t0 = time.perf_counter()
-
-    def error(text):
-        _refused(logging.ERROR, "item %s/%s cannot be computed: %s", item.job, item.item, text)
-        return Result(item.job, item.item, item.batch, item.lease, "error", error=text)
-
     try:
         run, steps = prepare(item.kind, item.body, fetch)
     except Exception as exc:
-        return error(f"{type(exc).__name__}: {exc}")
-    budget = base_s + steps / rate
-    saved = {}
-    if threading.current_thread() is threading.main_thread():
-        saved = {s: signal.signal(s, signal.SIG_DFL) for s in (signal.SIGTERM, signal.SIGINT)
-                 if s == signal.SIGTERM or signal.getsignal(s) is signal.default_int_handler}
+        return Prepared(item, error=_error(item, f"{type(exc).__name__}: {exc}"))
+    return Prepared(item, run, steps, prep_s=time.perf_counter() - t0)
+
+
+class Kernel:
+    """The one thread a worker process computes its items on (started once: no thread per
+    item), each for at most a time budget of base_s + steps / rate seconds."""
+
+    def __init__(self, base_s: float = BUDGET_BASE_S, rate: float = BUDGET_MIN_RATE):
+        self.base_s, self.rate = base_s, rate
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="kernel")
+
+    def start(self, p: Prepared):
+        """Start computing `p` (None for an item that cannot be computed)."""
+        if p.error is not None:
+            return None
+        t0 = time.perf_counter()
+        return self.pool.submit(lambda: (p.run(), time.perf_counter() - t0))
+
+    def result(self, p: Prepared, future) -> Result:
+        """The Result of `p` started as `future`, waited for here.  Meanwhile SIGTERM (and an
+        unhandled Ctrl-C) end the process at once: the kernel cannot be interrupted, and the job
+        requeues a dead worker's items.  Raises OverBudget, with the error result to deliver,
+        when the time is up."""
+        if future is None:
+            return p.error
+        item = p.item
+        budget = self.base_s + p.steps / self.rate
+        saved = {}
+        if threading.current_thread() is threading.main_thread():
+            saved = {s: signal.signal(s, signal.SIG_DFL) for s in (signal.SIGTERM, signal.SIGINT)
+                     if s == signal.SIGTERM or signal.getsignal(s) is signal.default_int_handler}
+        try:
+            (body, agent_steps, simulated), run_s = future.result(timeout=budget)
+        except FuturesTimeout:
+            raise OverBudget(_error(item, f"the item ran over its time budget of {budget:.0f} s "
+                                          f"({p.steps:,} agent-steps at most)")) from None
+        except Exception as exc:
+            return _error(item, f"{type(exc).__name__}: {exc}")
+        finally:
+            for s, h in saved.items():
+                signal.signal(s, h)
+        return Result(item.job, item.item, item.batch, item.lease, "ok", agent_steps=int(agent_steps),
+                      elapsed_s=min(p.prep_s + run_s, 86_400.0), body=body, simulated=int(simulated))
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+def run_item(prepare, item: Item, fetch=None, base_s: float = BUDGET_BASE_S, rate: float = BUDGET_MIN_RATE) -> Result:
+    """The Result of one item, prepared and computed here and now (prepare_item, then a Kernel
+    with this budget), or its error result; raises OverBudget."""
+    k = Kernel(base_s, rate)
     try:
-        call = Call(run, "kernel")
-        finished = call.wait(budget)
+        p = prepare_item(prepare, item, fetch)
+        return k.result(p, k.start(p))
     finally:
-        for s, h in saved.items():
-            signal.signal(s, h)
-    if not finished:
-        raise OverBudget(error(f"the item ran over its time budget of {budget:.0f} s "
-                               f"({steps:,} agent-steps at most)"))
-    if call.error is not None:
-        return error(f"{type(call.error).__name__}: {call.error}")
-    body, agent_steps, simulated = call.value
-    return Result(item.job, item.item, item.batch, item.lease, "ok", agent_steps=int(agent_steps),
-                  elapsed_s=min(time.perf_counter() - t0, 86_400.0), body=body, simulated=int(simulated))
+        k.close()
 
 
 class Hand:
@@ -477,6 +523,10 @@ class Hand:
     def holds(self, pair: tuple) -> bool:
         return any(it.job == pair[0] for it in self.by.get(pair[1], ()))
 
+    def peek(self) -> Item | None:
+        """The item `pop` would return now."""
+        return next(iter(self.by.values()))[0] if self.by else None
+
     def pop(self) -> tuple[Item, str | None]:
         sid, q = next(iter(self.by.items()))
         item = q.popleft()
@@ -511,6 +561,7 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: thread
         return serving.run(max_items)
     finally:
         serving.jobs.left()
+        serving.kernel.close()
         serving.creds.close()
         token.undeclare()
         if own_watch:
@@ -546,6 +597,8 @@ class Serving:
             keys.identity_token(ns, job, cred.id, cred.alive_tag(job))))
         self.poll: Poll | None = None  # the waiting request to every job in flight
         self.turn_due, self.turn_wait = 0.0, 0.0  # when a busy worker may poll again, and the back-off
+        self.kernel = Kernel()
+        self.ready: Prepared | None = None  # the next item, prepared while the one before computed
 
     def run(self, max_items: int | None = None) -> int:
         """Serve until `stop` is set or `max_items` items are done; returns the items done."""
@@ -611,11 +664,27 @@ class Serving:
             self.turn_due = now + self.turn_wait
 
     def compute_next(self) -> None:
-        """Take the next item, ask its session for the one after, compute the item meanwhile,
-        then take the session's answer and hold the item's result."""
+        """Take the next item, ask its session for the one after and start computing the item;
+        while it computes, take the session's answer and prepare the item to come (decode it,
+        rebuild its genomes, fetch its blobs); then hold the item's result."""
         item, sid = self.take()
         pending, carried = self.ask_next(item, sid)
-        self.finish(item, sid, pending, carried, self.compute(item, sid, pending))
+        p = self.prepared(item)
+        future = self.kernel.start(p)
+        answer = self.collect(pending, item.job, sid)
+        self.hand.add(answer[0])
+        nxt = self.hand.peek()
+        if nxt is not None and self.ready is None:
+            self.ready = self.prepare_one(nxt)
+        self.finish(item, sid, answer, carried, self.result(p, future, item, sid))
+
+    def prepare_one(self, item: Item) -> Prepared:
+        return prepare_item(self.prepare, item, lambda d, job=item.job: self.blobs.get(self.session, self.ns, job, d))
+
+    def prepared(self, item: Item) -> Prepared:
+        """`item` prepared: ahead of time, or now."""
+        p, self.ready = self.ready, None
+        return p if p is not None and p.item is item else self.prepare_one(item)
 
     def take(self) -> tuple[Item, str | None]:
         """The next item in turn; the results of sessions whose items ran out go home first."""
@@ -633,23 +702,20 @@ class Serving:
         return query(self.session, keys.job_work(self.ns, item.job), req.encode(), DELIVER_TIMEOUT_S,
                      everyone=True), carried
 
-    def compute(self, item: Item, sid: str | None, pending) -> Result:
+    def result(self, p: Prepared, future, item: Item, sid: str | None) -> Result:
         """The item's result.  Over its time budget: the job is told (and every held result
         delivered), then OverBudget is raised for a fresh process to take over."""
         try:
-            return run_item(self.prepare, item, lambda d, job=item.job: self.blobs.get(self.session, self.ns, job, d))
+            return self.kernel.result(p, future)
         except OverBudget as over:
-            self.collect(pending, item.job, sid)
             self.deliver(over.args[0], item.job, sid)
             self.deliver_held()
             raise
 
-    def finish(self, item: Item, sid: str | None, pending, carried: Result | None, res: Result) -> None:
-        """Keep the items the session answered with (if it did not answer, deliver the result
-        it was handed again), and hold the item's result."""
-        items, _, n = self.collect(pending, item.job, sid)
-        self.hand.add(items)
-        if carried is not None and not n:
+    def finish(self, item: Item, sid: str | None, answer, carried: Result | None, res: Result) -> None:
+        """If the session did not answer, deliver the result it was handed again; hold the
+        item's result."""
+        if carried is not None and not answer[2]:
             self.hand.add(self.deliver(carried, item.job, sid)[0])
         self.done += res.kind != "error"
         self.held[(item.job, sid)] = res

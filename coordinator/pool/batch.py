@@ -55,6 +55,9 @@ class ItemPolicy:
     # workers, items grow with the pool (a thousand workers: 0.5 s items) and the coordinator,
     # which serves about this many items a second, does not become the limit
     min_units: int = 4  # (the last item of a batch may be smaller)
+    tail_s: float = 0.004  # a worker that has delivered gets no item of less compute than this, nor one that
+    # leaves less than this of its batch behind (the rest goes with it): an item's own cost, a round trip and its
+    # decoding, is about a millisecond, so smaller ones cost more than they balance
     lease_min_s: float = 30.0  # a lease lasts at least this long...
     lease_factor: float = 20.0  # ...or this many times the expected item time
     straggler_factor: float = 3.0  # copy an item out this many times longer than expected

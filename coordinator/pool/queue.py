@@ -54,12 +54,21 @@ class ItemSizer:
 
     def units(self, b: Batch, fresh: int, new: bool = False) -> int:
         """Units for the next item of `b` (fresh: units of every open batch not handed out yet),
-        for an identity that has delivered nothing if `new`."""
+        for an identity that has delivered nothing if `new`.  For one that has, once the unit
+        time is measured: at least `tail_s` of work, and the whole rest of the batch when less
+        than `tail_s` of it would be left."""
         p = self.policy
         share = self.new_cap(fresh) if new else math.ceil(fresh / (2 * self.pool_size()))
         unit = self.unit_s.get(b.stream)
         size = share if unit is None else max(1, int(self.target_s() / unit))
-        return min(max(p.min_units, min(size, share)), b.max_units, b.n - b.next_start)
+        rest = b.n - b.next_start
+        n = min(max(p.min_units, min(size, share)), b.max_units, rest)
+        if unit is not None and not new:
+            floor = math.ceil(p.tail_s / unit)
+            n = min(max(n, floor), b.max_units, rest)
+            if rest - n < floor:
+                n = min(rest, b.max_units)
+        return n
 
     def new_cap(self, fresh: int) -> int:
         """The most units an identity that has delivered nothing gets of `fresh` units."""
