@@ -1,7 +1,7 @@
 """Whole runs of two versions of the code, alternating, so that a machine that speeds up or slows
 down during the measurement weighs on both alike (docs/PERFORMANCE.md).
 
-    python benchmarks/run_ab.py --rev f0b0cec [--rev HEAD~3 ...] [--rounds 3] [--generations 60] [--maze NAME]
+    python benchmarks/run_ab.py --rev f0b0cec [--rev HEAD~3 ...] [--rounds 3] [--generations 60] [--maze NAME] [-- FLAGS]
 
 Each version (`--rev REV`: that commit's packages, exported with `git archive`; the working
 tree is always measured too, as "working tree") runs `coordinator run` with its local workers
@@ -28,10 +28,10 @@ from common.model.maze import BUILTIN_MAZE  # the maze docs/PERFORMANCE.md's fig
 PACKAGES = ("common", "coordinator", "worker")  # a run's code: the local workers run their tree's too
 
 
-def one_run(root: Path, out: Path, generations: int, maze: str = BUILTIN_MAZE) -> tuple[float, float, str]:
+def one_run(root: Path, out: Path, generations: int, maze: str = BUILTIN_MAZE, flags=()) -> tuple[float, float, str]:
     """(wall s of generations 2..G, agent-steps/s over them, digest of history.csv)."""
     subprocess.run([sys.executable, "-m", "coordinator", "run", "--generations", str(generations), "--maze",
-                    maze, "--out", str(out), "--quiet"], cwd=root, check=True, capture_output=True)
+                    maze, "--out", str(out), "--quiet", *flags], cwd=root, check=True, capture_output=True)
     run = out / "tmaze-1"
     r = steady(run)
     return r["wall_s"], r["steps_per_s"], hashlib.sha256((run / "history.csv").read_bytes()).hexdigest()[:12]
@@ -43,6 +43,7 @@ def main(argv=None) -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--generations", type=int, default=60)
     ap.add_argument("--maze", default=BUILTIN_MAZE, help=f"the runs' maze (default {BUILTIN_MAZE})")
+    ap.add_argument("flags", nargs="*", help="more flags of `coordinator run` for every version (after --)")
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="run-ab-") as tmp:
         tmp = Path(tmp)
@@ -55,8 +56,9 @@ def main(argv=None) -> None:
         for r in range(a.rounds):
             for name, root in trees.items():
                 got[name].append(one_run(root, tmp / f"out-{r}-{len(got[name])}-{abs(hash(name))}", a.generations,
-                                         a.maze))
-        print(f"{a.rounds} alternating rounds of `coordinator run --generations {a.generations} --maze {a.maze}`,"
+                                         a.maze, a.flags))
+        print(f"{a.rounds} alternating rounds of `coordinator run --generations {a.generations} --maze {a.maze}"
+              f"{''.join(' ' + f for f in a.flags)}`,"
               f" generations 2-{a.generations}; medians:")
         for name, runs in got.items():
             print(f"  {name}: {statistics.median(w for w, _, _ in runs):.2f} s, "

@@ -1,13 +1,13 @@
 """The T-maze compute function: a pure function of one item's payload and the blobs it names (no
 state between items except a small cache of parsed mazes).  The worker loop serves it
 (worker/cli.py) and the coordinator runs it in process (coordinator/inprocess.py).
-`prepare` decodes and checks an item and says how many agent-steps it can take at most (its
-time budget follows from it); the returned function computes it and says what it cost: the
-agent-steps of its episodes, and those simulated (fewer: a genome's trials share their steps
-before a token is in view)."""
+`prepare` decodes and checks an item and returns its Job: independent pieces (ranges of its
+genomes or episodes) that any threads may compute beside any other item's, how to combine them
+into the result and what it cost (the agent-steps of its episodes, and those simulated: fewer,
+as a genome's trials share their steps before a token is in view), and how many agent-steps it
+can take at most (its time budget follows from it)."""
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
 import numpy as np
@@ -50,46 +50,47 @@ def _decode(kind: str, body: bytes, fetch):
     return p, m
 
 
-MIN_SHARE = 8  # genomes (or episodes) below which a piece of an item is not cut further
+MIN_SHARE = 16  # genomes (or episodes) below which a piece of an item is not cut further
 
 
-class Cores:
-    """`n` compute threads of one process, sharing each item: the kernel runs without the GIL,
-    so an item cut into pieces runs on n cores at once, the pieces taken in turn by whichever
-    thread is free (no item's tail waits for another process).  Results do not depend on the
-    cut: the kernel scores each genome alone and runs each episode alone (tests/test_compute.py).
-    One thread: every item in one piece, on the caller's thread."""
+class Job:
+    """One item's computation as independent pieces: `pieces` (functions, each computing one
+    range of the item's genomes or episodes), `combine(their values, in order)` -> (result body,
+    agent-steps of its episodes, agent-steps simulated), and `steps`, the most agent-steps it can
+    take (its time budget follows from it).  Pieces may run on any threads in any order, beside
+    any other item's: results do not depend on the cut (the kernel scores each genome alone and
+    runs each episode alone; tests/test_compute.py)."""
 
-    def __init__(self, n: int = 1):
-        self.n = max(1, int(n))
-        self.pool = ThreadPoolExecutor(self.n, thread_name_prefix="kernel") if self.n > 1 else None
+    __slots__ = ("pieces", "combine", "steps")
 
-    def cuts(self, size: int, bounds=None) -> list[int]:
-        """Where to cut `size` units into about 4 pieces per thread of at least MIN_SHARE units
-        each, only at `bounds` (allowed cut points, sorted) if given; [0, ..., size]."""
-        pieces = min(4 * self.n, size // MIN_SHARE) if self.n > 1 else 1
-        if pieces <= 1:
-            return [0, size]
-        want = [round(k * size / pieces) for k in range(1, pieces)]
+    def __init__(self, pieces: list, combine, steps: int):
+        self.pieces, self.combine, self.steps = pieces, combine, steps
+
+    def run(self):
+        """Every piece here, in order, and the item's (result body, agent-steps, simulated)."""
+        return self.combine([f() for f in self.pieces])
+
+
+def cuts(size: int, threads: int, bounds=None) -> list[int]:
+    """Where to cut `size` units for `threads` threads: each piece half the rest per thread
+    (guided: large pieces first, small ones last, so that the threads end together), of at least
+    an eighth of the item per thread and MIN_SHARE units (each piece costs about 0.1 ms of
+    Python), and only at `bounds` (allowed cut points, sorted) if given; one piece for one
+    thread.  Returns [0, ..., size]."""
+    out = [0]
+    least = max(MIN_SHARE, size // (8 * threads))
+    while threads > 1 and size - out[-1] > least:
+        rest = size - out[-1]
+        c = out[-1] + max(least, -(-rest // (2 * threads)))
         if bounds is not None:
-            bounds = np.asarray(bounds)
-            at = np.searchsorted(bounds, want)
-            want = [int(bounds[a]) for a in at if a < len(bounds)]
-        return sorted({0, size, *(c for c in want if 0 < c < size)})
-
-    def map(self, fn, cuts: list[int]) -> list:
-        """fn(start, end) for each piece of `cuts`, in order."""
-        pieces = list(zip(cuts[:-1], cuts[1:]))
-        if self.pool is None or len(pieces) == 1:
-            return [fn(a, b) for a, b in pieces]
-        return list(self.pool.map(lambda ab: fn(*ab), pieces))
-
-    def close(self) -> None:
-        if self.pool is not None:
-            self.pool.shutdown(wait=False, cancel_futures=True)
-
-
-ONE_CORE = Cores(1)
+            k = int(np.searchsorted(bounds, c))
+            if k >= len(bounds):
+                break
+            c = int(bounds[k])
+        if c >= size:
+            break
+        out.append(c)
+    return out + [size]
 
 
 def _rows(arr: dict, n: int, a: int, b: int) -> dict:
@@ -97,52 +98,45 @@ def _rows(arr: dict, n: int, a: int, b: int) -> dict:
     return {k: v[a:b] if v.ndim == (3 if k == "task3" else 2) and v.shape[0] == n else v for k, v in arr.items()}
 
 
-def prepare(kind: str, body: bytes, fetch=None, cores: Cores = ONE_CORE):
-    """(run, most agent-steps) of one item; `run()` returns (result body, agent-steps of its
-    episodes, agent-steps simulated), computed on `cores`.
-    `fetch(digest) -> bytes` gives the blobs of the item's job.  Raises ValueError
-    (ProtocolError, MazeError) on an item that cannot be run."""
+def _cat(parts: list, field: str):
+    return getattr(parts[0], field) if len(parts) == 1 else np.concatenate([getattr(r, field) for r in parts])
+
+
+def prepare(kind: str, body: bytes, fetch=None, threads: int = 1) -> Job:
+    """The Job of one item, cut into pieces for `threads` threads.  `fetch(digest) -> bytes`
+    gives the blobs of the item's job.  Raises ValueError (ProtocolError, MazeError) on an item
+    that cannot be run."""
     p, m = _decode(kind, body, fetch)
     if isinstance(p, GAPayload):
         arr = p.arrangements
         n = len(p.genomes)
         trials = sum(a.shape[-2] if k == "task3" else a.shape[-1] for k, a in arr.items())
+        at = cuts(n, threads)
+        pieces = [lambda a=a, b=b: score_population(p.genomes[a:b], _rows(arr, n, a, b), m, p.params)
+                  for a, b in zip(at[:-1], at[1:])]
 
-        def run_ga():
-            parts = cores.map(lambda a, b: score_population(p.genomes[a:b], _rows(arr, n, a, b), m, p.params),
-                              cores.cuts(n))
-            scores = parts[0].scores if len(parts) == 1 else np.concatenate([r.scores for r in parts])
-            return GAScores(scores).encode(), sum(r.agent_steps for r in parts), sum(r.simulated for r in parts)
+        def combine_ga(parts):
+            return (GAScores(_cat(parts, "scores")).encode(), sum(r.agent_steps for r in parts),
+                    sum(r.simulated for r in parts))
 
-        return run_ga, n * trials * p.params.t_max
+        return Job(pieces, combine_ga, n * trials * p.params.t_max)
 
-    def run_given():
-        gi, n = p.genome_index, len(p.genome_index)
-        x0 = p.x0 if p.x0.ndim == 2 else None
-        new = np.flatnonzero((gi[1:] != gi[:-1]) | ((x0[1:] != x0[:-1]).any(axis=1) if x0 is not None else False)) + 1
+    gi, n = p.genome_index, len(p.genome_index)
+    new = np.flatnonzero((gi[1:] != gi[:-1]) | (p.x0[1:] != p.x0[:-1]).any(axis=1)) + 1  # groups sharing a prefix
+    at = cuts(n, threads, new)
+    pieces = [lambda a=a, b=b: evaluate_episodes(p.genomes, gi[a:b], p.left[a:b], p.right[a:b], p.x0[a:b], m, p.params)
+              for a, b in zip(at[:-1], at[1:])]
 
-        def piece(a, b):
-            return evaluate_episodes(p.genomes, gi[a:b], _part(p.left, n, a, b), _part(p.right, n, a, b),
-                                     _part(p.x0, n, a, b), m, p.params)
+    def combine_episodes(parts):
+        return (EpisodeOutcomes(*(_cat(parts, f) for f in ("judgment", "steps", "crashes", "perceived"))).encode(),
+                sum(r.agent_steps for r in parts), sum(r.simulated for r in parts))
 
-        parts = cores.map(piece, cores.cuts(n, new))  # cut between groups of episodes that share a prefix
-        cat = (lambda f: getattr(parts[0], f)) if len(parts) == 1 else \
-            (lambda f: np.concatenate([getattr(r, f) for r in parts]))
-        return EpisodeOutcomes(cat("judgment"), cat("steps"), cat("crashes"), cat("perceived")).encode(), \
-            sum(r.agent_steps for r in parts), sum(r.simulated for r in parts)
-
-    return run_given, len(p.genome_index) * p.params.t_max
-
-
-def _part(v, n: int, a: int, b: int):
-    """Episodes a..b-1 of a per-episode array, or a value shared by every episode as it is."""
-    return v[a:b] if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == n else v
+    return Job(pieces, combine_episodes, n * p.params.t_max)
 
 
 def compute(kind: str, body: bytes, fetch=None) -> tuple[bytes, int]:
     """(result body, agent-steps of its episodes) of one item, here and now."""
-    run, _ = prepare(kind, body, fetch)
-    return run()[:2]
+    return prepare(kind, body, fetch).run()[:2]
 
 
 def _ga_inputs(kind: str, body: bytes, fetch):

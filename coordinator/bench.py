@@ -103,9 +103,10 @@ def bench_run(run_dir, size: int = 50, repeats: int = 3, share: bool = True, cor
     """K_run: agent-steps/s of the kernel on one core on a run's last checkpointed population
     (`run_workload`), in items of `size` genomes as the pool cuts them (best of `repeats`); and
     the same population on `cores` threads of this one process at once (default: every core),
-    the items taken in turn by whichever thread is free (common/compute.py `Cores`): the most a
-    run's pool could deliver on this machine."""
-    from common.compute import Cores
+    the items taken in turn by whichever thread is free (as a worker's compute threads take an
+    item's pieces): the most a run's pool could deliver on this machine."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from common.model.evaluate import score_population
     from common.model.warmup import warm_kernel
 
@@ -113,21 +114,22 @@ def bench_run(run_dir, size: int = 50, repeats: int = 3, share: bool = True, cor
     warm_kernel()
     cores = cores or os.cpu_count() or 1
 
-    def once(pool: Cores) -> tuple[float, int, int]:
+    def piece(k: int):
+        g, arr, m, model = items[k]
+        return score_population(g, arr, m, model, share=share)
+
+    def once(pool) -> tuple[float, int, int]:
         t0 = time.perf_counter()
-        parts = pool.map(lambda a, b: score_population(*items[a][:3], items[a][3], share=share), list(range(len(items) + 1)))
+        parts = [piece(k) for k in range(len(items))] if pool is None else list(pool.map(piece, range(len(items))))
         return time.perf_counter() - t0, sum(r.agent_steps for r in parts), sum(r.simulated for r in parts)
 
-    one, many = Cores(1), Cores(cores)
-    try:
+    with ThreadPoolExecutor(cores) as many:
         best = best_all = 0.0
         for _ in range(repeats):
-            dt, steps, simulated = once(one)
+            dt, steps, simulated = once(None)
             best = max(best, steps / dt)
             dt, steps, _ = once(many)
             best_all = max(best_all, steps / dt)
-    finally:
-        many.close()
     return {"agent_steps_per_s_1core": round(best), "agent_steps_per_s_all": round(best_all), "cores": cores,
             "run": str(rd.path), "generation": gen,
             "genomes": int(sum(len(g) for g, *_ in items)), "agent_steps": int(steps),

@@ -87,13 +87,11 @@ def test_offspring_item_draws_its_rows_sets_on_the_worker_and_stays_small():
     assert len(body) < 400  # four integers instead of 20 sets of 40 Positions
     back = OffspringPayload.decode(body)
     assert back.arrangements == DrawnArrangements(seed, gen, start, 10)
-    run, _ = prepare(OffspringPayload.kind, body, fetch={digest(blob): blob}.get)
-    got = GAScores.decode(run()[0]).scores
+    got = GAScores.decode(prepare(OffspringPayload.kind, body, fetch={digest(blob): blob}.get).run()[0]).scores
     want, _ = evaluate_population(rows, genome_arrangements(seed, gen, 10, 30, start, n))
     assert np.array_equal(got, want)
     chunk = GAPayload(rows, DrawnArrangements(seed, gen, start, 10), RunSpec().model, None)
-    run, _ = prepare(GAPayload.kind, chunk.encode())
-    assert np.array_equal(GAScores.decode(run()[0]).scores, want)
+    assert np.array_equal(GAScores.decode(prepare(GAPayload.kind, chunk.encode()).run()[0]).scores, want)
 
 
 @pytest.mark.parametrize("per_genome", [False, True])

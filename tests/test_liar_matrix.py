@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from helpers import reference_run  # noqa: E402
 
-RUN = ["--name", "lm", "--seed", "25", "--population", "120", "--generations", "12"]
+RUN = ["--name", "lm", "--seed", "25", "--population", "120", "--generations", "20"]
 INSIDE = {"inside-50": (50, 1), "inside-10": (10, 1), "inside-50-from-10": (50, 10), "inside-10-from-10": (10, 10),
           "past-probation": (1, 6)}  # (lie on 1 item in this many, from this generation)
 MODES = ["max", "zero", "noisy", "inverted", *INSIDE]
@@ -37,9 +37,11 @@ def lie(mode: str, scores: np.ndarray, k: int, lo: np.ndarray, hi: np.ndarray, r
     generation; None: this one it returns true)."""
     s = scores.copy()
     if mode in INSIDE:
-        every, _ = INSIDE[mode]
+        every, first = INSIDE[mode]
         j = int(np.argmax(s[:, 0]))
-        if k % every != 7 % every or s[j, 0] - 50 < lo[0]:
+        # from the first items: not the very first; from a later generation: its first item, so that
+        # the case does not hang on how many items the liar gets before the run ends (issue 39)
+        if k % every != (7 % every if first == 1 else 0) or s[j, 0] - 50 < lo[0]:
             return None
         s[j, 0] -= 50
     elif mode == "max":
@@ -57,7 +59,7 @@ def lie(mode: str, scores: np.ndarray, k: int, lo: np.ndarray, hi: np.ndarray, r
 def liar_main(port: int, mode: str, log: str) -> None:
     import threading
 
-    from common.compute import prepare
+    from common.compute import Job, prepare
     from common.wire.tmaze import PAYLOADS, GAScores, OffspringPayload, score_bounds
     from helpers import client_session
     from worker.loop import serve
@@ -66,15 +68,15 @@ def liar_main(port: int, mode: str, log: str) -> None:
     seen = [0]
 
     def lying(kind, body, fetch):
-        run, steps = prepare(kind, body, fetch)
+        job = prepare(kind, body, fetch)
         p = PAYLOADS[kind].decode(body)
         lo, hi = score_bounds(p.params, 10)  # the run's trials: scores it cannot tell from the maximal
 
         generation = p.generation + 1 if isinstance(p, OffspringPayload) else 1
         first = INSIDE.get(mode, (0, 1))[1]
 
-        def run_and_lie():
-            out, work, simulated = run()
+        def lie_on(parts):
+            out, work, simulated = job.combine(parts)
             if generation < first:
                 return out, work, simulated
             k = seen[0]
@@ -86,7 +88,7 @@ def liar_main(port: int, mode: str, log: str) -> None:
                 fh.write(f"lied on item {k}\n")
             return GAScores(false).encode(), work, simulated  # the agent-steps are true: only the scores lie
 
-        return run_and_lie, steps
+        return Job(job.pieces, lie_on, job.steps)
 
     with client_session(port) as s:
         with open(log, "a") as fh:

@@ -8,6 +8,7 @@ through the TLS router; each run must end with the history of an undisturbed run
 Skipped, with the reason, only where namespaces cannot be made (not root, no `ip`)."""
 import json
 import re
+import signal
 import socket
 import sys
 import threading
@@ -19,7 +20,9 @@ import netns
 from helpers import assert_same_run, generation_of, undisturbed_run
 
 # a run that outlasts a 20 s cut of one of its two workers with time to spare, and a short one
-LONG = {"RUN_NAME": "cut", "RUN_SEED": "5", "POPULATION": "120", "GENERATIONS": "600"}
+# open-ended: the run is stopped (Ctrl-C) once the cut worker is back and computing, and compared with an
+# undisturbed run of as many generations, so that no machine is too fast for the cut (issue 39)
+LONG = {"RUN_NAME": "cut", "RUN_SEED": "5", "POPULATION": "120", "GENERATIONS": "1000000"}
 SHORT = {"RUN_NAME": "ns", "RUN_SEED": "7", "POPULATION": "120", "GENERATIONS": "80"}
 # the paper's population: a generation is several round trips of 100 ms long, so that a worker that
 # far away gets its share (with 120 genomes a generation is over before its first result arrives)
@@ -62,10 +65,10 @@ class _Background:
 
 @pytest.fixture(scope="module")
 def references(tmp_path_factory):
-    """`references(name)`: the undisturbed run of LONG, SHORT or WAN (one local worker, loopback),
+    """`references(name)`: the undisturbed run of SHORT or WAN (one local worker, loopback),
     started in the background by the first test that asks, so that it computes while that test
     disturbs its own run (a cut-off worker leaves a core idle)."""
-    runs = {"long": LONG, "short": SHORT, "wan": WAN}
+    runs = {"short": SHORT, "wan": WAN}
     started: dict[str, _Background] = {}
 
     def get(name: str) -> _Background:
@@ -180,8 +183,7 @@ def test_namespaces_are_separate_hosts_and_removed_afterwards(tmp_path):
 
 @needs_namespaces
 @pytest.mark.slow
-def test_a_worker_host_cut_off_for_20_s_comes_back_and_the_run_is_unchanged(references, net, tmp_path):
-    ref = references("long")
+def test_a_worker_host_cut_off_for_20_s_comes_back_and_the_run_is_unchanged(net, tmp_path):
     dep, h = _topology(net, tmp_path)
     dep.router()
     c = dep.coordinator(h["coord"], LONG)
@@ -195,7 +197,7 @@ def test_a_worker_host_cut_off_for_20_s_comes_back_and_the_run_is_unchanged(refe
     cut_at = _generation(c)
     time.sleep(WORKER_CUT_S)
     during = _generation(c)
-    assert c.p.poll() is None, "the run ended during the cut: it is too short for this case"
+    assert c.p.poll() is None, c.stderr()
     assert during > cut_at + 20, f"the run stalled while one worker was cut off ({cut_at} -> {during})"
     h["w1"].link(True)
     restored_at = time.time()
@@ -206,17 +208,23 @@ def test_a_worker_host_cut_off_for_20_s_comes_back_and_the_run_is_unchanged(refe
         assert time.time() - restored_at < 90, f"the cut-off worker did not come back in 90 s:\n{w1.stderr()}"
         time.sleep(0.2)
     rejoined_s = time.time() - restored_at
-    code = c.wait(300)
-    assert code == 0, c.stderr()
+    back_at = _generation(c)
+    c.wait_line(lambda l: (generation_of(l) or 0) >= back_at + 10, timeout=120)
+    c.p.send_signal(signal.SIGINT)
+    assert c.wait(60) == 130, c.stderr()  # stopped, with its checkpoint
     run_dir = dep.runs / "cut-5"
-    assert_same_run(ref.get()[0], run_dir)
+    last = len((run_dir / "history.csv").read_text().splitlines()) - 1
+    assert last >= back_at + 10
+    (tmp_path / "ref").mkdir()
+    ref, _ = undisturbed_run(tmp_path / "ref", _flags({**LONG, "GENERATIONS": str(last)}))
+    assert_same_run(ref, run_dir)
     ev = _events(run_dir)
     assert any(e["event"] == "worker_left" and e.get("worker") == w1_id for e in ev), "the cut went unnoticed"
     left = max(i for i, e in enumerate(ev) if e["event"] == "worker_left" and e.get("worker") == w1_id)
     assert any(e["event"] == "worker_joined" and e.get("worker") == w1_id for e in ev[left:]), ev[left:]
     assert w1.p.poll() is None and w2.p.poll() is None
-    assert _summary(c)["workers"] == 2
-    print(f"worker cut at generation {cut_at}, {during} at the restore, back after {rejoined_s:.1f} s")
+    print(f"worker cut at generation {cut_at}, {during} at the restore, back after {rejoined_s:.1f} s, "
+          f"stopped at {last}")
 
 
 @needs_namespaces

@@ -121,18 +121,18 @@ def _items_by_worker(port: int) -> dict[str, int]:
 def test_worker_joining_mid_run_gets_work(procs, tmp_path):
     """A worker that joins a running GA's pool gets items from then on: between two looks at
     the job's status, 20 generations apart, both workers delivered more.  (The run is stopped,
-    Ctrl-C, after that: its 400 generations only leave room for the late worker.)"""
+    Ctrl-C, after that: its generations only leave room for the late worker, however fast it runs.)"""
     import signal
 
     port = free_port()
-    run = ["--name", "late", "--seed", "5", "--population", "120", "--generations", "400"]
+    run = ["--name", "late", "--seed", "5", "--population", "120", "--generations", "100000"]  # stopped (Ctrl-C)
     c = procs.coordinator(tmp_path / "runs", *run, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
     procs.worker(port)
     c.wait_line(lambda l: (generation_of(l) or 0) >= 2)
     procs.worker(port)
     line = c.wait_line(lambda l: '"workers": 2' in l, timeout=60)
     joined_at = generation_of(line)
-    assert joined_at < 400, "the late worker joined only at the very end"
+    assert c.p.poll() is None, "the run ended before the late worker joined"
     c.wait_line(lambda l: (generation_of(l) or 0) >= joined_at + 5)
     first = _items_by_worker(port)
     c.wait_line(lambda l: (generation_of(l) or 0) >= joined_at + 25)
@@ -321,7 +321,7 @@ def test_sweep_sharing_the_pool_with_a_run_mixes_nothing(reference, procs, tmp_p
     from coordinator.analysis.sweeps import Sweeper, sweep_single
 
     port = free_port()
-    run = ["--name", "t", "--seed", "11", "--population", "120", "--generations", "400"]
+    run = ["--name", "t", "--seed", "11", "--population", "120", "--generations", "100000"]  # stopped (Ctrl-C)
     c = procs.coordinator(tmp_path / "runs", *run, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
     procs.worker(port)
     procs.worker(port)
@@ -333,7 +333,7 @@ def test_sweep_sharing_the_pool_with_a_run_mixes_nothing(reference, procs, tmp_p
     assert s.wait(300) == 0, s.stderr()
     assert c.p.poll() is None, "the run ended before the sweep: no overlap was tested"
     c.wait_line(lambda l: (generation_of(l) or 0) >= 10)  # then the run is stopped (Ctrl-C): its
-    c.kill(signal.SIGINT)  # 400 generations only leave room for the sweep
+    c.kill(signal.SIGINT)  # its generations only leave room for the sweep
     assert c.wait() == 130, c.stderr()
     ref_hist, ref_best = run_outcome(reference[0])
     hist, best = run_outcome(tmp_path / "runs" / "t-11")

@@ -8,7 +8,7 @@ import pytest
 from common.model.params import ModelParams
 from common.wire.envelope import Item
 from common.wire.tmaze import EpisodesPayload, EpisodeOutcomes, GAPayload
-from common.compute import prepare
+from common.compute import Job, prepare
 from worker.loop import OverBudget, run_item
 
 
@@ -19,13 +19,12 @@ def item(kind="episodes", body=b""):
 def test_an_item_is_computed_and_its_budget_follows_from_its_size():
     g = np.random.default_rng(2).uniform(-0.3, 0.3, (2, 360))
     ep = EpisodesPayload(g, np.array([0, 1]), np.array([3, 0]), np.array([0, 4]), np.full((2, 12), 0.5), ModelParams(t_max=300))
-    run, steps = prepare("episodes", ep.encode())
-    assert steps == 2 * 300
+    assert prepare("episodes", ep.encode()).steps == 2 * 300
     res = run_item(prepare, item(body=ep.encode()))
     assert res.kind == "ok" and res.lease == bytes(range(16)) and res.agent_steps > 0
     assert len(EpisodeOutcomes.decode(res.body).judgment) == 2
     chunk = GAPayload(g, {"task1": np.arange(1, 4), "task2": np.arange(1, 3), "task3": np.ones((1, 2), int)}, ModelParams())
-    assert prepare("ga", chunk.encode())[1] == 2 * 6 * 500
+    assert prepare("ga", chunk.encode()).steps == 2 * 6 * 500
 
 
 def test_bad_items_become_error_results():
@@ -36,14 +35,14 @@ def test_bad_items_become_error_results():
     def failing(kind, body, fetch=None):
         def run():
             raise FloatingPointError("boom")
-        return run, 10
+        return Job([run], lambda parts: parts[0], 10)
 
     assert "FloatingPointError: boom" in run_item(failing, item()).error
 
 
 def test_an_item_over_its_budget_is_reported_as_an_error():
     def slow(kind, body, fetch=None):
-        return (lambda: (time.sleep(3), (b"", 1))[1]), 1000
+        return Job([lambda: time.sleep(3)], lambda parts: (b"", 1, 1), 1000)
 
     with pytest.raises(OverBudget) as over:
         run_item(slow, item(), base_s=0.2, rate=1e6)

@@ -116,7 +116,7 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: i
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN if spawned else signal.SIG_DFL)  # a parent stops us with SIGTERM
 
-    from common.compute import Cores, prepare
+    from common.compute import prepare
     from common.model.warmup import warm_kernel
 
     warm_kernel()
@@ -140,9 +140,9 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: i
                 signal.signal(signal.SIGINT, signal.default_int_handler)
             logging.getLogger("worker").info("worker %s serving namespace %s", worker_id, args.namespace)
             try:
-                cores = Cores(args.threads)
-                serve(session, args.namespace, worker_id, functools.partial(prepare, cores=cores), stop,
-                      args.max_items, watch, identities=[identity] if identity is not None else [])
+                serve(session, args.namespace, worker_id, functools.partial(prepare, threads=args.threads), stop,
+                      args.max_items, watch, identities=[identity] if identity is not None else [],
+                      threads=args.threads)
             except OverBudget:
                 logging.getLogger("worker").error("an item ran over its time budget; this process exits so that "
                                                   "a fresh one takes over (the kernel cannot be interrupted)")

@@ -28,7 +28,7 @@ import threading
 import time
 from collections import OrderedDict, deque
 from concurrent.futures import ThreadPoolExecutor
-from concurrent.futures import TimeoutError as FuturesTimeout
+from concurrent.futures import wait as futures_wait
 
 import zenoh
 
@@ -405,14 +405,15 @@ class OverBudget(Exception):
 
 
 class Prepared:
-    """An item decoded (its genomes rebuilt, its blobs fetched) and ready to compute: `run()`
-    and its most agent-steps, or the error result of an item that cannot be computed; and the
-    seconds its preparation took (they count in its reported compute time)."""
+    """An item decoded (its genomes rebuilt, its blobs fetched) and ready to compute: its Job
+    (common/compute.py: pieces, how to combine them, its most agent-steps), or the error result
+    of an item that cannot be computed; and the seconds its preparation took (they count in its
+    reported compute time)."""
 
-    __slots__ = ("item", "run", "steps", "error", "prep_s")
+    __slots__ = ("item", "job", "error", "prep_s")
 
-    def __init__(self, item: Item, run=None, steps: int = 0, error: Result | None = None, prep_s: float = 0.0):
-        self.item, self.run, self.steps, self.error, self.prep_s = item, run, steps, error, prep_s
+    def __init__(self, item: Item, job=None, error: Result | None = None, prep_s: float = 0.0):
+        self.item, self.job, self.error, self.prep_s = item, job, error, prep_s
 
 
 def _error(item: Item, text: str) -> Result:
@@ -421,55 +422,68 @@ def _error(item: Item, text: str) -> Result:
 
 
 def prepare_item(prepare, item: Item, fetch=None) -> Prepared:
-    """Decode `item` with `prepare(kind, body, fetch) -> (run, most agent-steps)` (`fetch(digest)
-    -> bytes` gives the blobs of the item's job); a bad item becomes its error result, it must
-    not kill the worker (its job is told)."""
+    """Decode `item` with `prepare(kind, body, fetch) -> Job` (`fetch(digest) -> bytes` gives the
+    blobs of the item's job); a bad item becomes its error result: it must not kill the worker
+    (its job is told)."""
     t0 = time.perf_counter()
     try:
-        run, steps = prepare(item.kind, item.body, fetch)
+        job = prepare(item.kind, item.body, fetch)
     except Exception as exc:
         return Prepared(item, error=_error(item, f"{type(exc).__name__}: {exc}"))
-    return Prepared(item, run, steps, prep_s=time.perf_counter() - t0)
+    return Prepared(item, job, prep_s=time.perf_counter() - t0)
+
+
+def _timed(fn):
+    t0 = time.perf_counter()
+    return fn(), time.perf_counter() - t0
 
 
 class Kernel:
-    """The one thread a worker process computes its items on (started once: no thread per
-    item), each for at most a time budget of base_s + steps / rate seconds."""
+    """The compute threads of a worker process (started once), which take the pieces of every
+    item in the order they come: an item started while another's last pieces still run keeps the
+    threads busy across it.  Each item may take at most base_s + steps / rate seconds from its
+    start."""
 
-    def __init__(self, base_s: float = BUDGET_BASE_S, rate: float = BUDGET_MIN_RATE):
-        self.base_s, self.rate = base_s, rate
-        self.pool = ThreadPoolExecutor(1, thread_name_prefix="kernel")
+    def __init__(self, threads: int = 1, base_s: float = BUDGET_BASE_S, rate: float = BUDGET_MIN_RATE):
+        self.threads, self.base_s, self.rate = max(1, threads), base_s, rate
+        self.pool = ThreadPoolExecutor(self.threads, thread_name_prefix="kernel")
 
     def start(self, p: Prepared):
-        """Start computing `p` (None for an item that cannot be computed)."""
+        """Queue the pieces of `p` (None for an item that cannot be computed)."""
         if p.error is not None:
             return None
-        t0 = time.perf_counter()
-        return self.pool.submit(lambda: (p.run(), time.perf_counter() - t0))
+        return time.monotonic(), [self.pool.submit(_timed, f) for f in p.job.pieces]
 
-    def result(self, p: Prepared, future) -> Result:
-        """The Result of `p` started as `future`, waited for here.  Meanwhile SIGTERM (and an
+    def result(self, p: Prepared, started) -> Result:
+        """The Result of `p`, started as `started`, waited for here.  Meanwhile SIGTERM (and an
         unhandled Ctrl-C) end the process at once: the kernel cannot be interrupted, and the job
         requeues a dead worker's items.  Raises OverBudget, with the error result to deliver,
-        when the time is up."""
-        if future is None:
+        when the time is up.  Its reported compute time is its preparation and its pieces'
+        thread-seconds over the threads (what it cost the worker, however it overlapped)."""
+        if started is None:
             return p.error
         item = p.item
-        budget = self.base_s + p.steps / self.rate
+        t0, futures = started
+        budget = self.base_s + p.job.steps / self.rate
         saved = {}
         if threading.current_thread() is threading.main_thread():
             saved = {s: signal.signal(s, signal.SIG_DFL) for s in (signal.SIGTERM, signal.SIGINT)
                      if s == signal.SIGTERM or signal.getsignal(s) is signal.default_int_handler}
         try:
-            (body, agent_steps, simulated), run_s = future.result(timeout=budget)
-        except FuturesTimeout:
-            raise OverBudget(_error(item, f"the item ran over its time budget of {budget:.0f} s "
-                                          f"({p.steps:,} agent-steps at most)")) from None
+            _, late = futures_wait(futures, timeout=max(0.0, t0 + budget - time.monotonic()))
+            if late:
+                raise OverBudget(_error(item, f"the item ran over its time budget of {budget:.0f} s "
+                                              f"({p.job.steps:,} agent-steps at most)"))
+            done = [f.result() for f in futures]
+            body, agent_steps, simulated = p.job.combine([v for v, _ in done])
+        except OverBudget:
+            raise
         except Exception as exc:
             return _error(item, f"{type(exc).__name__}: {exc}")
         finally:
             for s, h in saved.items():
                 signal.signal(s, h)
+        run_s = sum(s for _, s in done) / self.threads
         return Result(item.job, item.item, item.batch, item.lease, "ok", agent_steps=int(agent_steps),
                       elapsed_s=min(p.prep_s + run_s, 86_400.0), body=body, simulated=int(simulated))
 
@@ -480,7 +494,7 @@ class Kernel:
 def run_item(prepare, item: Item, fetch=None, base_s: float = BUDGET_BASE_S, rate: float = BUDGET_MIN_RATE) -> Result:
     """The Result of one item, prepared and computed here and now (prepare_item, then a Kernel
     with this budget), or its error result; raises OverBudget."""
-    k = Kernel(base_s, rate)
+    k = Kernel(1, base_s, rate)
     try:
         p = prepare_item(prepare, item, fetch)
         return k.result(p, k.start(p))
@@ -542,9 +556,10 @@ class Hand:
 
 
 def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: threading.Event | None = None,
-          max_items: int | None = None, watch: NoJobWatch | None = None, identities=()) -> int:
+          max_items: int | None = None, watch: NoJobWatch | None = None, identities=(), threads: int = 1) -> int:
     """Serve until `stop` is set (or `max_items` items are done); returns the items done.
-    `prepare(kind, body, fetch) -> (run, most agent-steps)` is the compute function (see run_item);
+    `prepare(kind, body, fetch) -> Job` is the compute function (see prepare_item), its pieces
+    computed on `threads` threads;
     an item over its time budget is reported to its job and raises OverBudget.  While no job
     answers, `watch` (by default a NoJobWatch started here) warns.  `identities` (LocalIdentity)
     are the ones a job gave this process at its start.  See Serving for the steps."""
@@ -554,7 +569,7 @@ def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: thread
         watch = NoJobWatch(ns=ns).start()
     watch.session = session
     token = session.liveliness().declare_token(keys.worker_token(ns, worker_id))  # keep alive (counts us)
-    serving = Serving(session, ns, worker_id, prepare, stop, watch)
+    serving = Serving(session, ns, worker_id, prepare, stop, watch, threads)
     for ident in identities:  # its counter starts at the clock: a restarted process still counts upward
         serving.creds.learn(ident.job, ident.session, ident.cred, time.time_ns())
     try:
@@ -583,7 +598,7 @@ class Serving:
     it has work."""
 
     def __init__(self, session: zenoh.Session, ns: str, worker_id: str, prepare, stop: threading.Event,
-                 watch: NoJobWatch):
+                 watch: NoJobWatch, threads: int = 1):
         self.session, self.ns, self.worker_id, self.prepare, self.stop, self.watch = \
             session, ns, worker_id, prepare, stop, watch
         self.hand = Hand()
@@ -597,8 +612,8 @@ class Serving:
             keys.identity_token(ns, job, cred.id, cred.alive_tag(job))))
         self.poll: Poll | None = None  # the waiting request to every job in flight
         self.turn_due, self.turn_wait = 0.0, 0.0  # when a busy worker may poll again, and the back-off
-        self.kernel = Kernel()
-        self.ready: Prepared | None = None  # the next item, prepared while the one before computed
+        self.kernel = Kernel(threads)
+        self.ready = None  # (Prepared, its start) of the next item: prepared and started while the one before computed
 
     def run(self, max_items: int | None = None) -> int:
         """Serve until `stop` is set or `max_items` items are done; returns the items done."""
@@ -664,27 +679,31 @@ class Serving:
             self.turn_due = now + self.turn_wait
 
     def compute_next(self) -> None:
-        """Take the next item, ask its session for the one after and start computing the item;
-        while it computes, take the session's answer and prepare the item to come (decode it,
-        rebuild its genomes, fetch its blobs); then hold the item's result."""
+        """Take the next item (started already, or start it now), ask its session for the one
+        after; while it computes, take the session's answer and prepare and start the item to
+        come (decode it, rebuild its genomes, fetch its blobs, queue its pieces behind this
+        one's); then hold the item's result."""
         item, sid = self.take()
         pending, carried = self.ask_next(item, sid)
-        p = self.prepared(item)
-        future = self.kernel.start(p)
+        p, started = self.started(item)
         answer = self.collect(pending, item.job, sid)
         self.hand.add(answer[0])
         nxt = self.hand.peek()
         if nxt is not None and self.ready is None:
-            self.ready = self.prepare_one(nxt)
-        self.finish(item, sid, answer, carried, self.result(p, future, item, sid))
+            q = self.prepare_one(nxt)
+            self.ready = (q, self.kernel.start(q))
+        self.finish(item, sid, answer, carried, self.result(p, started, item, sid))
 
     def prepare_one(self, item: Item) -> Prepared:
         return prepare_item(self.prepare, item, lambda d, job=item.job: self.blobs.get(self.session, self.ns, job, d))
 
-    def prepared(self, item: Item) -> Prepared:
-        """`item` prepared: ahead of time, or now."""
-        p, self.ready = self.ready, None
-        return p if p is not None and p.item is item else self.prepare_one(item)
+    def started(self, item: Item):
+        """(Prepared, start) of `item`: ahead of time, or now."""
+        got, self.ready = self.ready, None
+        if got is not None and got[0].item is item:
+            return got
+        p = self.prepare_one(item)
+        return p, self.kernel.start(p)
 
     def take(self) -> tuple[Item, str | None]:
         """The next item in turn; the results of sessions whose items ran out go home first."""
@@ -702,11 +721,11 @@ class Serving:
         return query(self.session, keys.job_work(self.ns, item.job), req.encode(), DELIVER_TIMEOUT_S,
                      everyone=True), carried
 
-    def result(self, p: Prepared, future, item: Item, sid: str | None) -> Result:
+    def result(self, p: Prepared, started, item: Item, sid: str | None) -> Result:
         """The item's result.  Over its time budget: the job is told (and every held result
         delivered), then OverBudget is raised for a fresh process to take over."""
         try:
-            return self.kernel.result(p, future)
+            return self.kernel.result(p, started)
         except OverBudget as over:
             self.deliver(over.args[0], item.job, sid)
             self.deliver_held()
