@@ -588,7 +588,7 @@ def test_a_trusted_worker_giving_false_second_opinions_is_caught_and_the_batch_f
 
 
 def test_a_first_start_says_its_local_workers_are_starting_not_that_none_is_connected(caplog):
-    """While the job's own workers compile the kernel (two or three minutes on a fresh machine), the
+    """While the job's own workers compile the kernel (about half a minute on a fresh machine), the
     warning names them and says why, once (the wait warns every 30 s); with no local workers it
     asks for `worker --connect` as before."""
     import logging
@@ -604,7 +604,8 @@ def test_a_first_start_says_its_local_workers_are_starting_not_that_none_is_conn
 
     cfg = make_config(mode="router", listen=[f"tcp/127.0.0.1:{free_port()}"])
     with zenoh.open(cfg) as session:
-        for local, words in ((2, "the 2 local workers are starting"), (0, "no worker connected")):
+        for local, words in ((1, "the local worker is starting"), (2, "the local workers (2) are starting"),
+                             (0, "no worker connected")):
             server = PoolServer(session, "tmaze-test", WorkQueue(f"job-{local}", ItemPolicy()))
             server.local_workers = local
             caplog.clear()

@@ -5,6 +5,8 @@ its settings' fields and the shared Zenoh connection flags, nothing written by h
 chunk policy, built from the pool settings only."""
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from common.settings import SettingsError, check_value, fields, from_mapping
@@ -97,7 +99,10 @@ def test_worker_flags_keep_their_spellings():
     args = worker_cli.parse(["-j", "3", "--max-items", "5", "--warn-after", "0", "--log-level", "DEBUG"])
     assert (args.jobs, args.max_items, args.warn_after, args.log_level) == (3, 5, 0.0, "DEBUG")
     text = worker_cli.parser().format_help()
-    assert "--jobs JOBS, -j JOBS" in text and "(default: all cores)" in text and "--max-items" not in text
+    assert "--jobs JOBS, -j JOBS" in text and "(default: the cores over the processes)" in text
+    assert "--max-items" not in text
+    assert worker_cli.compute_threads(worker_cli.WorkerSettings(jobs=1)) == (os.cpu_count() or 1)
+    assert worker_cli.compute_threads(worker_cli.WorkerSettings(jobs=64, threads=3)) == 3
     from worker.loop import NO_JOB_WARN_S
 
     assert worker_cli.WorkerSettings().warn_after == NO_JOB_WARN_S

@@ -1,4 +1,4 @@
-"""`worker`: N single-threaded evaluation processes serving every job on the Zenoh network."""
+"""`worker`: evaluation processes, each computing on its threads, serving every job on the Zenoh network."""
 from __future__ import annotations
 
 import argparse
@@ -35,10 +35,9 @@ GAVE_UP = 4  # a compute process's exit code when it reached no router: the work
 class WorkerSettings:
     """The worker's settings: every flag of `worker` but the Zenoh connection's (common/wire/zconfig.py)."""
 
-    jobs: int = setting(min(os.cpu_count() or 1, MAX_PROCESSES), "evaluation processes to run", lo=1, hi=MAX_PROCESSES,
-                        short="-j", shown="all cores")
-    threads: int = setting(1, "compute threads per process: each item is cut and shared among them (the kernel "
-                           "runs without the GIL)", lo=1, hi=MAX_PROCESSES)
+    jobs: int = setting(1, "evaluation processes to run", lo=1, hi=MAX_PROCESSES, short="-j")
+    threads: int | None = setting(None, "compute threads per process: each item is cut and shared among them (the "
+                                  "kernel runs without the GIL)", lo=1, hi=MAX_PROCESSES, shown="the cores over the processes")
     warn_after: float = setting(NO_JOB_WARN_S, "warn every WARN_AFTER seconds while no job answers, e.g. when the "
                                 "router cannot be reached or refuses us (0: never)", lo=0.0, hi=86_400.0)
     give_up_after: float = setting(GIVE_UP_S, "stop when no router is reached in GIVE_UP_AFTER seconds from the "
@@ -51,6 +50,12 @@ class WorkerSettings:
 
     def __post_init__(self):
         check(self)
+
+
+def compute_threads(settings) -> int:
+    """Compute threads per process of `settings` (WorkerSettings, or the parsed flags): as given,
+    or the machine's cores shared among the processes."""
+    return settings.threads or max(1, (os.cpu_count() or 1) // settings.jobs)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -140,9 +145,9 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: i
                 signal.signal(signal.SIGINT, signal.default_int_handler)
             logging.getLogger("worker").info("worker %s serving namespace %s", worker_id, args.namespace)
             try:
-                serve(session, args.namespace, worker_id, functools.partial(prepare, threads=args.threads), stop,
-                      args.max_items, watch, identities=[identity] if identity is not None else [],
-                      threads=args.threads)
+                threads = compute_threads(args)
+                serve(session, args.namespace, worker_id, functools.partial(prepare, threads=threads), stop,
+                      args.max_items, watch, identities=[identity] if identity is not None else [], threads=threads)
             except OverBudget:
                 logging.getLogger("worker").error("an item ran over its time budget; this process exits so that "
                                                   "a fresh one takes over (the kernel cannot be interrupted)")

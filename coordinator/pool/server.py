@@ -88,7 +88,7 @@ class PoolServer:
         self.bad_messages = 0
         self.started = self.last_request = time.monotonic()
         self.heard = False  # a request has come in
-        self.local_workers = 0  # worker processes this job started itself (open_pool)
+        self.local_workers = 0  # worker processes this job started itself (open_pool), each with its threads
         self.tally = Tally(self.started)  # what each worker has done for this job
         # the client's description of the job for its status: kind, name, seed, done, total, unit, eta_s
         self.describe = lambda: {"kind": "run", "name": self.job, "seed": None, "done": 0, "total": 0,
@@ -363,9 +363,10 @@ class PoolServer:
         if self.local_workers and not self.heard:  # ours, not heard from yet: said once, then every 5 minutes
             started = time.monotonic() - t_start
             if started < STARTING_NOTICE_S or int(started // 300) > int((started - 30) // 300):
-                log.warning("the %d local workers are starting (%.0f s so far): on a machine's first start, and after "
-                            "an update of the model's code, numba compiles the kernel once and caches it on disk, "
-                            "which takes two or three minutes (more on a busy machine)", self.local_workers, started)
+                log.warning("the local worker%s starting (%.0f s so far): on a machine's first start, and after an "
+                            "update of the model's code, numba compiles the kernel once and caches it on disk, which "
+                            "takes about half a minute (more on a busy machine)",
+                            " is" if self.local_workers == 1 else f"s ({self.local_workers}) are", started)
         else:
             log.warning("no worker connected to %s for %.0f s; waiting (start `worker --connect ...`)",
                         self.ns, waited_s)
