@@ -17,21 +17,11 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
-from run_rate import steady
+from run_rate import coordinator, steady
 
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def coordinator(*args) -> str:
-    out = subprocess.run([sys.executable, "-m", "coordinator", *args], capture_output=True, text=True, cwd=ROOT)
-    if out.returncode != 0:
-        sys.exit(f"coordinator {' '.join(args)} failed:\n{out.stderr[-3000:]}")
-    return out.stdout
 
 
 def main(argv=None) -> None:

@@ -1,10 +1,22 @@
 """A run directory's steady rate: its generations from the second on (the first includes the
 workers' start), from timing.csv (wall time per generation) and history.csv (agent-steps per
-generation).  Shared by the benchmarks that time whole runs."""
+generation), and `coordinator` run from a benchmark.  Shared by the benchmarks that time whole runs."""
 from __future__ import annotations
 
 import csv
+import subprocess
+import sys
 from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def coordinator(*args) -> str:
+    """`coordinator ARGS` of this tree; its stdout, or the end of its stderr and exit."""
+    out = subprocess.run([sys.executable, "-m", "coordinator", *args], capture_output=True, text=True, cwd=ROOT)
+    if out.returncode != 0:
+        sys.exit(f"coordinator {' '.join(args)} failed:\n{out.stderr[-3000:]}")
+    return out.stdout
 
 
 def steady(run_dir: Path, first: int = 2) -> dict:

@@ -14,23 +14,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
-from run_rate import steady
+from run_rate import coordinator, steady
 
 from common.model.maze import BUILTIN_MAZE  # the maze docs/PERFORMANCE.md's figures are measured in
 
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def coordinator(*args) -> str:
-    out = subprocess.run([sys.executable, "-m", "coordinator", *args], capture_output=True, text=True, cwd=ROOT)
-    if out.returncode != 0:
-        sys.exit(f"coordinator {' '.join(args)} failed:\n{out.stderr[-3000:]}")
-    return out.stdout
 
 
 def own_genomes_rate(run_dir: Path, size: int = 50) -> float:
