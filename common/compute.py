@@ -122,8 +122,9 @@ def prepare(kind: str, body: bytes, fetch=None, threads: int = 1) -> Job:
         return Job(pieces, combine_ga, n * trials * p.params.t_max)
 
     gi, n = p.genome_index, len(p.genome_index)
-    new = np.flatnonzero((gi[1:] != gi[:-1]) | (p.x0[1:] != p.x0[:-1]).any(axis=1)) + 1  # groups sharing a prefix
-    at = cuts(n, threads, new)
+    # one piece, or cut between the groups of episodes that share a prefix
+    at = [0, n] if threads <= 1 else cuts(n, threads, np.flatnonzero(
+        (gi[1:] != gi[:-1]) | (p.x0[1:] != p.x0[:-1]).any(axis=1)) + 1)
     pieces = [lambda a=a, b=b: evaluate_episodes(p.genomes, gi[a:b], p.left[a:b], p.right[a:b], p.x0[a:b], m, p.params)
               for a, b in zip(at[:-1], at[1:])]
 

@@ -404,6 +404,31 @@ def test_items_grow_with_the_pool_past_what_one_coordinator_serves():
         assert count == round(want / 0.001)
 
 
+def test_an_item_for_a_worker_that_delivered_holds_at_least_tail_s_and_leaves_no_smaller_tail():
+    """Issue 35: once the unit time is measured, a worker that has delivered gets no item of
+    less than tail_s of work, and the whole rest of its batch when less than that would be
+    left; an identity that has delivered nothing keeps its small newcomer's share."""
+    policy = ItemPolicy(tail_s=0.004)
+    q = Q(policy)
+    q.start(make_batch(1000, []))
+    q.workers |= {"a", "b"}
+    q.sizer.unit_s["test"] = 0.0001  # 0.1 ms a unit: tail_s is 40 units
+    first = deliver_one(q, "a")[2]
+    counts, rest = [], 1000 - first
+    while rest:
+        item, _, count = q.request("a", 0.0)
+        assert q.result(R(q, item, count), 0.0)
+        counts.append(count)
+        rest -= count
+    assert min(counts) >= 40 and sum(counts) == 1000 - first
+    assert counts[-1] >= 40  # the last item took the rest rather than leave less than 40 behind
+    q2 = Q(policy)
+    q2.start(make_batch(1000, []))
+    q2.sizer.unit_s["test"] = 0.0001
+    _, _, first = q2.request("newcomer", 0.0)
+    assert first < 40  # a newcomer's share is not raised to the floor
+
+
 def test_a_range_reported_failed_is_computed_by_the_coordinator_and_the_reporters_quarantined():
     """A lease holder rotating its identity cannot make a batch give up: after MAX_FAILURES
     reports the coordinator computes the range itself, and every reporter is a liar."""

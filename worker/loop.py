@@ -698,9 +698,11 @@ class Serving:
         return prepare_item(self.prepare, item, lambda d, job=item.job: self.blobs.get(self.session, self.ns, job, d))
 
     def started(self, item: Item):
-        """(Prepared, start) of `item`: ahead of time, or now."""
-        got, self.ready = self.ready, None
+        """(Prepared, start) of `item`: ahead of time, or now (an item started ahead whose turn
+        has not come keeps its place, its pieces computing, until it has)."""
+        got = self.ready
         if got is not None and got[0].item is item:
+            self.ready = None
             return got
         p = self.prepare_one(item)
         return p, self.kernel.start(p)
