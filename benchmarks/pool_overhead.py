@@ -70,7 +70,8 @@ def main(argv=None):
     from common.model.params import ModelParams
     from common.wire.tmaze import GAPayload, OffspringPayload, GAScores, digest, genome_bytes
     from common.wire.zconfig import free_port, make_config
-    from coordinator.pool.batch import Batch, ItemPolicy
+    from coordinator.pool.batch import Batch
+    from coordinator.pool.policy import ItemPolicy
     from coordinator.pool.queue import WorkQueue
     from coordinator.pool.server import PoolServer
 
@@ -120,7 +121,7 @@ def main(argv=None):
           f"{args.workers / rate * 1e3:.2f} ms round trip per item per worker")
     for item_s in (0.05, 0.25, 1.0):
         print(f"  items of {item_s:.2f} s: one coordinator keeps ~{rate * item_s:,.0f} workers busy")
-    from coordinator.pool.batch import ItemPolicy
+    from coordinator.pool.policy import ItemPolicy
 
     p = ItemPolicy()
     for workers in (100, 1000, 4000):

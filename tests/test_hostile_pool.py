@@ -224,7 +224,7 @@ def test_hoarders_present_before_any_honest_worker_hold_little_and_no_lease_is_w
     hold little; the honest workers, proven by their first small items, copy what the hoarders
     hold: no lease of the run expires (a generation that waited for one would wait 30 s), and the
     history is an undisturbed run's."""
-    from coordinator.pool.batch import ItemPolicy
+    from coordinator.pool.policy import ItemPolicy
 
     port = free_port()
     c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")

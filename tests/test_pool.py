@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from common.wire.envelope import Item, Result
-from coordinator.pool.batch import COORDINATOR, Batch, Evaluator as BaseEvaluator, ItemPolicy
+from coordinator.pool.batch import COORDINATOR, Batch, Evaluator as BaseEvaluator
+from coordinator.pool.policy import ItemPolicy
 from coordinator.pool.queue import WorkQueue
 
 
@@ -304,7 +305,7 @@ def test_invalid_result_requeues_the_range():
 
 
 def test_a_range_failing_on_workers_is_requeued_then_given_up():
-    from coordinator.pool.queue import MAX_FAILURES
+    from coordinator.pool.results import MAX_FAILURES
 
     q = Q()
     got = []
@@ -319,7 +320,7 @@ def test_a_range_failing_on_workers_is_requeued_then_given_up():
 
 
 def test_a_worker_whose_items_keep_failing_is_dropped_not_the_batch():
-    from coordinator.pool.queue import MAX_WORKER_ERRORS
+    from coordinator.pool.results import MAX_WORKER_ERRORS
 
     q = Q()
     got = []
@@ -339,7 +340,7 @@ def test_a_worker_whose_items_keep_failing_is_dropped_not_the_batch():
 def test_results_and_errors_without_the_lease_token_are_refused():
     """A client that holds no lease can neither answer for another worker's item nor make the
     batch give up by sending errors for it."""
-    from coordinator.pool.queue import MAX_FAILURES
+    from coordinator.pool.results import MAX_FAILURES
 
     q = Q()
     got = []
@@ -432,7 +433,7 @@ def test_an_item_for_a_worker_that_delivered_holds_at_least_tail_s_and_leaves_no
 def test_a_range_reported_failed_is_computed_by_the_coordinator_and_the_reporters_quarantined():
     """A lease holder rotating its identity cannot make a batch give up: after MAX_FAILURES
     reports the coordinator computes the range itself, and every reporter is a liar."""
-    from coordinator.pool.queue import MAX_FAILURES
+    from coordinator.pool.results import MAX_FAILURES
 
     q = Q()
     got, ev = [], Evaluator()
@@ -446,7 +447,7 @@ def test_a_range_reported_failed_is_computed_by_the_coordinator_and_the_reporter
 
 
 def test_a_range_the_coordinator_cannot_compute_either_gives_the_batch_up_with_its_error():
-    from coordinator.pool.queue import MAX_FAILURES
+    from coordinator.pool.results import MAX_FAILURES
 
     q = Q()
     q.start(make_batch(10, [], Evaluator(broken=True)))
@@ -622,7 +623,7 @@ def test_a_first_start_says_its_local_workers_are_starting_not_that_none_is_conn
     import zenoh
 
     from common.wire.zconfig import make_config
-    from coordinator.pool.batch import ItemPolicy
+    from coordinator.pool.policy import ItemPolicy
     from coordinator.pool.queue import WorkQueue
     from coordinator.pool.server import PoolServer
     from helpers import free_port
@@ -632,7 +633,7 @@ def test_a_first_start_says_its_local_workers_are_starting_not_that_none_is_conn
         for local, words in ((1, "the local worker is starting"), (2, "the local workers (2) are starting"),
                              (0, "no worker connected")):
             server = PoolServer(session, "tmaze-test", WorkQueue(f"job-{local}", ItemPolicy()))
-            server.local_workers = local
+            server.started_local(local)
             caplog.clear()
             t_end = time.monotonic() + 0.4
             with caplog.at_level(logging.WARNING):
@@ -648,7 +649,7 @@ def test_a_flood_of_quarantines_writes_a_bounded_number_of_lines():
     """Issue 27: identities cost an attacker nothing, so one that lies under hundreds of them
     must not make the job write hundreds of lines: a quarantine is logged and written at most
     once a second, with the count it stands for; every liar is still refused."""
-    from coordinator.pool.checks import LIAR_EVERY_S
+    from coordinator.pool.results import LIAR_EVERY_S
 
     events = []
     q = WorkQueue("job", events=lambda kind, **kw: events.append((kind, kw)))
@@ -657,6 +658,6 @@ def test_a_flood_of_quarantines_writes_a_bounded_number_of_lines():
     assert len(q.peers.liars) == 500
     liar = [kw for kind, kw in events if kind == "liar"]
     assert liar == [{"worker": "sybil-0", "reason": "made up", "count": 1}]  # the rest held back...
-    q.checks.limit.last["liar"] -= LIAR_EVERY_S  # ...until a second has passed
+    q.results.limit.last["liar"] -= LIAR_EVERY_S  # ...until a second has passed
     q.quarantine("sybil-500", "made up")
     assert [kw["count"] for kind, kw in events if kind == "liar"] == [1, 500]

@@ -16,7 +16,8 @@ from common.wire.envelope import Item, Result
 from common.wire.tmaze import DrawnArrangements, EpisodesPayload, EpisodeWork, GAWork
 from coordinator.inprocess import pool_client
 from coordinator.pool.client import PoolClient
-from coordinator.pool.batch import Evaluator as BaseEvaluator, ItemPolicy
+from coordinator.pool.batch import Evaluator as BaseEvaluator
+from coordinator.pool.policy import ItemPolicy
 from coordinator.pool.queue import WorkQueue
 
 

@@ -235,7 +235,8 @@ def test_a_job_leaves_requests_for_another_session_alone():
 
     from common.wire.envelope import Item, Proof, Request, Result
     from common.wire.zconfig import make_config
-    from coordinator.pool.batch import Batch, ItemPolicy
+    from coordinator.pool.batch import Batch
+    from coordinator.pool.policy import ItemPolicy
     from coordinator.pool.queue import WorkQueue
     from coordinator.pool.server import PoolServer
 
@@ -284,15 +285,16 @@ def test_a_lease_is_requeued_by_its_identitys_own_token_never_by_a_name():
 
     from common.wire import keys
     from common.wire.zconfig import make_config
-    from coordinator.pool.batch import Batch, ItemPolicy
+    from coordinator.pool.batch import Batch
+    from coordinator.pool.policy import ItemPolicy
     from coordinator.pool.queue import WorkQueue
     from coordinator.pool.server import PoolServer
 
     port = free_port()
     events = []
     with zenoh.open(make_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"])) as session:
-        server = PoolServer(session, "tmaze-t", WorkQueue("job-l", ItemPolicy(min_units=2)),
-                            events=lambda kind, **kw: events.append((kind, kw)))
+        server = PoolServer(session, "tmaze-t", WorkQueue("job-l", ItemPolicy(min_units=2),
+                                                          events=lambda kind, **kw: events.append((kind, kw))))
         (mine,) = server.local_identities(1)
         name = server.idents.known[mine.cred.id].name
         b = server.queue.start(Batch(8, "test", lambda s, c: b"x", lambda s, c, body: None))

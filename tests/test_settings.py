@@ -11,7 +11,7 @@ import pytest
 
 from common.settings import SettingsError, check_value, fields, from_mapping
 from coordinator import cli
-from coordinator.pool.batch import ItemPolicy
+from coordinator.pool.policy import ItemPolicy
 from coordinator.pool.settings import PoolSettings
 from coordinator.status import StatusSettings
 from coordinator.study.spec import AgentSettings, StudyOptions, parse_study

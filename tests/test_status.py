@@ -54,7 +54,7 @@ def test_identities_that_have_not_delivered_are_a_count_in_the_status_table_and_
     from common.wire.codec import ProtocolError, pack
     from common.wire.envelope import Request
     from common.wire.zconfig import make_config
-    from coordinator.pool.batch import ItemPolicy
+    from coordinator.pool.policy import ItemPolicy
     from coordinator.pool.queue import WorkQueue
     from coordinator.pool.server import PoolServer
     from coordinator.status import as_json, render

@@ -1,15 +1,14 @@
-"""What the work queue (queue.py) and its checks (checks.py) share: a batch of work and its
-accepted results, a lease, the queue's policy and counters, and the in-process evaluator a
-client gives its batches.  No transport in here: the pool knows envelopes, not T-mazes."""
+"""A batch of work and its accepted results, a lease, and the in-process evaluator a client gives
+its batches.  A Batch owns its state: the queue (queue.py) changes it only through the methods
+below, each one step of the batch's life (a range handed out, requeued, accepted, confirmed,
+corrected, taken back, given up).  No transport in here: the pool knows envelopes, not T-mazes."""
 from __future__ import annotations
 
 import bisect
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
-
-from .settings import ITEMS_PER_S, PoolSettings
 
 COORDINATOR = "the coordinator"  # who confirmed a result that the job computed itself
 
@@ -32,7 +31,7 @@ class Evaluator:
         raise NotImplementedError
 
 
-@dataclass
+@dataclass(frozen=True)
 class Lease:
     item: int
     batch: "Batch"
@@ -45,56 +44,7 @@ class Lease:
     check: bool = False  # a second opinion on a range already accepted
 
 
-@dataclass
-class ItemPolicy:
-    """How a queue cuts, leases and checks items: the pool settings' item time and re-check
-    share (`of`), and the queue's own constants."""
-
-    target_s: float = PoolSettings.item_seconds  # wanted compute time of one item...
-    items_per_s: float = ITEMS_PER_S  # ...but longer with many workers: past target_s x this many
-    # workers, items grow with the pool (a thousand workers: 0.5 s items) and the coordinator,
-    # which serves about this many items a second, does not become the limit
-    min_units: int = 4  # (the last item of a batch may be smaller)
-    tail_s: float = 0.004  # a worker that has delivered gets no item of less compute than this, nor one that
-    # leaves less than this of its batch behind (the rest goes with it): an item's own cost, a round trip and its
-    # decoding, is about a millisecond, so smaller ones cost more than they balance
-    lease_min_s: float = 30.0  # a lease lasts at least this long...
-    lease_factor: float = 20.0  # ...or this many times the expected item time
-    straggler_factor: float = 3.0  # copy an item out this many times longer than expected
-    straggler_min_s: float = 1.0
-    max_copies: int = 3  # leases of one range at once
-    max_held: int = 4  # items one worker that has delivered may hold (a new identity: 1)
-    new_share: int = 32  # an identity that has delivered nothing gets at most remaining / (2 x this) units:
-    # hoarders present when a generation starts hold little of it, and honest newcomers prove themselves fast
-    suspend_s: float = 60.0  # no items for this long (doubling) once expired leases use up the allowance
-    recheck: float = PoolSettings.recheck  # fraction of an identity's ranges computed again once it is trusted
-    probation: int = PoolSettings.probation  # an identity's results are all verified until this many have been
-    check_wait_s: float = 2.0  # a second opinion no other worker took this long, in a batch with
-    # nothing else left, is computed by the coordinator (at once when no other worker has delivered lately)
-    active_s: float = 5.0  # a worker seen this recently may still take a second opinion
-
-    @classmethod
-    def of(cls, pool: PoolSettings) -> "ItemPolicy":
-        """The policy of a job whose pool settings are `pool`."""
-        return cls(target_s=pool.item_seconds, recheck=pool.recheck, probation=pool.probation)
-
-
-@dataclass
-class QueueStats:
-    items: int = 0
-    requeued: int = 0
-    duplicates: int = 0  # backup and straggler copies
-    ignored: int = 0  # results for unknown, finished or other batches' items
-    refused: int = 0  # results or errors without the token of their lease, or from a quarantined worker
-    agent_steps: int = 0
-    compute_s: float = 0.0  # seconds spent on accepted items (worker reports, capped by our clock)
-    rechecks: int = 0  # second opinions leased
-    confirmed: int = 0  # ranges a trusted worker computed the same
-    mismatches: int = 0  # results that differed from another's
-    evaluated: int = 0  # ranges and units the coordinator computed itself
-
-
-@dataclass
+@dataclass(frozen=True)
 class Accepted:
     """The result a range was absorbed with, and who gave and confirmed it."""
 
@@ -103,6 +53,11 @@ class Accepted:
     agent_steps: int
     worker: str
     confirmed: str | None = None  # the trusted worker that computed the same, or COORDINATOR
+
+    def same_range(self, other: "Accepted | None") -> bool:
+        """`other` is this acceptance of the range, confirmed or corrected since (a range is
+        accepted again only once its worker is a liar, and a liar's results are refused)."""
+        return other is not None and (other.count, other.worker) == (self.count, self.worker)
 
 
 class Batch:
@@ -117,7 +72,7 @@ class Batch:
     the coordinator (an Evaluator; without one nothing is re-checked and a range failing on
     MAX_FAILURES workers gives the batch up); `critical()` names the units whose results matter
     most (a generation's elites), computed again by the coordinator once every unit is in.
-    The queue gives the batch its id."""
+    The queue gives the batch its id (`open`)."""
 
     def __init__(self, n: int, kind: str, body: Callable, absorb: Callable, max_units: int = 100_000,
                  stream: str | None = None, blobs: dict | None = None, evaluator: Evaluator | None = None,
@@ -143,15 +98,21 @@ class Batch:
         self.done = np.zeros(n, dtype=bool)
         self.n_done = 0
         self.accepted: dict[int, Accepted] = {}  # range start -> its accepted result
-        self.checks: list[list] = []  # [start, count, since]: ranges waiting for a second opinion to be leased
+        self.checks: list[tuple[int, int, float]] = []  # (start, count, since): second opinions waiting for a lease
         self.checking: set[int] = set()  # range starts whose second opinion is queued or out
         self.critical_ok = critical is None  # the critical units were confirmed by the coordinator
         self.unverified: dict[str, list[tuple[int, int]]] = {}  # set when it closes: the ranges of identities the
         # job did not start that no trusted computation confirmed, by identity (a client can audit them later)
 
+    # ----------------------------------------------------------------- reading
     @property
     def finished(self) -> bool:
         return self.n_done == self.n and not self.checking and self.critical_ok
+
+    @property
+    def fresh(self) -> int:
+        """Units not handed out yet: never handed out, or requeued."""
+        return self.n - self.next_start + sum(c for _, c in self.retry)
 
     def fetch(self, digest: bytes) -> bytes:
         data = self.blobs.get(digest)
@@ -166,3 +127,117 @@ class Batch:
         if k < 0 or unit >= starts[k] + self.accepted[starts[k]].count:
             return None
         return starts[k]
+
+    # ----------------------------------------------------------------- handing out
+    def open(self, bid: int) -> None:
+        """The queue opened it under id `bid`."""
+        self.id = bid
+
+    def take(self, count: int) -> int:
+        """Hand out the next `count` units never handed out; returns the first."""
+        start = self.next_start
+        self.next_start += count
+        self.items += 1
+        return start
+
+    def take_retry(self, count: int) -> int:
+        """Hand out the first `count` units of the first requeued range (the rest waits); returns its start."""
+        start, whole = self.retry.pop(0)
+        if whole > count:
+            self.retry.insert(0, (start + count, whole - count))
+        self.items += 1
+        return start
+
+    def take_check(self, start: int) -> None:
+        """The second opinion queued for `start` is leased."""
+        self.checks = [c for c in self.checks if c[0] != start]
+        self.items += 1
+
+    def copied(self) -> None:
+        """A copy of a range already out was leased."""
+        self.items += 1
+
+    def requeue(self, start: int, count: int) -> None:
+        self.retry.append((start, count))
+        self.requeued += 1
+
+    def failed_on(self, start: int, worker: str) -> list:
+        """`worker` reported that the range at `start` cannot be computed; every reporter so far."""
+        self.failures.setdefault(start, []).append(worker)
+        return self.failures[start]
+
+    def give_up(self, error: str) -> None:
+        if self.error is None:
+            self.error = error
+
+    # ----------------------------------------------------------------- results
+    def accept(self, start: int, count: int, body: bytes, agent_steps: int, simulated: int, worker: str,
+               confirmed: str | None = None) -> None:
+        """Absorb a range's result (ValueError if `absorb` refuses it: nothing changes)."""
+        self.absorb(start, count, body)
+        self.done[start:start + count] = True
+        self.n_done += count
+        self.agent_steps += agent_steps
+        self.simulated += simulated
+        self.accepted[start] = Accepted(count, bytes(body), agent_steps, worker, confirmed)
+
+    def solve(self, start: int, count: int, body: bytes, agent_steps: int) -> None:
+        """The coordinator computed a range that kept failing on workers (ValueError as `accept`)."""
+        self.accept(start, count, body, agent_steps, agent_steps, COORDINATOR, COORDINATOR)
+        self.retry = [r for r in self.retry if r[0] != start]
+        del self.failures[start]
+
+    def unaccept(self, start: int) -> Accepted:
+        """Forget a range's result (a liar's) and requeue it."""
+        acc = self.accepted.pop(start)
+        self.done[start:start + acc.count] = False
+        self.n_done -= acc.count
+        self.agent_steps -= acc.agent_steps
+        self.critical_ok = self.critical is None
+        self.checked(start)
+        self.requeue(start, acc.count)
+        return acc
+
+    def confirm(self, start: int, by: str) -> None:
+        """The job itself (trusted worker `by`, or COORDINATOR) computed the same as the accepted result."""
+        self.accepted[start] = replace(self.accepted[start], confirmed=by)
+        self.checked(start)
+
+    def correct(self, start: int, body: bytes, agent_steps: int) -> bool:
+        """Replace a range's result by the coordinator's own; False (the batch given up) if refused."""
+        acc = self.accepted[start]
+        try:
+            self.absorb(start, acc.count, body)
+        except ValueError as exc:
+            self.give_up(f"units {start}..{start + acc.count - 1}: the coordinator's own result is refused: {exc}")
+            return False
+        self.agent_steps += agent_steps - acc.agent_steps
+        self.accepted[start] = replace(acc, body=body, agent_steps=agent_steps, confirmed=COORDINATOR)
+        self.checked(start)
+        return True
+
+    def distrust(self, start: int) -> None:
+        """The range's confirmation came from a liar: it confirms nothing."""
+        self.accepted[start] = replace(self.accepted[start], confirmed=None)
+
+    def critical_checked(self, ok: bool) -> None:
+        self.critical_ok = ok
+
+    # ----------------------------------------------------------------- second opinions
+    def want(self, start: int, count: int, since: float, queued: bool = True) -> None:
+        """A second opinion on an accepted range is wanted: queued for a lease (unless one is out)."""
+        self.checking.add(start)
+        if queued and all(c[0] != start for c in self.checks):
+            self.checks.append((start, count, since))
+
+    def checked(self, start: int) -> None:
+        """No second opinion on `start` is wanted any more."""
+        self.checking.discard(start)
+        self.checks = [c for c in self.checks if c[0] != start]
+
+    def close(self, trusted) -> None:
+        """Name in `unverified` the ranges that identities not in `trusted` gave and no trusted
+        computation confirmed (what the coordinator computed is confirmed)."""
+        for start, acc in sorted(self.accepted.items()):
+            if acc.confirmed is None and acc.worker not in trusted:
+                self.unverified.setdefault(acc.worker, []).append((start, acc.count))

@@ -87,6 +87,17 @@ class Submission:
     def finished(self) -> bool:
         return self.in_process or self.batch.finished
 
+    def compute_here(self, evaluator: Evaluator) -> None:
+        """Compute every item in process, with `evaluator` (a client without a server)."""
+        b = self.batch
+        size = min(b.max_units, LOCAL_UNITS)
+        for start in range(0, b.n, size):
+            count = min(size, b.n - start)
+            data, steps = evaluator.compute(b.kind, b.body(start, count), b.fetch)
+            b.absorb(start, count, data)
+            self.local_steps += steps
+        self.in_process = True
+
     @property
     def agent_steps(self) -> int:
         return self.batch.agent_steps + self.local_steps
@@ -125,7 +136,7 @@ class PoolClient:
         before this returns."""
         sub = Submission(work, stream, self.evaluator, critical, **kw)
         if self.server is None:
-            self._compute(sub)
+            sub.compute_here(self.evaluator)
         else:
             self.server.queue.start(sub.batch)
         return sub
@@ -150,13 +161,3 @@ class PoolClient:
         sub = self.submit(work, stream, **kw)
         self.wait(sub)
         return sub
-
-    def _compute(self, sub: Submission) -> None:
-        b = sub.batch
-        size = min(b.max_units, LOCAL_UNITS)
-        for start in range(0, b.n, size):
-            count = min(size, b.n - start)
-            data, steps = self.evaluator.compute(b.kind, b.body(start, count), b.fetch)
-            b.absorb(start, count, data)
-            sub.local_steps += steps
-        sub.in_process = True

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import secrets
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from common.wire.envelope import KEY_BYTES, Credential, LocalIdentity, Request
 
@@ -22,7 +22,7 @@ class Refused(ValueError):
     """A request's proof does not hold: the message says why."""
 
 
-@dataclass
+@dataclass(frozen=True)
 class Ident:
     """An identity this job gave: its number, secret key, the highest request counter seen, and
     the name it is shown under (the name the worker gave, and the number)."""
@@ -62,7 +62,7 @@ class Identities:
                     raise Refused(f"the proof for identity {p.id} does not check")
                 if p.n <= ident.n:
                     raise Refused(f"request counter {p.n} of identity {p.id} is not above the last ({ident.n})")
-                ident.n = p.n
+                ident = self.known[p.id] = replace(ident, n=p.n)
                 self.known.move_to_end(p.id)
                 return ident, None, []
         ident = self._new(req.worker)
@@ -75,7 +75,7 @@ class Identities:
         out = []
         for k in range(n):
             ident = self._new(f"local-{k + 1}")
-            self.peers.trusted.add(ident.name)
+            self.peers.trust(ident.name)
             out.append(LocalIdentity(self.job, self.zid, Credential(ident.id, ident.key)))
         return out
 

@@ -13,14 +13,15 @@ from __future__ import annotations
 
 import hmac
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
-from .batch import ItemPolicy, Lease
+from .batch import Lease
+from .policy import ItemPolicy
 
 
-@dataclass
+@dataclass(frozen=True)
 class Peer:
-    """What the queue knows of one identity."""
+    """What the queue knows of one identity (a value: Peers replaces it)."""
 
     delivered: int = 0  # results accepted
     verified: int = 0  # of them, computed the same by the job itself (a trusted worker or the coordinator)
@@ -34,7 +35,7 @@ class Peer:
 
 class Peers:
     """Every identity's record (`of`), the standing each has (trusted, liar, dropped), and the
-    identities that delivered (`delivering`: they size the items)."""
+    identities that delivered (`delivering`: they size the items).  The one writer of them all."""
 
     def __init__(self, policy: ItemPolicy):
         self.policy = policy
@@ -50,6 +51,23 @@ class Peers:
         if p is None:
             p = self.records[worker] = Peer()
         return p
+
+    def _set(self, worker: str, **changes) -> Peer:
+        p = self.records[worker] = replace(self.of(worker), **changes)
+        return p
+
+    def seen(self, worker: str, now: float) -> Peer:
+        """`worker` asked for work now; its record."""
+        return self._set(worker, last_seen=now)
+
+    def hold(self, worker: str, n: int) -> None:
+        """`worker` holds `n` more leases (fewer, if negative)."""
+        if n > 0 or worker in self.records:
+            self._set(worker, held=max(0, self.of(worker).held + n))
+
+    def error(self, worker: str) -> int:
+        """`worker` reported an error; how many since its last accepted result."""
+        return self._set(worker, errors=self.of(worker).errors + 1).errors
 
     def forget(self, worker: str) -> None:
         """Drop what is known of an identity that holds nothing (the server's table is bounded)."""
@@ -76,7 +94,7 @@ class Peers:
         time, not one per batch."""
         if not self.proven(lease.worker):
             self.owed[lease.item] = lease
-            self.of(lease.worker).owed += 1
+            self._set(lease.worker, owed=self.of(lease.worker).owed + 1)
 
     def answered(self, res) -> None:
         """A result or an error came: if it is for an owed lease, with its token, that no longer counts."""
@@ -93,22 +111,19 @@ class Peers:
         lease = self.owed.pop(item)
         p = self.records.get(lease.worker)
         if p is not None:
-            p.owed = max(0, p.owed - 1)
+            self._set(lease.worker, owed=max(0, p.owed - 1))
         return lease
 
     def strike(self, worker: str, now: float) -> None:
         """A lease of `worker` expired."""
-        p = self.of(worker)
-        p.strikes += 1
+        p = self._set(worker, strikes=self.of(worker).strikes + 1)
         base = 1 if p.delivered == 0 else self.policy.max_held
         if p.strikes >= base:
-            p.suspended_until = now + min(3600.0, self.policy.suspend_s * 2 ** (p.strikes - base))
+            self._set(worker, suspended_until=now + min(3600.0, self.policy.suspend_s * 2 ** (p.strikes - base)))
 
     def delivered(self, worker: str) -> None:
         """A result of `worker` was accepted."""
-        p = self.of(worker)
-        p.delivered += 1
-        p.errors = p.strikes = 0
+        self._set(worker, delivered=self.of(worker).delivered + 1, errors=0, strikes=0)
         self.delivering.add(worker)
 
     def proven(self, worker: str) -> bool:
@@ -117,11 +132,24 @@ class Peers:
 
     def verify(self, worker: str) -> None:
         """A result of `worker` was computed the same by the job itself."""
-        self.of(worker).verified += 1
+        self._set(worker, verified=self.of(worker).verified + 1)
 
     def earned(self, worker: str) -> bool:
         """Whether `worker` is past its probation: trusted, or `probation` of its results verified."""
         return worker in self.trusted or self.of(worker).verified >= self.policy.probation
+
+    def trust(self, worker: str) -> None:
+        """`worker` is one the job started itself: none of its results is checked."""
+        self.trusted.add(worker)
+
+    def drop(self, worker: str) -> None:
+        """`worker`'s items kept failing: it gets no more."""
+        self.dropped.add(worker)
+        self.gone(worker)
+
+    def gone(self, worker: str) -> None:
+        """`worker`'s liveliness token went away: it no longer sizes the items."""
+        self.delivering.discard(worker)
 
     def quarantine(self, worker: str, why: str) -> bool:
         """Mark `worker` a liar; False if it was one already."""

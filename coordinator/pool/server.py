@@ -53,18 +53,29 @@ def _answering(query, what: str):
         query.drop()
 
 
+def turn_away(job: str, name: str, query) -> bytes | None:
+    """The answer to a query that came too late (the job is closing), so that no worker waits
+    for its timeout: work requests get "no work" (returned, to reply), the others an error."""
+    if name == "work":
+        return NoWork(job, retry_ms=100, accepted=False).encode()
+    try:
+        query.reply_err("the job is closing")
+    except Exception:
+        pass
+    return None
+
+
 STARTING_NOTICE_S = 30.0  # the local workers' start is told once, within this long of the wait's start
 
 
 class PoolServer:
-    def __init__(self, session: zenoh.Session, ns: str, queue: WorkQueue, events=None):
+    def __init__(self, session: zenoh.Session, ns: str, queue: WorkQueue, describe=None):
         self.session = session
         self.ns = ns
         self.job = keys.check_chunk(queue.job, "job id")
         self.queue = queue
-        self.events = events or (lambda kind, **kw: None)
+        self.events = queue.events  # (the job's events: the queue writes its own too)
         self.limit = Limiter(EVENT_EVERY_S)
-        queue.events = self.events
         self.key = keys.job_work(ns, self.job)
         self.zid = str(session.zid())  # the session workers see as the replier (reply.replier_id)
         self.idents = Identities(self.job, self.zid, queue.peers)
@@ -88,11 +99,15 @@ class PoolServer:
         self.bad_messages = 0
         self.started = self.last_request = time.monotonic()
         self.heard = False  # a request has come in
-        self.local_workers = 0  # worker processes this job started itself (open_pool), each with its threads
+        self.local_workers = 0  # worker processes this job started itself (`started_local`), each with its threads
         self.tally = Tally(self.started)  # what each worker has done for this job
         # the client's description of the job for its status: kind, name, seed, done, total, unit, eta_s
-        self.describe = lambda: {"kind": "run", "name": self.job, "seed": None, "done": 0, "total": 0,
-                                 "unit": "batch", "eta_s": None}
+        self.describe = describe or (lambda: {"kind": "run", "name": self.job, "seed": None, "done": 0, "total": 0,
+                                              "unit": "batch", "eta_s": None})
+
+    def started_local(self, n: int) -> None:
+        """`n` worker processes of this job's own are starting (open_pool)."""
+        self.local_workers = n
 
     def _receive(self, name: str, queryable) -> None:
         while True:
@@ -104,20 +119,7 @@ class PoolServer:
                 if not self._closed:
                     self.inbox.put((name, q))
                     continue
-            self._turn_away(name, q)
-
-    def _turn_away(self, name: str, query) -> None:
-        """Answer a query that came too late (the job is closing), so that no worker waits for
-        its timeout: work requests get "no work", the others an error."""
-        if name == "work":
-            self._reply(query, NoWork(self.job, retry_ms=100, accepted=False).encode())
-            return
-        try:
-            query.reply_err("the job is closing")
-        except Exception:
-            pass
-        finally:
-            query.drop()
+            self._reply(q, turn_away(self.job, name, q))
 
     def close(self) -> None:
         """Stop serving: parked and waiting requests are answered at once, and so is every query
@@ -131,7 +133,7 @@ class PoolServer:
                 name, q = self.inbox.get_nowait()
             except queue_mod.Empty:
                 break
-            self._turn_away(name, q)
+            self._reply(q, turn_away(self.job, name, q))
         for sub in (self.live, self.held_by):
             try:
                 sub.undeclare()
@@ -200,9 +202,10 @@ class PoolServer:
             self._reply(query, NoWork(self.job, retry_ms=100, accepted=accepted, auth=cred).encode())
         self.parked = []
 
-    def _reply(self, query, payload: bytes) -> None:
+    def _reply(self, query, payload: bytes | None) -> None:
         with _answering(query, "reply"):
-            query.reply(self.key, payload)
+            if payload is not None:
+                query.reply(self.key, payload)
 
     def _liveliness(self, sample) -> None:
         worker = keys.worker_of(self.ns, sample.key_expr)
@@ -211,11 +214,11 @@ class PoolServer:
         if sample.kind == zenoh.SampleKind.PUT:
             if worker not in self.alive:
                 self.alive.add(worker)
-                self.queue.workers.add(worker)
+                self.queue.alive(worker, True)
                 self.events("worker_joined", worker=worker)
         else:  # a name anyone may declare: it requeues nothing (the identity tokens do)
             self.alive.discard(worker)
-            self.queue.workers.discard(worker)
+            self.queue.alive(worker, False)
             self.events("worker_left", worker=worker)
 
     def _identity_liveliness(self, sample) -> None:
@@ -270,7 +273,7 @@ class PoolServer:
             query.drop()
             return
         for gone in forgotten:
-            self.tally.workers.pop(gone, None)
+            self.tally.forget(gone)
         if cred is not None:
             self.throttled("identity", worker=ident.name, identities=len(self.idents))
         now = time.monotonic()
@@ -282,11 +285,11 @@ class PoolServer:
             res = req.result
             if res.job != self.job:
                 accepted = False
-                self.queue.stats.ignored += 1
+                self.queue.ignore()
             elif res.kind == "error":
                 accepted = self.queue.fail(res)
                 if accepted:
-                    w.errors += 1
+                    w.errored()
                     if self.throttled("item_failed", worker=name, item=res.item, error=res.error):
                         log.error("worker %s could not compute item %d: %s", name, res.item, res.error)
             else:
@@ -360,14 +363,21 @@ class PoolServer:
 
     def _no_workers(self, waited_s: float, t_start: float) -> None:
         """The warning of a wait that has heard no worker for `waited_s` seconds."""
-        if self.local_workers and not self.heard:  # ours, not heard from yet: said once, then every 5 minutes
-            started = time.monotonic() - t_start
-            if started < STARTING_NOTICE_S or int(started // 300) > int((started - 30) // 300):
-                log.warning("the local worker%s starting (%.0f s so far): on a machine's first start, and after an "
-                            "update of the model's code, numba compiles the kernel once and caches it on disk, which "
-                            "takes about half a minute (more on a busy machine)",
-                            " is" if self.local_workers == 1 else f"s ({self.local_workers}) are", started)
-        else:
-            log.warning("no worker connected to %s for %.0f s; waiting (start `worker --connect ...`)",
-                        self.ns, waited_s)
+        said = no_workers_warning(self.local_workers, self.heard, self.ns, waited_s, time.monotonic() - t_start)
+        if said:
+            log.warning("%s", said)
         self.events("no_workers")
+
+
+def no_workers_warning(local_workers: int, heard: bool, ns: str, waited_s: float, started_s: float) -> str | None:
+    """What a wait says after hearing no worker for `waited_s` (`started_s` since it began):
+    the job's own workers, not heard from yet, are starting (said once, then every 5 minutes);
+    else nobody is connected."""
+    if local_workers and not heard:
+        if started_s < STARTING_NOTICE_S or int(started_s // 300) > int((started_s - 30) // 300):
+            who = " is" if local_workers == 1 else f"s ({local_workers}) are"
+            return (f"the local worker{who} starting ({started_s:.0f} s so far): on a machine's first start, and "
+                    "after an update of the model's code, numba compiles the kernel once and caches it on disk, "
+                    "which takes about half a minute (more on a busy machine)")
+        return None
+    return f"no worker connected to {ns} for {waited_s:.0f} s; waiting (start `worker --connect ...`)"

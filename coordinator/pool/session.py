@@ -14,7 +14,7 @@ from common.wire.keys import DEFAULT_NS, check_ns
 from common.wire.zconfig import free_port, make_config
 
 from .local import start_workers, stop_workers
-from .batch import ItemPolicy
+from .policy import ItemPolicy
 from .queue import WorkQueue
 from .server import PoolError, PoolServer
 from .settings import PoolSettings
@@ -80,10 +80,8 @@ def open_pool(transport: Transport, job: str, events=None, log_path=None, descri
     finally:
         unopened.stop()
     with session:
-        queue = WorkQueue(job, ItemPolicy.of(transport.pool))
-        server = PoolServer(session, transport.namespace, queue, events=events)
-        if describe is not None:
-            server.describe = describe
+        queue = WorkQueue(job, ItemPolicy.of(transport.pool), events=events)
+        server = PoolServer(session, transport.namespace, queue, describe=describe)
         procs = None
         n_local, threads = transport.pool.local_layout()
         try:
@@ -91,7 +89,7 @@ def open_pool(transport: Transport, job: str, events=None, log_path=None, descri
                 log_path = log_path()
             procs = start_workers(n_local, worker_eps, transport.namespace, transport.zenoh_config, log_path=log_path,
                                   identities=server.local_identities(n_local), threads=threads)
-            server.local_workers = n_local if procs is not None else 0
+            server.started_local(n_local if procs is not None else 0)
             if events:
                 events("pool", job=job, local_workers=n_local, endpoints=worker_eps)
             yield server

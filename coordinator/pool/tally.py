@@ -24,6 +24,19 @@ class WorkerTally:
     last_seen: float = 0.0
     recent: deque = field(default_factory=deque)  # (time, agent-steps) of recent results
 
+    def seen(self, now: float) -> None:
+        self.last_seen = now
+
+    def delivered(self, agent_steps: int, now: float) -> None:
+        """A result of it was accepted."""
+        self.items += 1
+        self.agent_steps += agent_steps
+        self.recent.append((now, agent_steps))
+        _prune(self.recent, now)
+
+    def errored(self) -> None:
+        self.errors += 1
+
 
 def _prune(recent: deque, now: float) -> None:
     while recent and recent[0][0] < now - RATE_WINDOW_S:
@@ -50,16 +63,17 @@ class Tally:
             if len(self.workers) >= MAX_WORKERS:  # forget the one silent longest
                 del self.workers[min(self.workers, key=lambda k: self.workers[k].last_seen)]
             w = self.workers[name] = WorkerTally()
-        w.last_seen = now
+        w.seen(now)
         return w
+
+    def forget(self, name: str) -> None:
+        self.workers.pop(name, None)
 
     def delivered(self, w: WorkerTally, agent_steps: int, now: float) -> None:
         """A result of `w` was accepted."""
-        w.items += 1
-        w.agent_steps += agent_steps
-        for recent in (w.recent, self.recent):
-            recent.append((now, agent_steps))
-            _prune(recent, now)
+        w.delivered(agent_steps, now)
+        self.recent.append((now, agent_steps))
+        _prune(self.recent, now)
         self.items_done += 1
 
     def computed(self) -> int:
