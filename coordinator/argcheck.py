@@ -1,11 +1,13 @@
 """Checking a command's arguments before it does anything.
 
-Every command validates all its arguments in a `validate(args)` function that writes nothing,
-connects nowhere and raises CLIError with the reason; `coordinator.cli.parse` runs it right
-after argparse, so that bad input ends with argparse's usage line and one error line, exit 2,
-and nothing written.  Numeric options are settings fields (common/settings.py), their bounds
-written once, on the field, and checked there as argparse reads each flag; what is left here
-are the rules between values.
+Every command checks all its arguments in a `validate...(args)` function that writes nothing,
+connects nowhere, raises CLIError with the reason, and returns the command's one frozen value
+(`RunCommand`, `StudyCommand`, `SweepCommand`, ...): the code below takes that value, never the
+argparse Namespace.  `coordinator.cli.parse` runs it right after argparse (the parser's default
+`value_of`), so that bad input ends with argparse's usage line and one error line, exit 2, and
+nothing written.  Numeric options are settings fields (common/settings.py), their bounds written
+once, on the field, and checked there as argparse reads each flag; what is left here are the
+rules between values.
 """
 from __future__ import annotations
 
@@ -37,8 +39,6 @@ def settings_from_args(cls, args, **defaults):
 def validate_transport(args, pool):
     """The Zenoh flags and the pool settings as a Transport, with its configuration built once
     to refuse a bad file, mode or namespace now rather than once files exist."""
-
-
     try:
         tr = Transport.from_args(args, pool)
     except ValueError as exc:  # the namespace
@@ -50,12 +50,12 @@ def validate_transport(args, pool):
     return tr
 
 
-def spec_from_flags(args, groups=("ga", "model", "maze")):
-    """The run spec of the flags over the defaults: a rule between flags that fails is a
-    UsageError, a bad --maze file a CLIError (one line)."""
+def spec_from_flags(args, groups=("ga", "model", "maze"), maze: str | None = None):
+    """The run spec of the flags over the defaults (`maze`, if given, for --maze): a rule
+    between flags that fails is a UsageError, a bad --maze file a CLIError (one line)."""
 
     flags = given_flat(args, groups)
-    maze = flags.pop("maze", None)
+    maze = flags.pop("maze", maze)
     try:
         spec = RunSpec().with_flat(flags, "argument")
     except SettingsError as exc:  # a rule between flags (elites <= population)

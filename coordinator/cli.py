@@ -5,6 +5,8 @@ import argparse
 import logging
 import signal
 import sys
+from dataclasses import dataclass
+from typing import Callable
 
 from common.exit import entry_point
 from common.ops import LOG_LEVELS
@@ -50,22 +52,32 @@ def commands(p: argparse.ArgumentParser | None = None) -> dict[str, argparse.Arg
     return {}
 
 
-def parse(argv=None) -> argparse.Namespace:
-    """The arguments, parsed and validated: a command's `validate(args)` (set as the parser's
-    default `_validate`) checks every argument and the files they name before the command
-    writes or connects anything.  Bad input ends here with exit 2: a bad argument the argparse
-    way (usage line, then one error line), a bad file in one line."""
-    args = parser().parse_args(argv)
-    validate = getattr(args, "_validate", None)
-    if validate is not None:
-        try:
-            validate(args)
-        except UsageError as exc:
-            args._parser.error(" ".join(str(exc).split()))
-        except CLIError as exc:
-            print(f"coordinator {args.command}: {' '.join(str(exc).split())}", file=sys.stderr)
-            raise SystemExit(2) from None
-    return args
+@dataclass(frozen=True)
+class Parsed:
+    """A command line, checked: the command's name, the log level, its `main` and the frozen value
+    its checks made of its arguments (the code below takes that value, never the Namespace)."""
+
+    command: str
+    log_level: str
+    main: Callable[[object], int]
+    value: object
+
+
+def parse(argv=None) -> Parsed:
+    """The arguments, parsed and checked: each command's `value_of(args)` (set as its parser's
+    default) checks every argument and the files they name before the command writes or
+    connects anything, and returns the command's frozen value.  Bad input ends here with exit 2:
+    a bad argument the argparse way (usage line, then one error line), a bad file in one line."""
+    p = parser()
+    args = p.parse_args(argv)
+    try:
+        value = args.value_of(args)
+    except UsageError as exc:
+        commands(p)[args.command].error(" ".join(str(exc).split()))
+    except CLIError as exc:
+        print(f"coordinator {args.command}: {' '.join(str(exc).split())}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return Parsed(args.command, args.log_level, args.main, value)
 
 
 def _terminate(signum, frame):
@@ -74,17 +86,17 @@ def _terminate(signum, frame):
 
 def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, _terminate)
-    args = parse(argv)
-    detail = args.log_level in ("DEBUG", "INFO")  # a user's terminal gets plain lines; a debug log, times and levels
-    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s" if detail
+    cmd = parse(argv)
+    detail = cmd.log_level in ("DEBUG", "INFO")  # a user's terminal gets plain lines; a debug log, times and levels
+    logging.basicConfig(level=cmd.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s" if detail
                         else "%(name)s: %(message)s")
     try:
-        return args.func(args)
+        return cmd.main(cmd.value)
     except CLIError as exc:
-        print(f"coordinator {args.command}: {exc}", file=sys.stderr)
+        print(f"coordinator {cmd.command}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"coordinator {args.command}: interrupted", file=sys.stderr)
+        print(f"coordinator {cmd.command}: interrupted", file=sys.stderr)
         return 130
 
 

@@ -74,46 +74,71 @@ class BenchSettings:
         check(self)
 
 
-def _validate_model(args) -> None:
-    """The model flags and --maze as a spec (args._spec), and --left/--right inside its maze."""
-    args._spec = model_spec(args)
-    maze = args._spec.maze.load()
+@dataclass(frozen=True)
+class ModelCommand:
+    """The arguments of `coordinator maze`, `trace` and `evaluate`, checked: the spec of the
+    model flags and --maze, the tokens' Positions inside its maze, and the command's own."""
+
+    spec: RunSpec
+    left: int = 0
+    right: int = 0
+    json: bool = False
+    check: bool = False  # maze --check
+    genome: str | None = None  # trace, evaluate
+    init: tuple[float, ...] | None = None  # trace --init
+    arrangements: str | None = None  # evaluate
+
+
+def _model_command(args, maze_flag: str | None = None) -> ModelCommand:
+    """The model flags and --maze (or `maze_flag` for it) as a spec, and --left/--right inside its maze."""
+    spec = model_spec(args) if maze_flag is None else spec_from_flags(args, MODEL, maze=maze_flag)
+    maze = spec.maze.load()
     for name in ("left", "right"):
         check_position(maze, name, getattr(args, name, 0))
+    init = getattr(args, "init", None)
+    return ModelCommand(spec, getattr(args, "left", 0), getattr(args, "right", 0), args.json, getattr(args, "check", False),
+                        getattr(args, "genome", None), None if init is None else tuple(float(x) for x in init),
+                        getattr(args, "arrangements", None))
 
 
-def validate_maze(args) -> None:
-    if args.file is not None:
-        if args.maze is not None:
-            raise CLIError("give the maze once: as NAME|FILE or as --maze NAME|FILE, not both")
-        args.maze = args.file
+def validate_maze(args) -> ModelCommand:
+    if args.file is not None and args.maze is not None:
+        raise CLIError("give the maze once: as NAME|FILE or as --maze NAME|FILE, not both")
     if args.check and (args.left or args.right):
         raise CLIError("--check places the tokens itself: it takes no --left or --right")
-    _validate_model(args)
+    return _model_command(args, args.file)
 
 
-def validate_bench(args) -> None:
-    b = settings_from_args(BenchSettings, args)
-    args.seconds, args.cores, args.no_share = b.seconds, b.cores, b.no_share
+@dataclass(frozen=True)
+class BenchCommand:
+    """`coordinator bench`'s arguments, checked."""
+
+    settings: BenchSettings
+    run: str | None = None  # a run directory: its own last population
+    json: bool = False
 
 
-def cmd_maze(args) -> int:
-    maze = args._spec.maze.load()
-    if args.check:
-        return maze_check(maze, args)
-    if args.json:
-        print(json.dumps(maze.to_json(args.left, args.right)))
+def validate_bench(args) -> BenchCommand:
+    return BenchCommand(settings_from_args(BenchSettings, args), args.run, args.json)
+
+
+def cmd_maze(c: ModelCommand) -> int:
+    maze = c.spec.maze.load()
+    if c.check:
+        return maze_check(maze, c.json)
+    if c.json:
+        print(json.dumps(maze.to_json(c.left, c.right)))
     else:
-        print("\n".join(maze.render(args.left, args.right)))
+        print("\n".join(maze.render(c.left, c.right)))
         print(RENDER_LEGEND.replace(", * the path", ""))
     return 0
 
 
-def maze_check(maze, args) -> int:
+def maze_check(maze, as_json: bool) -> int:
     """`coordinator maze FILE --check`: the paper's statements about the maze (docs/MODEL.md section 10)."""
 
     checks = check_maze(maze)
-    if args.json:
+    if as_json:
         print(json.dumps([c.to_json() for c in checks]))
     else:
         for c in checks:
@@ -122,21 +147,20 @@ def maze_check(maze, args) -> int:
     return 0 if all(c.holds for c in checks) else 1
 
 
-def _genome_in_maze(args):
+def _genome_in_maze(c: ModelCommand):
     """(run spec, its maze, the genome) a model command is given."""
-    spec = args._spec
-    return spec, spec.maze.load(), load_genome_arg(args.genome)
+    return c.spec, c.spec.maze.load(), load_genome_arg(c.genome)
 
 
-def cmd_trace(args) -> int:
+def cmd_trace(c: ModelCommand) -> int:
     from common.model.evaluate import trace_episode
 
-    spec, maze, g = _genome_in_maze(args)
-    t = trace_episode(g, args.left, args.right, args.init, maze, spec.model)
-    if args.json:
+    spec, maze, g = _genome_in_maze(c)
+    t = trace_episode(g, c.left, c.right, None if c.init is None else np.array(c.init), maze, spec.model)
+    if c.json:
         print(json.dumps(t))
         return 0
-    for row in maze.render(args.left, args.right, path=[tuple(p) for p in t["positions"]]):
+    for row in maze.render(c.left, c.right, path=[tuple(p) for p in t["positions"]]):
         print(row)
     print(RENDER_LEGEND)
     print(f"judgment {t['judgment']}, {t['steps']} steps, {t['crashes']} crashes, "
@@ -144,38 +168,37 @@ def cmd_trace(args) -> int:
     return 0
 
 
-def cmd_evaluate(args) -> int:
+def cmd_evaluate(c: ModelCommand) -> int:
     from common.model.evaluate import check_arrangements, evaluate_population
 
-    spec, maze, g = _genome_in_maze(args)
+    spec, maze, g = _genome_in_maze(c)
     try:
-        arr = json.loads(Path(args.arrangements).read_text(encoding="utf-8"))
+        arr = json.loads(Path(c.arrangements).read_text(encoding="utf-8"))
     except OSError as exc:
-        raise CLIError(f"cannot read {args.arrangements}: {exc.strerror}") from None
+        raise CLIError(f"cannot read {c.arrangements}: {exc.strerror}") from None
     except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
-        raise CLIError(f"{args.arrangements} is not JSON: {exc}") from None
+        raise CLIError(f"{c.arrangements} is not JSON: {exc}") from None
     try:
         arr = check_arrangements(arr, maze.positions)
     except ValueError as exc:
-        raise CLIError(f"{args.arrangements}: {exc}") from None
+        raise CLIError(f"{c.arrangements}: {exc}") from None
     try:
         scores, _ = evaluate_population(g[None, :], arr, maze, spec.model)
     except ValueError as exc:  # e.g. no arrangement of task 1 or 2 at all
-        raise CLIError(f"{args.arrangements}: {exc}") from None
+        raise CLIError(f"{c.arrangements}: {exc}") from None
     s = {"task1": int(scores[0, 0]), "task2": int(scores[0, 1]), "task3": int(scores[0, 2]), "total": int(scores[0, 3])}
-    print(json.dumps(s) if args.json else "  ".join(f"{k} {v}" for k, v in s.items()))
+    print(json.dumps(s) if c.json else "  ".join(f"{k} {v}" for k, v in s.items()))
     return 0
 
 
-def cmd_bench(args) -> int:
-
-    if args.run is not None:
-
+def cmd_bench(c: BenchCommand) -> int:
+    st = c.settings
+    if c.run is not None:
         try:
-            res = bench_run(args.run, share=not args.no_share, cores=args.cores)
+            res = bench_run(c.run, share=not st.no_share, cores=st.cores)
         except RunDirError as exc:
             raise CLIError(str(exc)) from None
-        if args.json:
+        if c.json:
             print(json.dumps({k: res[k] for k in ("agent_steps_per_s_1core", "agent_steps_per_s_all", "cores",
                                                   "generation", "genomes", "agent_steps", "simulated_steps")}))
         else:
@@ -186,14 +209,14 @@ def cmd_bench(args) -> int:
             print(f"{res['cores']} cores: {res['agent_steps_per_s_all'] / 1e6:8.2f} M agent-steps/s (threads of one "
                   f"process: the most a run's pool can deliver here)")
         return 0
-    res = bench_kernel(seconds=args.seconds, cores=args.cores, share=not args.no_share)
-    if args.json:
+    res = bench_kernel(seconds=st.seconds, cores=st.cores, share=not st.no_share)
+    if c.json:
         print(json.dumps({k: res[k] for k in ("agent_steps_per_s_1core", "agent_steps_per_s_all", "cores",
                                               "simulated_steps_per_s_1core", "simulated_fraction")}))
     else:
         print(f"machine: {res['machine']}")
         print(f"workload: {res['workload']}")
-        shared = ("every episode alone" if args.no_share else
+        shared = ("every episode alone" if st.no_share else
                   f"{res['simulated_steps_per_s_1core'] / 1e6:.2f} M simulated: the trials share their steps before "
                   f"a token is in view")
         print(f"1 core : {res['agent_steps_per_s_1core'] / 1e6:8.2f} M agent-steps/s ({shared})")
@@ -217,7 +240,7 @@ def add_commands(sub) -> None:
                         "statements hold'; exit 0 when all hold, 1 when some fail")
     m.add_argument("--json", action="store_true", help="JSON output (with --check: a list of the checks)")
     add_spec_flags(m, ("maze",))
-    m.set_defaults(func=cmd_maze, _validate=validate_maze, _parser=m)
+    m.set_defaults(value_of=validate_maze, main=cmd_maze)
 
     t = sub.add_parser("trace", help="run one episode in-process and show it")
     t.add_argument("--genome", required=True, help="genome .npz")
@@ -226,14 +249,14 @@ def add_commands(sub) -> None:
     t.add_argument("--init", type=_init_arg, default=None, metavar="x1,...,x12", help="initial inputs")
     t.add_argument("--json", action="store_true")
     add_spec_flags(t, MODEL)
-    t.set_defaults(func=cmd_trace, _validate=_validate_model, _parser=t)
+    t.set_defaults(value_of=_model_command, main=cmd_trace)
 
     e = sub.add_parser("evaluate", help="score one genome on given arrangements")
     e.add_argument("--genome", required=True)
     e.add_argument("--arrangements", required=True, metavar="A.json")
     e.add_argument("--json", action="store_true")
     add_spec_flags(e, MODEL)
-    e.set_defaults(func=cmd_evaluate, _validate=_validate_model, _parser=e)
+    e.set_defaults(value_of=_model_command, main=cmd_evaluate)
 
     b = sub.add_parser("bench", help="time the kernel on one core and on all cores, or on a run's own population")
     b.add_argument("--json", action="store_true")
@@ -241,4 +264,4 @@ def add_commands(sub) -> None:
                    help="the kernel on one core on this run's last checkpointed population, its maze and "
                         "arrangements (K_run, docs/PERFORMANCE.md)")
     add_flags(b, BenchSettings)
-    b.set_defaults(func=cmd_bench, _validate=validate_bench, _parser=b)
+    b.set_defaults(value_of=validate_bench, main=cmd_bench)

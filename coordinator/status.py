@@ -19,11 +19,11 @@ from pathlib import Path
 
 import zenoh
 
-from common.settings import add_flags, check, setting, to_mapping
+from common.settings import add_flags, check, setting
 from common.wire import keys
 from common.wire.codec import MAX_MESSAGE_BYTES, ProtocolError
 from common.wire.status import JobStatus
-from common.wire.zconfig import ZenohConfigError, add_zenoh_args, config_from_args, connect_by_default
+from common.wire.zconfig import DEFAULT_CONNECT, ZenohConfigError, add_zenoh_args, make_config
 
 from .argcheck import settings_from_args
 from .errors import CLIError, UsageError
@@ -137,32 +137,43 @@ def running_here(roots=(Path("runs"), Path("studies"))) -> list[Path]:
     return [p for root in roots if root.is_dir() for p in sorted(root.iterdir()) if p.is_dir() and running(p)]
 
 
-def validate(args) -> None:
-    """Every argument of `coordinator status` (coordinator/argcheck.py); the Zenoh config as args._cfg."""
-    vars(args).update(to_mapping(settings_from_args(StatusSettings, args)))
+@dataclass(frozen=True)
+class StatusCommand:
+    """`coordinator status`'s arguments, checked."""
+
+    settings: StatusSettings
+    cfg: zenoh.Config  # the client session's (a probe: it gives up on an absent router)
+    connect: tuple[str, ...]  # where it connects (for messages)
+    namespace: str
+
+
+def validate(args) -> StatusCommand:
+    """Every argument of `coordinator status` (coordinator/argcheck.py)."""
+    st = settings_from_args(StatusSettings, args)
     if args.dirs and (args.connect or args.listen):
         raise UsageError("give run directories or --connect/--listen, not both")
-    if not args.connect and not args.listen and not args.zenoh_config:
+    connect = list(args.connect)
+    if not connect and not args.listen and not args.zenoh_config:
         dirs = [Path(d) for d in args.dirs] or running_here()
         for d in args.dirs:
             if not (Path(d) / "events.jsonl").is_file():
                 raise CLIError(f"{d} is not a run or study directory (no events.jsonl)")
-        args.connect = list(dict.fromkeys(e for d in dirs for e in endpoints_of(d)))
-        if args.dirs and not args.connect:
+        connect = list(dict.fromkeys(e for d in dirs for e in endpoints_of(d)))
+        if args.dirs and not connect:
             raise CLIError(f"{', '.join(args.dirs)}: no pool endpoint recorded (has its coordinator started?)")
-    connect_by_default(args)
+        connect = connect or [DEFAULT_CONNECT]
     try:
         keys.check_ns(args.namespace)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     try:
-        cfg = config_from_args(args, mode="client")
+        cfg = make_config(mode=args.mode or "client", listen=args.listen, connect=connect, config_file=args.zenoh_config)
         # a probe: give up on a router that is not there instead of waiting for it
-        cfg.insert_json5("connect/timeout_ms", str(int(args.connect_timeout * 1000)))
+        cfg.insert_json5("connect/timeout_ms", str(int(st.connect_timeout * 1000)))
         cfg.insert_json5("connect/exit_on_failure", "true")
     except (ValueError, ZenohConfigError) as exc:
         raise CLIError(str(exc)) from None
-    args._cfg = cfg
+    return StatusCommand(st, cfg, tuple(connect), args.namespace)
 
 
 def _reason(exc: Exception) -> str:
@@ -172,19 +183,19 @@ def _reason(exc: Exception) -> str:
     return re.sub(r"\s+at\s+\S+\.rs:\d+\.?", "", text).strip().rstrip(".") or type(exc).__name__
 
 
-def cmd_status(args) -> int:
-    cfg = args._cfg
+def cmd_status(c: StatusCommand) -> int:
+    st = c.settings
     try:
-        session = zenoh.open(cfg)
+        session = zenoh.open(c.cfg)
     except Exception as exc:
-        raise CLIError(f"cannot reach the Zenoh network at {', '.join(args.connect) or 'the configured endpoints'} "
+        raise CLIError(f"cannot reach the Zenoh network at {', '.join(c.connect) or 'the configured endpoints'} "
                        f"({_reason(exc)}); is its coordinator running?") from None
     with session:
         try:
             while True:
-                jobs, dropped = query_statuses(session, args.namespace, args.timeout)
-                text = json.dumps(as_json(jobs, dropped)) if args.json else render(jobs, dropped)
-                if not args.watch:
+                jobs, dropped = query_statuses(session, c.namespace, st.timeout)
+                text = json.dumps(as_json(jobs, dropped)) if st.json else render(jobs, dropped)
+                if not st.watch:
                     print(text, flush=True)
                     return 0
                 stamp = time.strftime("%H:%M:%S")
@@ -203,4 +214,4 @@ def add_commands(sub) -> None:
     s.add_argument("dirs", nargs="*", metavar="DIR", help="run or study directories: their pool's endpoints")
     add_flags(s, StatusSettings)
     add_zenoh_args(s, default_mode="client")
-    s.set_defaults(func=cmd_status, _validate=validate, _parser=s)
+    s.set_defaults(value_of=validate, main=cmd_status)

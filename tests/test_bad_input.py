@@ -16,6 +16,7 @@ undisturbed one.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -162,6 +163,8 @@ def test_every_value_of_every_option_is_checked_before_the_command_runs(command,
     before = _tree(tmp_path, files["d"])
     args = cli.parse(base)  # the base line itself is good
     assert args.command == command
+    value = args.value  # what the command runs on: one frozen value
+    assert dataclasses.is_dataclass(value) and type(value).__dataclass_params__.frozen, type(value)
     options = value_options(cli.commands()[command])
     assert options, f"{command} has no value options?"
     tried = 0
@@ -213,11 +216,9 @@ def test_each_command_refuses_bad_input_and_writes_nothing(args, message, files,
 def _unstarted(out: Path, run: list[str], without_history: bool = False) -> Path:
     """The run directory a coordinator leaves when it is killed after making it and before its
     first checkpoint (RunDir.create, then the process gone: its lock released)."""
-    from coordinator.ga.commands import settings_of
     from coordinator.ga.rundir import RunDir
 
-    args = cli.parse(["run", "--out", str(out), *run])
-    spec, _ = settings_of(args)
+    spec = cli.parse(["run", "--out", str(out), *run]).value.spec
     rd = RunDir.create(out, spec)
     rd.event("started", spec=spec.flat())
     rd.unlock()

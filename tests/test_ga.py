@@ -84,6 +84,22 @@ def test_ask_and_tell_once_each_and_the_state_is_frozen():
     assert s2.given is None  # asking for rows computed nothing into the state
     per = GA(GASettings(seed=4, population=60, arrangements="per-genome"), positions=30)
     assert per.ask(per.init()).arrangements is None
+    for a in (s1.given, s2.parents, s2.parent_rows):  # frozen in fact, not only its fields
+        with pytest.raises(ValueError, match="read-only"):
+            a[0] = 0
+
+
+def test_one_elites_rule_the_tell_breeds_from_and_the_pool_confirms():
+    """`GA.elites` is the rule (rank by the fitness, ties in the generation's seeded order, the
+    first `elites`): the rows `tell` breeds from are exactly those, in that order."""
+    ga = make(9, population=50, elites=5)
+    s1 = ga.init()
+    fitness = np.repeat(np.arange(10.0), 5)  # ties everywhere
+    best = ga.elites(s1, fitness)
+    assert len(best) == 5 and set(fitness[best]) == {9.0}
+    s2 = ga.tell(s1, fitness)
+    assert np.array_equal(s2.parent_rows, best) and np.array_equal(s2.parents, s1.given[best])
+    assert np.array_equal(ga.rank(s1, fitness)[:5], best)
 
 
 def test_offspring_are_the_parents_plus_the_generations_uniform_draws_row_by_row():

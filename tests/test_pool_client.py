@@ -120,16 +120,12 @@ def test_ga_work_as_genomes_or_offspring_scores_what_the_kernel_scores(per_genom
     arr = (DrawnArrangements(seed, gen, 0, trials).draw(n, builtin_maze().positions) if per_genome else shared)
     want, _ = evaluate_population(pop, arr, None, params)
 
-    def rows(idx):  # the job's own rows of the bred generation, as GA.rows gives them
-        return pop[np.asarray(idx)]
-
     client = pool_client()
     given = client.run(GAWork(n, seed, gen, trials, shared, params, genomes=pop), "ga")
-    bred = client.run(GAWork(n, seed, gen, trials, shared, params, parents=parents, scale=0.05, rows=rows,
-                             bred_from=gen - 1), "ga")
+    bred = client.run(GAWork(n, seed, gen, trials, shared, params, parents=parents, scale=0.05, bred_from=gen - 1),
+                      "ga")
     assert np.array_equal(given.results["scores"], want) and np.array_equal(bred.results["scores"], want)
-    assert len(GAWork(n, seed, gen, trials, shared, params, parents=parents, scale=0.05, rows=rows,
-                      bred_from=gen - 1).blobs) == 1
+    assert len(GAWork(n, seed, gen, trials, shared, params, parents=parents, scale=0.05, bred_from=gen - 1).blobs) == 1
 
 
 def test_episode_work_gives_the_kernels_outcomes_in_order():

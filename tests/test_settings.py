@@ -48,7 +48,7 @@ def test_every_field_has_help_and_a_default_within_its_bounds(cls):
 
 
 def _parse(command: str, argv: list[str]):
-    return worker_cli.parse(argv) if command == "worker" else cli.parse([command, *argv])
+    return (worker_cli.parse(argv) if command == "worker" else cli.parse([command, *argv]).value).settings
 
 
 def _read(command: str, argv: list[str]):
@@ -96,7 +96,7 @@ def test_the_defaults_are_the_fields_and_a_flag_given_wins(command):
 
 
 def test_worker_flags_keep_their_spellings():
-    args = worker_cli.parse(["-j", "3", "--max-items", "5", "--warn-after", "0", "--log-level", "DEBUG"])
+    args = worker_cli.parse(["-j", "3", "--max-items", "5", "--warn-after", "0", "--log-level", "DEBUG"]).settings
     assert (args.jobs, args.max_items, args.warn_after, args.log_level) == (3, 5, 0.0, "DEBUG")
     text = worker_cli.parser().format_help()
     assert "--jobs JOBS, -j JOBS" in text and "(default: the cores over the processes)" in text

@@ -103,3 +103,23 @@ def test_no_class_over_300_lines():
                 if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > 300:
                     long.append(f"{f.relative_to(ROOT)}: {node.name} {node.end_lineno - node.lineno + 1} lines")
     assert long == []
+
+
+def test_the_command_line_ends_at_a_value():
+    """Each command parses and checks its arguments into one frozen value, and the code below
+    takes that value: nothing is parked on, or written into, an argparse Namespace."""
+    found = []
+    for layer in ("coordinator", "worker"):
+        for f in sorted((ROOT / layer).rglob("*.py")):
+            for node in ast.walk(ast.parse(f.read_text(), str(f))):
+                if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "args" \
+                        and node.attr.startswith("_"):
+                    found.append(f"{f.relative_to(ROOT)}:{node.lineno}: args.{node.attr}")
+                targets = node.targets if isinstance(node, ast.Assign) else \
+                    [node.target] if isinstance(node, ast.AugAssign) else []
+                for t in [e for t in targets for e in (t.elts if isinstance(t, ast.Tuple) else [t])]:
+                    if isinstance(t, ast.Attribute) and isinstance(t.value, ast.Name) and t.value.id == "args":
+                        found.append(f"{f.relative_to(ROOT)}:{node.lineno}: args.{t.attr} =")
+                if isinstance(node, ast.Call) and ast.unparse(node.func) == "vars(args).update":
+                    found.append(f"{f.relative_to(ROOT)}:{node.lineno}: vars(args).update")
+    assert found == []

@@ -19,10 +19,10 @@ import zenoh
 
 from common.exit import entry_point
 from common.ops import LOG_LEVELS, MAX_PROCESSES
-from common.settings import SettingsError, add_flags, check, from_flags, setting, to_mapping
+from common.settings import SettingsError, add_flags, check, from_flags, setting
 from common.wire.envelope import LOCAL_IDENTITIES_ENV, LocalIdentity, ProtocolError
 from common.wire.keys import check_ns
-from common.wire.zconfig import ZenohConfigError, add_zenoh_args, config_from_args, connect_by_default, endpoints
+from common.wire.zconfig import ZenohConfigError, ZenohFlags, add_zenoh_args, endpoints
 
 from .loop import NO_JOB_WARN_S, NoJobWatch, OverBudget, serve
 
@@ -52,10 +52,18 @@ class WorkerSettings:
         check(self)
 
 
-def compute_threads(settings) -> int:
-    """Compute threads per process of `settings` (WorkerSettings, or the parsed flags): as given,
-    or the machine's cores shared among the processes."""
+def compute_threads(settings: WorkerSettings) -> int:
+    """Compute threads per process of `settings`: as given, or the machine's cores shared among
+    the processes."""
     return settings.threads or max(1, (os.cpu_count() or 1) // settings.jobs)
+
+
+@dataclass(frozen=True)
+class WorkerCommand:
+    """`worker`'s arguments, checked."""
+
+    settings: WorkerSettings
+    zenoh: ZenohFlags  # where it connects (default: DEFAULT_CONNECT) and its namespace
 
 
 def parser() -> argparse.ArgumentParser:
@@ -65,23 +73,23 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def parse(argv=None) -> argparse.Namespace:
+def parse(argv=None) -> WorkerCommand:
     """The worker's arguments, every one checked: bad input ends here with argparse's usage line
     and one error line, exit 2."""
 
     p = parser()
     args = p.parse_args(argv)
     try:
-        vars(args).update(to_mapping(from_flags(WorkerSettings, args)))
+        settings = from_flags(WorkerSettings, args)
     except SettingsError as exc:
         p.error(str(exc))
-    connect_by_default(args)
+    flags = ZenohFlags.of(args).connecting_by_default()
     try:
-        check_ns(args.namespace)
-        config_from_args(args)  # fail early on a bad configuration
+        check_ns(flags.namespace)
+        flags.config()  # fail early on a bad configuration
     except (ValueError, ZenohConfigError) as exc:
         p.error(str(exc))
-    return args
+    return WorkerCommand(settings, flags)
 
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -109,11 +117,12 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
-def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: int | None = None,
+def _child(cmd: WorkerCommand, index: int, spawned: bool = True, parent: int | None = None,
            identity=None) -> None:
+    s, ns = cmd.settings, cmd.zenoh.namespace
     if parent is not None:
         _die_with_parent(parent)
-    logging.basicConfig(level=args.log_level, format=f"%(asctime)s worker[{index}] %(levelname)s %(message)s")
+    logging.basicConfig(level=s.log_level, format=f"%(asctime)s worker[{index}] %(levelname)s %(message)s")
     stop = threading.Event()
     # until the session is open there is nothing to tidy: SIGTERM (and Ctrl-C, when we are the
     # worker's only process) end us at once, even while zenoh.open blocks waiting for a router
@@ -121,15 +130,15 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: i
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN if spawned else signal.SIG_DFL)  # a parent stops us with SIGTERM
 
-    from common.compute import prepare
+    from common.compute import prepare  # (here, not at the top: the kernel and numba load in the compute processes)
     from common.model.warmup import warm_kernel
 
     warm_kernel()
     worker_id = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
-    cfg = config_from_args(args, give_up_s=args.give_up_after)
+    cfg = cmd.zenoh.config(give_up_s=s.give_up_after)
     # zenoh.open blocks until a router accepts us (for give_up_after seconds): warn meanwhile
     where = endpoints(cfg, "client")
-    watch = NoJobWatch(where, args.warn_after, args.namespace).start()
+    watch = NoJobWatch(where, s.warn_after, ns).start()
     try:
         try:
             session = zenoh.open(cfg)
@@ -137,17 +146,17 @@ def _child(args: argparse.Namespace, index: int, spawned: bool = True, parent: i
             logging.getLogger("worker").debug("zenoh: %s", exc)
             logging.getLogger("worker").error("no router reached at %s in %g s; stopping (--give-up-after 0 keeps "
                                               "trying)", ", ".join(where) or "the configured endpoints",
-                                              args.give_up_after)
+                                              s.give_up_after)
             raise SystemExit(GAVE_UP) from None
         with session:
             signal.signal(signal.SIGTERM, lambda *_: stop.set())
             if not spawned:
                 signal.signal(signal.SIGINT, signal.default_int_handler)
-            logging.getLogger("worker").info("worker %s serving namespace %s", worker_id, args.namespace)
+            logging.getLogger("worker").info("worker %s serving namespace %s", worker_id, ns)
             try:
-                threads = compute_threads(args)
-                serve(session, args.namespace, worker_id, functools.partial(prepare, threads=threads), stop,
-                      args.max_items, watch, identities=[identity] if identity is not None else [], threads=threads)
+                threads = compute_threads(s)
+                serve(session, ns, worker_id, functools.partial(prepare, threads=threads), stop,
+                      s.max_items, watch, identities=[identity] if identity is not None else [], threads=threads)
             except OverBudget:
                 logging.getLogger("worker").error("an item ran over its time budget; this process exits so that "
                                                   "a fresh one takes over (the kernel cannot be interrupted)")
@@ -162,7 +171,8 @@ def _alive(pid: int) -> bool:
 
 
 def main(argv=None) -> int:
-    args = parse(argv)
+    cmd = parse(argv)
+    s = cmd.settings
     # the identities the coordinator that started us gave its workers, one per process: taken
     # out of the environment, so that nothing this process starts inherits them
     local = os.environ.pop(LOCAL_IDENTITIES_ENV, None)
@@ -175,9 +185,9 @@ def main(argv=None) -> int:
     def own(i: int):
         return identities[i] if i < len(identities) else None
 
-    if args.jobs == 1 and not args.parent_pid:
+    if s.jobs == 1 and not s.parent_pid:
         try:
-            _child(args, 0, spawned=False, identity=own(0))
+            _child(cmd, 0, spawned=False, identity=own(0))
         except KeyboardInterrupt:
             pass
         except SystemExit as exc:
@@ -196,8 +206,8 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGINT, stop)
     procs = {}
     code = 0
-    for i in range(args.jobs):
-        procs[i] = ctx.Process(target=_child, args=(args, i, True, os.getpid(), own(i)), daemon=False)
+    for i in range(s.jobs):
+        procs[i] = ctx.Process(target=_child, args=(cmd, i, True, os.getpid(), own(i)), daemon=False)
         procs[i].start()
     try:
         while not stopping.is_set():
@@ -207,15 +217,15 @@ def main(argv=None) -> int:
                         stopping.set()
                         code = 1
                         break
-                    if args.max_items is not None and p.exitcode == 0:
+                    if s.max_items is not None and p.exitcode == 0:
                         del procs[i]
                         continue
                     print(f"worker: process {i} exited ({p.exitcode}); restarting", file=sys.stderr)
-                    procs[i] = ctx.Process(target=_child, args=(args, i, True, os.getpid(), own(i)))
+                    procs[i] = ctx.Process(target=_child, args=(cmd, i, True, os.getpid(), own(i)))
                     procs[i].start()
             if not procs or stopping.is_set():
                 break
-            if args.parent_pid and not _alive(args.parent_pid):
+            if s.parent_pid and not _alive(s.parent_pid):
                 print("worker: the coordinator that started us is gone; stopping", file=sys.stderr)
                 break
             stopping.wait(0.5)

@@ -13,11 +13,10 @@ pool client (coordinator/pool/client.py), which cuts it into these payloads with
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
-from common.evolve import MAX_MUTATION, genome_arrangements
+from common.evolve import MAX_MUTATION, genome_arrangements, offspring
 from common.model.genome import GENOME_LEN, N_IN
 from common.model.params import MAX_POSITIONS, MAX_T_MAX, MAX_TRIALS, ModelParams, totals
 from common.settings import SettingsError, from_mapping, to_mapping
@@ -307,8 +306,8 @@ class GAWork:
     each row its own: `arrangements` None).  Items carry their rows ("ga": `genomes`, the
     initial and a resumed generation) or name them by the generation's `parents`, a blob, and
     rebuild them where they are scored with mutation `scale` in the draws of generation
-    `bred_from` ("ga-offspring"; `rows(indices)` gives rows as the job computes them, to check
-    the worker's).  Results: `scores` (n, 4)."""
+    `bred_from` ("ga-offspring": each item names the digest of its last row, rebuilt here with
+    the same draws, to check the worker's).  Results: `scores` (n, 4)."""
 
     n: int
     seed: int
@@ -320,7 +319,6 @@ class GAWork:
     genomes: np.ndarray | None = None
     parents: np.ndarray | None = None
     scale: float = 0.0
-    rows: Callable | None = None
     bred_from: int = 0
 
     def __post_init__(self):
@@ -344,7 +342,7 @@ class GAWork:
         arr = self._arrangements(start)
         if self.parents is None:
             return GAPayload(self.genomes[start:start + count], arr, self.params, self.maze).encode()
-        last = digest(genome_bytes(self.rows([start + count - 1])))
+        last = digest(genome_bytes(offspring(self.parents, self.seed, self.bred_from, self.scale, start + count - 1, 1)))
         return OffspringPayload(self.named, len(self.parents), self.seed, self.bred_from, self.scale, start, count,
                                 last, arr, self.params, self.maze).encode()
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import socket
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import zenoh
@@ -90,15 +91,34 @@ def add_zenoh_args(parser: argparse.ArgumentParser, default_mode: str | None = N
                    help=f"key prefix shared by a coordinator and its workers (default: {DEFAULT_NS})")
 
 
-def connect_by_default(args) -> None:
-    """A client that names no endpoint and no file connects to DEFAULT_CONNECT."""
-    if not args.connect and not args.listen and not args.zenoh_config:
-        args.connect = [DEFAULT_CONNECT]
+@dataclass(frozen=True)
+class ZenohFlags:
+    """The connection flags of `add_zenoh_args`, as a value."""
+
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    mode: str | None = None
+    zenoh_config: str | None = None
+    namespace: str = DEFAULT_NS
+
+    @classmethod
+    def of(cls, args) -> "ZenohFlags":
+        return cls(tuple(args.connect), tuple(args.listen), args.mode, args.zenoh_config, args.namespace)
+
+    def connecting_by_default(self) -> "ZenohFlags":
+        """A client that names no endpoint and no file connects to DEFAULT_CONNECT."""
+        if not self.connect and not self.listen and not self.zenoh_config:
+            return replace(self, connect=(DEFAULT_CONNECT,))
+        return self
+
+    def config(self, mode: str | None = None, give_up_s: float | None = None) -> zenoh.Config:
+        """The session's configuration (`mode` where the flags name none)."""
+        return make_config(mode=self.mode or mode, listen=self.listen, connect=self.connect,
+                           config_file=self.zenoh_config, give_up_s=give_up_s)
 
 
 def config_from_args(args, mode: str | None = None, give_up_s: float | None = None) -> zenoh.Config:
-    return make_config(mode=args.mode or mode, listen=args.listen, connect=args.connect,
-                       config_file=args.zenoh_config, give_up_s=give_up_s)
+    return ZenohFlags.of(args).config(mode, give_up_s)
 
 
 def endpoints(cfg: zenoh.Config, mode: str, keys=("connect/endpoints", "listen/endpoints")) -> list[str]:

@@ -12,6 +12,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from math import isqrt
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
@@ -26,7 +27,7 @@ from ..errors import CLIError, UsageError
 from ..ga.rundir import RunDir, RunDirError, read_history
 from ..model_commands import load_genome_arg, model_spec, positions_arg
 from ..pool.server import PoolError
-from ..pool.session import open_pool
+from ..pool.session import Transport, open_pool
 from ..pool.settings import PoolSettings
 from ..progress import Progress, eta_s, fmt_duration
 from ..spec import MAX_GENERATIONS, GASettings, RunSpec, add_spec_flags, given_flat
@@ -141,41 +142,87 @@ def _check_out(args, default: Path) -> Path:
     return out
 
 
-def _validate_common(args, positions: int) -> None:
+@dataclass(frozen=True)
+class SweepOptions:
+    """What `sweep` and `analyze` share, checked: sizes, seed, noise levels, output directory,
+    the basins' inputs and the pool."""
+
+    sizes: SweepSettings  # episodes, seed, grid
+    levels: tuple[float, ...]
+    out: Path
+    transport: Transport
+    inputs: tuple[int, int] = (0, 1)  # basins: the two initial inputs varied
+    in_process: bool = False
+    quiet: bool = False
+
+
+@dataclass(frozen=True)
+class SweepCommand:
+    """`coordinator sweep`'s arguments, checked: the genomes (by name) in the spec they are
+    swept in, and the sweep's own."""
+
+    options: SweepOptions
+    genomes: MappingProxyType  # name -> genome (read-only arrays)
+    spec: RunSpec
+    run_dir: Path | None  # --run's
+    kind: str
+    task: int | None = None  # basin
+    left: int = 15
+    right: int = 15
+
+
+@dataclass(frozen=True)
+class AnalyzeCommand:
+    """`coordinator analyze`'s arguments, checked: the run and its agents."""
+
+    options: SweepOptions
+    run: RunDir
+    agents: MappingProxyType  # label -> (generation, genome)
+
+
+def _frozen(genomes: dict) -> MappingProxyType:
+    for g in genomes.values():
+        (g[1] if isinstance(g, tuple) else g).flags.writeable = False
+    return MappingProxyType(dict(genomes))
+
+
+def _options(args, positions: int, default_out: Path) -> SweepOptions:
     """The options `sweep` and `analyze` share: sizes, seed, local workers, Zenoh flags."""
 
     st = settings_from_args(SweepSettings, args)
-    args.episodes, args.seed, args.grid = st.episodes, st.seed, st.grid
     for name in ("left", "right"):  # basins' tokens (sweep basin --left/--right)
         if getattr(args, name, 0) > positions:
             raise UsageError(f"--{name} {getattr(args, name)} is outside the maze's Positions 1..{positions}")
     workers = args.workers if args.workers is not None else (0 if args.connect else -1)  # --connect: join a pool
-    args._transport = validate_transport(args, settings_from_args(PoolSettings, args, workers=workers))
+    tr = validate_transport(args, settings_from_args(PoolSettings, args, workers=workers))
+    return SweepOptions(st, tuple(args.levels), _check_out(args, default_out), tr, tuple(args.inputs),
+                        args.in_process, args.quiet)
 
 
-def validate_sweep(args) -> None:
+def validate_sweep(args) -> SweepCommand:
     """Every argument of `coordinator sweep`, before anything is written (coordinator/argcheck.py)."""
-    args._genomes, args._spec, args._run_dir = _genomes(args)
-    positions = args._spec.maze.load().positions
-    _validate_common(args, positions)
+    genomes, spec, run_dir = _genomes(args)
+    positions = spec.maze.load().positions
+    o = _options(args, positions, run_dir / "analysis" if run_dir else Path("analysis"))
     if args.kind == "basin" and args.task is None:
         raise UsageError("sweep basin needs --task 1, 2 or 3")
-    _check_size(len(args._genomes) * _episodes_per_genome(args.kind, args.levels, args.episodes, positions, args.grid))
-    args._out = _check_out(args, args._run_dir / "analysis" if args._run_dir else Path("analysis"))
+    s = o.sizes
+    _check_size(len(genomes) * _episodes_per_genome(args.kind, o.levels, s.episodes, positions, s.grid))
+    return SweepCommand(o, _frozen(genomes), spec, run_dir, args.kind, args.task, args.left, args.right)
 
 
-def validate_analyze(args) -> None:
+def validate_analyze(args) -> AnalyzeCommand:
     """Every argument of `coordinator analyze`, before anything is written."""
     rd = _open_run(Path(args.run))
-    args._rundir, args._agents = rd, _agents_of_run(rd, args.agents)
+    agents = _agents_of_run(rd, args.agents)
     positions = rd.spec.maze.load().positions
-    _validate_common(args, positions)
-    per = sum(_episodes_per_genome(k, args.levels, args.episodes, positions, args.grid)
-              for k in ("default", "single", "task3"))
-    basins = sum(max(left, right) <= positions for k in range(len(args._agents))
+    o = _options(args, positions, Path(args.run) / "analysis")
+    s = o.sizes
+    per = sum(_episodes_per_genome(k, o.levels, s.episodes, positions, s.grid) for k in ("default", "single", "task3"))
+    basins = sum(max(left, right) <= positions for k in range(len(agents))
                  for _, left, right in (BASINS_AGENT1 if k == 0 else BASINS_OTHERS))
-    _check_size(len(args._agents) * per + basins * args.grid * args.grid)
-    args._out = _check_out(args, Path(args.run) / "analysis")
+    _check_size(len(agents) * per + basins * s.grid * s.grid)
+    return AnalyzeCommand(o, rd, _frozen(agents))
 
 
 def write_settings(out: Path, spec: RunSpec, **extra) -> dict:
@@ -218,25 +265,27 @@ def _inputs(v: str) -> tuple[int, int]:
 
 
 @contextmanager
-def _runner(args, genomes: dict[str, np.ndarray], spec: RunSpec, out: Path):
+def _runner(o: SweepOptions, genomes, spec: RunSpec):
     """A Sweeper in `spec`'s maze and parameters, on the pool (or in-process with --in-process).
     Its cache (`out/.cache`, per condition) lets a stopped sweep started again compute only
     what is missing; a sweep that ends well removes it."""
 
     g = np.stack(list(genomes.values()))
-    progress = SweepProgress(args.quiet)
+    seed, out = o.sizes.seed, o.out
+    progress = SweepProgress(o.quiet)
     cache = out / ".cache"
+
+    def describe():
+        return {"kind": "sweep", "name": f"{progress.label or 'sweep'}: {', '.join(genomes)}", "seed": seed,
+                "done": progress.done, "total": progress.total, "unit": "episode", "eta_s": progress.eta()}
+
     try:
-        if args.in_process:
-            yield Sweeper(g, args.seed, spec, cache_dir=cache, progress=progress, names=list(genomes))
+        if o.in_process:
+            yield Sweeper(g, seed, spec, cache_dir=cache, progress=progress, names=list(genomes))
         else:
-            with open_pool(args._transport, f"sweep-{uuid.uuid4().hex[:8]}", log_path=out / "workers.log") as server:
-                server.describe = lambda: {"kind": "sweep", "name": f"{progress.label or 'sweep'}: "
-                                                                   f"{', '.join(genomes)}",
-                                           "seed": args.seed, "done": progress.done, "total": progress.total,
-                                           "unit": "episode", "eta_s": progress.eta()}
-                yield Sweeper(g, args.seed, spec, cache_dir=cache, server=server, progress=progress,
-                              names=list(genomes))
+            with open_pool(o.transport, f"sweep-{uuid.uuid4().hex[:8]}", log_path=out / "workers.log",
+                           describe=describe) as server:
+                yield Sweeper(g, seed, spec, cache_dir=cache, server=server, progress=progress, names=list(genomes))
     finally:
         progress.close()  # a stopped sweep's line ended
     shutil.rmtree(cache, ignore_errors=True)
@@ -297,23 +346,24 @@ def run_basins(r: Sweeper, specs: list[tuple[int, str, int, int, int]], inputs, 
     return basins
 
 
-def cmd_sweep(args) -> int:
-    genomes, spec, run_dir, out = args._genomes, args._spec, args._run_dir, args._out
+def cmd_sweep(c: SweepCommand) -> int:
+    o, genomes, spec, run_dir = c.options, c.genomes, c.spec, c.run_dir
+    out, levels, episodes = o.out, list(o.levels), o.sizes.episodes
     out.mkdir(parents=True, exist_ok=True)
     names = list(genomes)
-    write_settings(out, spec, run=None if run_dir is None else str(run_dir), genomes=names, seed=args.seed,
-                   sweep=args.kind, levels=list(args.levels), episodes=args.episodes)
+    write_settings(out, spec, run=None if run_dir is None else str(run_dir), genomes=names, seed=o.sizes.seed,
+                   sweep=c.kind, levels=levels, episodes=episodes)
     try:
-        with _runner(args, genomes, spec, out) as r:
-            if args.kind == "default":
-                run_default(r, names, args.levels, args.episodes, out)
-            elif args.kind == "single":
-                run_single(r, names, args.levels, args.episodes, out)
-            elif args.kind == "task3":
-                run_task3(r, names, args.levels, args.episodes, out)
+        with _runner(o, genomes, spec) as r:
+            if c.kind == "default":
+                run_default(r, names, levels, episodes, out)
+            elif c.kind == "single":
+                run_single(r, names, levels, episodes, out)
+            elif c.kind == "task3":
+                run_task3(r, names, levels, episodes, out)
             else:
-                specs = [(k, f"{n}: task {args.task}", args.task, args.left, args.right) for k, n in enumerate(names)]
-                run_basins(r, specs, args.inputs, args.grid, out)
+                specs = [(k, f"{n}: task {c.task}", c.task, c.left, c.right) for k, n in enumerate(names)]
+                run_basins(r, specs, o.inputs, o.sizes.grid, out)
     except (ValueError, PoolError) as exc:
         raise CLIError(str(exc)) from None
     print(f"wrote {out}", file=sys.stderr)
@@ -342,21 +392,21 @@ def traces_of(genomes: dict, maze, params) -> dict:
     return traces
 
 
-def cmd_analyze(args) -> int:
+def cmd_analyze(c: AnalyzeCommand) -> int:
     from .figures import fig3_history, fig4_traces
     from .report import write_report
 
-    run_dir = Path(args.run)
-    rd, agents, out = args._rundir, args._agents, args._out
+    o, rd, agents = c.options, c.run, c.agents
+    run_dir, out, s = rd.path, o.out, o.sizes
     spec = rd.spec
     maze = spec.maze.load()
     names = list(agents)
     genomes = {n: agents[n][1] for n in names}
     out.mkdir(parents=True, exist_ok=True)
-    levels = args.levels
+    levels = list(o.levels)
     settings = write_settings(out, spec, run=str(run_dir), agents={n: agents[n][0] for n in names},
-                              seed=args.seed, levels=list(levels), episodes=args.episodes,
-                              basin_inputs=list(args.inputs), basin_grid=args.grid)
+                              seed=s.seed, levels=levels, episodes=s.episodes,
+                              basin_inputs=list(o.inputs), basin_grid=s.grid)
     t0 = time.monotonic()
     history = read_history(run_dir / "history.csv")
     figs = [("Fig. 3: score of the best individual of each generation (tasks 1-3 and total).",
@@ -366,7 +416,7 @@ def cmd_analyze(args) -> int:
     figs.append(("Fig. 4: trajectories and the three motor outputs, default condition and one arrangement of each task.",
                  fig4_traces(traces, maze.grid, out)[0]))
     try:
-        pd, ps, p3, episodes, steps = _analyze_sweeps(args, genomes, spec, names, levels, out, figs)
+        pd, ps, p3, episodes, steps = _analyze_sweeps(o, genomes, spec, names, levels, figs)
     except PoolError as exc:
         raise CLIError(str(exc)) from None
     numbers = [("maze", f"{settings['maze']['name']} ({maze.shape[0]} x {maze.shape[1]} cells, "
@@ -379,20 +429,21 @@ def cmd_analyze(args) -> int:
     page = write_report(out, figs, numbers, title=f"T-maze analysis of {run_dir.name}",
                         notes=f"Run directory {run_dir}, analysed in its own maze ({settings['maze']['name']}) "
                               f"with its own model parameters (analysis.json). Agents: {', '.join(names)}. "
-                              f"Noise levels {levels}, {args.episodes} episodes per noisy setting, seed {args.seed}.")
+                              f"Noise levels {levels}, {s.episodes} episodes per noisy setting, seed {s.seed}.")
     print(f"wrote {page}", file=sys.stderr)
     return 0
 
 
-def _analyze_sweeps(args, genomes, spec, names, levels, out, figs):
-    with _runner(args, genomes, spec, out) as r:
-        pd = run_default(r, names, levels, args.episodes, out)
+def _analyze_sweeps(o: SweepOptions, genomes, spec, names, levels, figs):
+    out, episodes = o.out, o.sizes.episodes
+    with _runner(o, genomes, spec) as r:
+        pd = run_default(r, names, levels, episodes, out)
         figs.append(("Fig. 5: judgment probabilities in the default condition (no token) against noise.",
                      out / "fig5_default.png"))
-        ps = run_single(r, names, levels, args.episodes, out)
+        ps = run_single(r, names, levels, episodes, out)
         figs.append(("Fig. 6: judgments in tasks 1 and 2 at every Position, without and with noise.",
                      out / "fig6_single.png"))
-        p3 = run_task3(r, names, levels, args.episodes, out)
+        p3 = run_task3(r, names, levels, episodes, out)
         figs.append(("Fig. 7: judgment probabilities in task 3 for every pair of Positions, without and with noise.",
                      out / "fig7_task3.png"))
         specs = []
@@ -401,7 +452,7 @@ def _analyze_sweeps(args, genomes, spec, names, levels, out, figs):
                 if max(left, right) <= r.positions:
                     tag = ", ".join(f"{t}@{p}" for t, p in (("L", left), ("R", right)) if p)
                     specs.append((k, f"{n}: task {task}, {tag}", task, left, right))
-        run_basins(r, specs, args.inputs, args.grid, out)
+        run_basins(r, specs, o.inputs, o.sizes.grid, out)
         figs.append(("Fig. 8: basins of judgment over two initial inputs (grey none, blue left, red right).",
                      out / "fig8_basins.png"))
         figs.append(("Fig. 9: choice response curves: P(right) in task 3 against d = Position(R) - Position(L).",
@@ -427,8 +478,6 @@ def _report_numbers(numbers, names, levels, hi, pd, ps, p3):
 
 
 def add_commands(sub) -> None:
-
-
     def common(p):
         add_flags(p, SweepSettings)
         p.add_argument("--levels", type=_levels, default=LEVELS, help="noise levels (default: 0,0.1,...,0.5)")
@@ -451,10 +500,10 @@ def add_commands(sub) -> None:
     s.add_argument("--right", type=positions_arg, default=15, help="basin: token R Position")
     common(s)
     add_spec_flags(s, ("model", "maze"))
-    s.set_defaults(func=cmd_sweep, _validate=validate_sweep, _parser=s)
+    s.set_defaults(value_of=validate_sweep, main=cmd_sweep)
 
     a = sub.add_parser("analyze", help="every sweep and figure of the paper for a run, plus report.html")
     a.add_argument("run", metavar="RUN_DIR")
     a.add_argument("--agents", type=_gens, default=None, help="generations of the agents (default: 100 and the last)")
     common(a)
-    a.set_defaults(func=cmd_analyze, _validate=validate_analyze, _parser=a)
+    a.set_defaults(value_of=validate_analyze, main=cmd_analyze)

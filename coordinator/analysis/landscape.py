@@ -32,7 +32,7 @@ from ..errors import CLIError
 from ..ga.ga import GA
 from ..inprocess import pool_client
 from ..pool.server import PoolError
-from ..pool.session import open_pool
+from ..pool.session import Transport, open_pool
 from ..pool.settings import PoolSettings
 from ..progress import Progress, fmt_duration
 from ..spec import MAX_POPULATION, RunSpec, add_spec_flags
@@ -94,13 +94,14 @@ class Landscape:
         self.ga_settings = replace(spec.ga, population=n, elites=min(spec.ga.elites, n))
         self.maze = spec.maze.load()
         self.ga = GA(self.ga_settings, self.maze.positions)
-        self.genomes = self.ga.init().given
+        self.first = self.ga.init()
+        self.genomes = self.first.given
         self.agent_steps = 0
 
     def scores(self, params: ModelParams) -> np.ndarray:
         """(n, 4) task scores and totals under `params`, as the run's generation 1 gets them."""
         s = self.ga_settings
-        arr = None if self.ga.per_genome else self.ga.arrangements(1)
+        arr = self.ga.ask(self.first).arrangements
         work = GAWork(self.n, s.seed, 1, s.trials, arr, params, self.spec.maze.text, genomes=self.genomes)
         label = f"scoring ({params.gate}, {params.crashes})"
         sub = self.client.run(work, "landscape-ga", progress=lambda d, t: self._show(label, d, t, "genomes"))
@@ -169,38 +170,51 @@ def summary(totals: np.ndarray, sides: np.ndarray, at_least=AT_LEAST) -> dict:
     return out
 
 
-def cmd_landscape(args) -> int:
-    spec, n = args._spec, args._settings.genomes
-    progress = Progress(args.quiet, tty_s=0.2, plain_s=30.0)
+@dataclass(frozen=True)
+class LandscapeCommand:
+    """`coordinator landscape`'s arguments, checked."""
+
+    settings: LandscapeSettings
+    spec: RunSpec  # the GA's initial-population settings, the model and the maze
+    transport: Transport
+    at: tuple[int, ...] = AT_LEAST  # totals to count genomes at or above
+    json: bool = False
+    in_process: bool = False
+    quiet: bool = False
+
+
+def cmd_landscape(c: LandscapeCommand) -> int:
+    spec, n = c.spec, c.settings.genomes
+    progress = Progress(c.quiet, tty_s=0.2, plain_s=30.0)
     t0 = time.monotonic()
     try:
-        if args.in_process:
-            result = _landscape(spec, n, pool_client(None), progress, args, {})
+        if c.in_process:
+            result = _landscape(c, pool_client(None), progress, {})
         else:
-            with open_pool(args._transport, f"landscape-{uuid.uuid4().hex[:8]}") as server:
-                shown = {"kind": "sweep", "name": f"landscape of {n:,} genomes", "seed": spec.ga.seed, "done": 0,
-                         "total": 0, "unit": "genome", "eta_s": None}  # what the progress line shows, for status
-                server.describe = lambda: shown
-                result = _landscape(spec, n, pool_client(server), progress, args, shown)
+            shown = {"kind": "sweep", "name": f"landscape of {n:,} genomes", "seed": spec.ga.seed, "done": 0,
+                     "total": 0, "unit": "genome", "eta_s": None}  # what the progress line shows, for status
+            with open_pool(c.transport, f"landscape-{uuid.uuid4().hex[:8]}", describe=lambda: shown) as server:
+                result = _landscape(c, pool_client(server), progress, shown)
     except (ValueError, PoolError) as exc:
         raise CLIError(str(exc)) from None
     finally:
         progress.close()
     result["seconds"] = round(time.monotonic() - t0, 1)
-    if args.json:
+    if c.json:
         print(json.dumps(result, indent=2))
     else:
         print(_text(result))
     return 0
 
 
-def _landscape(spec, n, client, progress, args, shown: dict) -> dict:
+def _landscape(c: LandscapeCommand, client, progress, shown: dict) -> dict:
+    spec, n = c.spec, c.settings.genomes
     land = Landscape(spec, n, client, progress, shown)
     sides = land.one_sided()
     readings = []
-    for params in readings_of(spec, args._settings.all_readings):
+    for params in readings_of(spec, c.settings.all_readings):
         totals = land.scores(params)[:, 3]
-        readings.append({"gate": params.gate, "crashes": params.crashes, **summary(totals, sides, args.at),
+        readings.append({"gate": params.gate, "crashes": params.crashes, **summary(totals, sides, c.at),
                          "paper_agent1": paper_agent1(params, spec.ga.trials)})
     s = spec.ga
     return {"maze": spec.maze.name, "genomes": n, "seed": s.seed, "init_weight": s.init_weight, "init_eta": s.init_eta,
@@ -249,11 +263,12 @@ def _at(v: str) -> tuple[int, ...]:
     return vals
 
 
-def validate_landscape(args) -> None:
-    args._settings = settings_from_args(LandscapeSettings, args)
-    args._spec = spec_from_flags(args)
+def validate_landscape(args) -> LandscapeCommand:
+    settings = settings_from_args(LandscapeSettings, args)
+    spec = spec_from_flags(args)
     workers = args.workers if args.workers is not None else (0 if args.connect else -1)
-    args._transport = validate_transport(args, settings_from_args(PoolSettings, args, workers=workers))
+    tr = validate_transport(args, settings_from_args(PoolSettings, args, workers=workers))
+    return LandscapeCommand(settings, spec, tr, args.at, args.json, args.in_process, args.quiet)
 
 
 def add_commands(sub) -> None:
@@ -267,4 +282,4 @@ def add_commands(sub) -> None:
     p.add_argument("--quiet", action="store_true")
     add_spec_flags(p)
     add_zenoh_args(p)
-    p.set_defaults(func=cmd_landscape, _validate=validate_landscape, _parser=p)
+    p.set_defaults(value_of=validate_landscape, main=cmd_landscape)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 from common.settings import SettingsError, add_flags, from_mapping, given, load_toml, to_mapping
@@ -12,6 +13,7 @@ from common.wire.zconfig import ZenohConfigError, add_zenoh_args
 from ..argcheck import validate_transport
 from ..errors import CLIError, UsageError
 from ..pool.server import PoolError
+from ..pool.session import Transport
 from ..pool.settings import PoolSettings
 from ..spec import MAX_GENERATIONS, RunSpec, add_spec_flags, given_flat
 from .run import run
@@ -45,7 +47,24 @@ def settings_of(args) -> tuple[RunSpec, PoolSettings]:
     return spec, pool
 
 
-def validate(args) -> None:
+@dataclass(frozen=True)
+class RunCommand:
+    """`coordinator run`'s arguments, checked."""
+
+    spec: RunSpec  # defaults < --config < flags
+    transport: Transport
+    out: Path  # the parent of run directories
+    resume: Path | None  # the run directory to go on with
+    quiet: bool = False
+    jsonl: bool = False
+    stop_after: int | None = None  # (tests) stop after this many generations
+
+    @property
+    def run_dir(self) -> Path:
+        return self.resume if self.resume is not None else self.out / self.spec.run_name
+
+
+def validate(args) -> RunCommand:
     """Every argument of `coordinator run`, before anything is written (coordinator/argcheck.py)."""
 
     if args.resume:
@@ -54,18 +73,16 @@ def validate(args) -> None:
             raise UsageError("--resume takes the run's settings from RUN_DIR/settings.json; drop " + ", ".join(flags))
     if args.stop_after is not None and not 1 <= args.stop_after <= MAX_GENERATIONS:
         raise UsageError(f"--stop-after {args.stop_after} is outside its range 1..{MAX_GENERATIONS}")
-    args._spec, pool = settings_of(args)  # each flag is in its bounds already; with the file: one line
-    args._transport = validate_transport(args, pool)
+    spec, pool = settings_of(args)  # each flag is in its bounds already; with the file: one line
+    return RunCommand(spec, validate_transport(args, pool), Path(args.out), Path(args.resume) if args.resume else None,
+                      args.quiet, args.jsonl, args.stop_after)
 
 
-def cmd_run(args) -> int:
-    if not hasattr(args, "_transport"):
-        validate(args)
-    spec, tr = args._spec, args._transport
-    run_dir = Path(args.resume) if args.resume else Path(args.out) / spec.run_name
+def cmd_run(c: RunCommand) -> int:
+    run_dir = c.run_dir
     try:
-        summary = run(spec, tr, out=Path(args.out), resume=Path(args.resume) if args.resume else None,
-                      quiet=args.quiet, jsonl=args.jsonl, stop_after=args.stop_after)
+        summary = run(c.spec, c.transport, out=c.out, resume=c.resume, quiet=c.quiet, jsonl=c.jsonl,
+                      stop_after=c.stop_after)
     except RUN_ERRORS as exc:
         raise CLIError(str(exc)) from None
     except KeyboardInterrupt:
@@ -73,7 +90,7 @@ def cmd_run(args) -> int:
             print(f"coordinator run: interrupted; go on with: coordinator run --resume {run_dir}", file=sys.stderr)
             return 130
         raise
-    if args.jsonl:
+    if c.jsonl:
         print(json.dumps({"summary": summary}), flush=True)
     else:
         print(f"run {summary['run_dir']}: {summary['generations']} generations, {speed_text(summary)}, "
@@ -93,5 +110,5 @@ def add_commands(sub) -> None:
     add_spec_flags(r)
     add_flags(r, PoolSettings, "local pool")
     add_zenoh_args(r)
-    r.set_defaults(func=cmd_run, _validate=validate, _parser=r)
+    r.set_defaults(value_of=validate, main=cmd_run)
 

@@ -212,19 +212,16 @@ class GARun:
         ask = ga.ask(state)
         # a bred generation's rows are never needed here, only each item's last row to check it
         return GAWork(ask.n, ask.seed, ask.generation, ask.trials, ask.arrangements, spec.model, spec.maze.text,
-                      genomes=ask.given, parents=ask.parents, scale=ask.scale, bred_from=ask.bred_from,
-                      rows=lambda idx: ga.rows(state, idx))
+                      genomes=ask.given, parents=ask.parents, scale=ask.scale, bred_from=ask.bred_from)
 
     def submit(self, client: PoolClient) -> Submission:
         """Open the batch that scores the current generation."""
         state, ga = self.state, self.ga
-
-        def elites(results):  # the units the next generation breeds from: confirmed by the coordinator
-            return ga.rank(state, results["scores"][:, 3])[:ga.elites]
-
         self.t0 = time.monotonic()
         self.client = client
-        self.submission = client.submit(self.work(state), f"ga-{self.spec.run_name}", critical=elites)
+        # the units the next generation breeds from (GA.elites) are confirmed by the coordinator
+        self.submission = client.submit(self.work(state), f"ga-{self.spec.run_name}",
+                                        critical=lambda results: ga.elites(state, results["scores"][:, 3]))
         return self.submission
 
     def audit(self) -> bool:

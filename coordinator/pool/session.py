@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 import zenoh
 
 from common.ops import Call, StillWaiting
-from common.wire.keys import DEFAULT_NS, check_ns
-from common.wire.zconfig import free_port, make_config
+from common.wire.keys import check_ns
+from common.wire.zconfig import ZenohFlags, free_port, make_config
 
 from .local import start_workers, stop_workers
 from .policy import ItemPolicy
@@ -22,31 +22,33 @@ from .settings import PoolSettings
 log = logging.getLogger("coordinator")
 
 
-@dataclass
+@dataclass(frozen=True)
 class Transport:
-    """PoolSettings plus the Zenoh connection flags shared by every command (common/wire/zconfig.py)."""
+    """PoolSettings plus the Zenoh connection flags shared by every command (common/wire/zconfig.py:
+    no --listen, --connect or file: a router on a free loopback port)."""
 
     pool: PoolSettings = field(default_factory=PoolSettings)
-    listen: list = field(default_factory=list)  # default: a free loopback port, as a router
-    connect: list = field(default_factory=list)  # join an existing Zenoh network instead
-    mode: str | None = None
-    zenoh_config: str | None = None
-    namespace: str = DEFAULT_NS
+    zenoh: ZenohFlags = field(default_factory=ZenohFlags)
 
     @classmethod
     def from_args(cls, args, pool: PoolSettings) -> "Transport":
-        tr = cls(pool, list(args.listen), list(args.connect), args.mode, args.zenoh_config, args.namespace)
+        tr = cls(pool, ZenohFlags.of(args))
         check_ns(tr.namespace)
         return tr
 
+    @property
+    def namespace(self) -> str:
+        return self.zenoh.namespace
+
     def session_config(self) -> tuple[zenoh.Config, list[str]]:
         """The job's Zenoh config and the endpoints local workers should connect to."""
-        listen, connect, mode = list(self.listen), list(self.connect), self.mode
-        if not listen and not connect and not self.zenoh_config:
+        z = self.zenoh
+        listen, connect, mode = list(z.listen), list(z.connect), z.mode
+        if not listen and not connect and not z.zenoh_config:
             listen = [f"tcp/127.0.0.1:{free_port()}"]
-        if mode is None and not (self.zenoh_config and not listen and not connect):
+        if mode is None and not (z.zenoh_config and not listen and not connect):
             mode = "client" if connect and not listen else "router"  # else: the file decides
-        cfg = make_config(mode=mode, listen=listen, connect=connect, config_file=self.zenoh_config)
+        cfg = make_config(mode=mode, listen=listen, connect=connect, config_file=z.zenoh_config)
         worker_eps = connect if connect else [ep.replace("0.0.0.0", "127.0.0.1") for ep in listen]
         return cfg, worker_eps
 
@@ -67,7 +69,7 @@ def open_pool(transport: Transport, job: str, events=None, log_path=None, descri
     a client can then create its files only after start-up has succeeded.  `describe()` is what
     the job tells `coordinator status` (PoolServer.describe)."""
     zcfg, worker_eps = transport.session_config()
-    where = ", ".join(transport.connect) or "the configured endpoints"
+    where = ", ".join(transport.zenoh.connect) or "the configured endpoints"
     unopened = StillWaiting(  # zenoh.open waits for ever for a router that refuses or is absent
         lambda _: log.warning("still waiting to reach the Zenoh network at %s (check endpoints, TLS, credentials)",
                               where), 10.0).start("zenoh-unopened")
@@ -87,7 +89,7 @@ def open_pool(transport: Transport, job: str, events=None, log_path=None, descri
         try:
             if callable(log_path):
                 log_path = log_path()
-            procs = start_workers(n_local, worker_eps, transport.namespace, transport.zenoh_config, log_path=log_path,
+            procs = start_workers(n_local, worker_eps, transport.namespace, transport.zenoh.zenoh_config, log_path=log_path,
                                   identities=server.local_identities(n_local), threads=threads)
             server.started_local(n_local if procs is not None else 0)
             if events:

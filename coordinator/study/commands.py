@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 from common.settings import SettingsError, add_flags
@@ -13,12 +14,25 @@ from common.wire.zconfig import add_zenoh_args
 from ..argcheck import settings_from_args, validate_transport
 from ..errors import CLIError, UsageError
 from ..ga.commands import RUN_ERRORS, speed_text
+from ..pool.session import Transport
 from ..pool.settings import PoolSettings
 from .run import StudyError, run_study
-from .spec import MAX_SEEDS, load_study
+from .spec import MAX_SEEDS, StudySpec, load_study
 
 
-def validate(args) -> None:
+@dataclass(frozen=True)
+class StudyCommand:
+    """`coordinator study`'s arguments, checked."""
+
+    study: StudySpec  # the file, with only the --cell cells if given
+    out: Path  # the study directory
+    transport: Transport
+    concurrency: int | None = None  # runs in flight (None: enough to keep every worker busy)
+    quiet: bool = False
+    json: bool = False
+
+
+def validate(args) -> StudyCommand:
     """Every argument of `coordinator study` and every run of its file, before anything is
     written (coordinator/argcheck.py)."""
 
@@ -35,8 +49,8 @@ def validate(args) -> None:
     out = Path(args.out) if args.out else Path("studies") / study.name
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a directory")
-    args._study, args._out = study, out
-    args._transport = validate_transport(args, settings_from_args(PoolSettings, args))
+    return StudyCommand(study, out, validate_transport(args, settings_from_args(PoolSettings, args)),
+                        args.concurrency, args.quiet, args.json)
 
 
 def only_cells(study, names: list[str]):
@@ -50,13 +64,12 @@ def only_cells(study, names: list[str]):
     return dataclasses.replace(study, cells=tuple(c for c in study.cells if c.name in names))
 
 
-def cmd_study(args) -> int:
-    study, out, tr = args._study, args._out, args._transport
+def cmd_study(c: StudyCommand) -> int:
     try:
-        summary = run_study(study, out, tr, concurrency=args.concurrency, quiet=args.quiet)
+        summary = run_study(c.study, c.out, c.transport, concurrency=c.concurrency, quiet=c.quiet)
     except (StudyError, *RUN_ERRORS) as exc:
         raise CLIError(str(exc)) from None
-    if args.json:
+    if c.json:
         print(json.dumps(summary))
     else:
         print(f"study {summary['study']}: {summary['runs']} runs ({summary['computed']} computed now), "
@@ -77,4 +90,4 @@ def add_commands(sub) -> None:
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     add_flags(s, PoolSettings, "local pool")
     add_zenoh_args(s)
-    s.set_defaults(func=cmd_study, _validate=validate, _parser=s)
+    s.set_defaults(value_of=validate, main=cmd_study)
