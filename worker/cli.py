@@ -21,6 +21,7 @@ from common.exit import entry_point
 from common.ops import LOG_LEVELS, MAX_PROCESSES
 from common.settings import SettingsError, add_flags, check, from_flags, setting
 from common.wire.envelope import LOCAL_IDENTITIES_ENV, LocalIdentity, ProtocolError
+from common.wire.jobkey import key_file_error, read_key
 from common.wire.keys import check_ns
 from common.wire.zconfig import ZenohConfigError, ZenohFlags, add_zenoh_args, endpoints
 
@@ -46,6 +47,8 @@ class WorkerSettings:
     parent_pid: int | None = setting(None, "stop when this process is gone (set by a coordinator for its local "
                                      "workers)", lo=1, hi=MAX_PID)
     max_items: int | None = setting(None, "stop after this many items (tests)", lo=1, hi=2**62, hidden=True)
+    key: str | None = setting(None, "a job's worker key file (RUN_DIR/worker.key): serve only that job (or study), "
+                              "trusted as one of its own", check=key_file_error)
     log_level: str = setting("INFO", "what the worker logs", choices=LOG_LEVELS)
 
     def __post_init__(self):
@@ -156,7 +159,8 @@ def _child(cmd: WorkerCommand, index: int, spawned: bool = True, parent: int | N
             try:
                 threads = compute_threads(s)
                 serve(session, ns, worker_id, functools.partial(prepare, threads=threads), stop,
-                      s.max_items, watch, identities=[identity] if identity is not None else [], threads=threads)
+                      s.max_items, watch, identities=[identity] if identity is not None else [], threads=threads,
+                      job_key=None if s.key is None else read_key(s.key))
             except OverBudget:
                 logging.getLogger("worker").error("an item ran over its time budget; this process exits so that "
                                                   "a fresh one takes over (the kernel cannot be interrupted)")

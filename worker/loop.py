@@ -22,6 +22,7 @@ session that answers "no work", garbage or bogus items gets its share of the wor
 no more (`Sessions` logs once a job answered by several sessions)."""
 from __future__ import annotations
 
+import hmac
 import logging
 import signal
 import threading
@@ -35,7 +36,8 @@ import zenoh
 from common.ops import StillWaiting, ThrottledLog
 from common.wire import keys
 from common.wire.codec import digest as blob_name
-from common.wire.envelope import MAX_PROOFS, Credential, Item, NoWork, ProtocolError, Proof, Request, Result, decode_reply
+from common.wire.envelope import (MAX_PROOFS, Credential, Item, NoWork, ProtocolError, Proof, Request, Result, decode_reply,
+                                  member_mac)
 
 log = logging.getLogger("worker")
 
@@ -135,11 +137,14 @@ class Credentials:
     -> credential and the last request counter): a request to one session of a job carries the
     proof of the identity that session gave, an idle poll of every job the proofs of the
     (job, session) pairs heard from most recently.  Each proof names its session, so that an
-    identity a rogue hands out for a real job's id never stands in for the real one."""
+    identity a rogue hands out for a real job's id never stands in for the real one.  With a job
+    key (`worker --key`), every proof also shows the key, and only items whose job proves it back
+    are taken (`admits`): the worker serves that job alone."""
 
-    def __init__(self, most: int = 1000, declare=None):
+    def __init__(self, most: int = 1000, declare=None, job_key: bytes | None = None):
         self.data: OrderedDict[tuple, list] = OrderedDict()
         self.most = most
+        self.job_key = job_key
         self.declare = declare  # (job, credential) -> the identity's liveliness token, held while it is known
         self.tokens: dict[tuple, object] = {}
 
@@ -181,8 +186,18 @@ class Credentials:
             entry = self.data.get((j, sid))
             if entry is not None:
                 entry[1] += 1
-                out.append(Proof.make(j, entry[0], entry[1], sid))
+                out.append(Proof.make(j, entry[0], entry[1], sid, self.job_key))
         return out
+
+    def admits(self, msg, session: str | None) -> bool:
+        """Whether a job's reply may be served: always without a key; with one, only when the
+        reply proves the key back for the identity that session gave us."""
+        if self.job_key is None:
+            return True
+        entry = self.data.get((msg.job, session))
+        if entry is None or msg.ack is None:
+            return False
+        return hmac.compare_digest(msg.ack, member_mac(self.job_key, msg.job, entry[0].id, session, "ack"))
 
 
 class Sessions:
@@ -305,6 +320,12 @@ class Answers:
             self.sessions.seen(msg.job, sid)
         if self.creds is not None and msg.auth is not None:
             self.creds.learn(msg.job, sid, msg.auth)
+        if self.creds is not None and not self.creds.admits(msg, sid):
+            if msg.auth is None:  # (a first contact's answer cannot prove it yet)
+                _refused(logging.WARNING, "job %s (session %s) does not prove the worker key: it is not served "
+                                          "(is it the job whose RUN_DIR/worker.key was given?)", msg.job, sid)
+            if isinstance(msg, Item):  # refused: it costs its decode and nothing more
+                return to is not None
         if isinstance(msg, Item):
             self.items.append((msg, sid))
         else:
@@ -556,20 +577,22 @@ class Hand:
 
 
 def serve(session: zenoh.Session, ns: str, worker_id: str, prepare, stop: threading.Event | None = None,
-          max_items: int | None = None, watch: NoJobWatch | None = None, identities=(), threads: int = 1) -> int:
+          max_items: int | None = None, watch: NoJobWatch | None = None, identities=(), threads: int = 1,
+          job_key: bytes | None = None) -> int:
     """Serve until `stop` is set (or `max_items` items are done); returns the items done.
     `prepare(kind, body, fetch) -> Job` is the compute function (see prepare_item), its pieces
     computed on `threads` threads;
     an item over its time budget is reported to its job and raises OverBudget.  While no job
     answers, `watch` (by default a NoJobWatch started here) warns.  `identities` (LocalIdentity)
-    are the ones a job gave this process at its start.  See Serving for the steps."""
+    are the ones a job gave this process at its start; with `job_key` (a job's worker key) it
+    serves only the jobs that hold that key, as one of theirs.  See Serving for the steps."""
     stop = stop or threading.Event()
     own_watch = watch is None
     if own_watch:
         watch = NoJobWatch(ns=ns).start()
     watch.session = session
     token = session.liveliness().declare_token(keys.worker_token(ns, worker_id))  # keep alive (counts us)
-    serving = Serving(session, ns, worker_id, prepare, stop, watch, threads)
+    serving = Serving(session, ns, worker_id, prepare, stop, watch, threads, job_key)
     for ident in identities:  # its counter starts at the clock: a restarted process still counts upward
         serving.creds.learn(ident.job, ident.session, ident.cred, time.time_ns())
     try:
@@ -598,7 +621,7 @@ class Serving:
     it has work."""
 
     def __init__(self, session: zenoh.Session, ns: str, worker_id: str, prepare, stop: threading.Event,
-                 watch: NoJobWatch, threads: int = 1):
+                 watch: NoJobWatch, threads: int = 1, job_key: bytes | None = None):
         self.session, self.ns, self.worker_id, self.prepare, self.stop, self.watch = \
             session, ns, worker_id, prepare, stop, watch
         self.hand = Hand()
@@ -609,7 +632,8 @@ class Serving:
         self.sessions = Sessions()
         self.blobs = BlobCache()
         self.creds = Credentials(declare=lambda job, cred: session.liveliness().declare_token(
-            keys.identity_token(ns, job, cred.id, cred.alive_tag(job))))
+            keys.identity_token(ns, job, cred.id, cred.alive_tag(job))), job_key=job_key)
+        self.keyed = job_key is not None
         self.poll: Poll | None = None  # the waiting request to every job in flight
         self.turn_due, self.turn_wait = 0.0, 0.0  # when a busy worker may poll again, and the back-off
         self.kernel = Kernel(threads)
@@ -637,7 +661,7 @@ class Serving:
             self.poll = None
 
     def new_poll(self) -> Poll:
-        req = Request(self.worker_id, wait=True, auth=self.creds.proofs())
+        req = Request(self.worker_id, wait=True, auth=self.creds.proofs(), keyed=self.keyed)
         return Poll(self.session, self.ns, req.encode(), self.watch, self.sessions, self.creds)
 
     def idle(self) -> None:
@@ -719,7 +743,7 @@ class Serving:
         """Ask the item's session for its next item, handing in the session's previous result:
         (the query, the result it carries)."""
         carried = self.held.pop((item.job, sid), None)
-        req = Request(self.worker_id, carried, auth=self.creds.proofs(item.job, sid), to=sid)
+        req = Request(self.worker_id, carried, auth=self.creds.proofs(item.job, sid), to=sid, keyed=self.keyed)
         return query(self.session, keys.job_work(self.ns, item.job), req.encode(), DELIVER_TIMEOUT_S,
                      everyone=True), carried
 
@@ -760,7 +784,7 @@ class Serving:
         """Send a result to the session `to` of `job` that leased its item, with retries; returns
         what that session answered with ((item, session) pairs, no-work answers, answers)."""
         for attempt in range(DELIVER_TRIES):
-            payload = Request(self.worker_id, result, auth=self.creds.proofs(job, to), to=to).encode()
+            payload = Request(self.worker_id, result, auth=self.creds.proofs(job, to), to=to, keyed=self.keyed).encode()
             answer = ask(self.session, keys.job_work(self.ns, job), payload, DELIVER_TIMEOUT_S, to, self.watch,
                          self.sessions, self.creds)
             if answer[2]:

@@ -42,6 +42,11 @@ MAC_BYTES = 16  # a Proof's HMAC-SHA256, cut to this
 MAX_PROOFS = 32  # proofs one request may carry (one per job the worker knows)
 MAX_COUNTER = 2**62
 MAX_SESSION = 32  # hex digits of a Zenoh session id (16 bytes)
+JOB_KEY_BYTES = 32  # a job's worker key (RUN_DIR/worker.key): whoever holds it is a member of the job
+
+
+def _optional_mac(obj: dict, key: str, name: str, what: str) -> "bytes | None":
+    return None if obj.get(key) is None else _sized(obj, key, MAC_BYTES, name, what)
 
 
 def _sized(obj: dict, key: str, size: int, name: str, what: str = "message") -> bytes:
@@ -134,6 +139,14 @@ def proof_mac(key: bytes, job: str, ident: int, n: int) -> bytes:
     return hmac.new(bytes(key), f"{job}\0{int(ident)}\0{int(n)}".encode(), hashlib.sha256).digest()[:MAC_BYTES]
 
 
+def member_mac(job_key: bytes, job: str, ident: int, session: str | None, side: str) -> bytes:
+    """What proves the job's worker key without sending it, for identity `ident` of `job` at
+    `session`: the worker's proof (`side` "member", in its Proof) and the job's answer ("ack", in
+    its replies).  Bound to one identity of one session, neither is of use to anyone else."""
+    text = f"{side}\0{job}\0{int(ident)}\0{session or ''}".encode()
+    return hmac.new(bytes(job_key), text, hashlib.sha256).digest()[:MAC_BYTES]
+
+
 @dataclass
 class Proof:
     """Worker -> job, in every request after the first: "I am identity `id` of `job`", with a
@@ -148,16 +161,21 @@ class Proof:
     n: int
     mac: bytes
     to: str | None = None
+    member: bytes | None = None  # a worker holding the job's key: member_mac(key, job, id, to, "member")
 
     @classmethod
-    def make(cls, job: str, cred: Credential, n: int, to: str | None = None) -> "Proof":
-        return cls(job, cred.id, n, proof_mac(cred.key, job, cred.id, n), to)
+    def make(cls, job: str, cred: Credential, n: int, to: str | None = None, job_key: bytes | None = None) -> "Proof":
+        member = None if job_key is None else member_mac(job_key, job, cred.id, to, "member")
+        return cls(job, cred.id, n, proof_mac(cred.key, job, cred.id, n), to, member)
 
     def valid(self, key: bytes) -> bool:
         return hmac.compare_digest(proof_mac(key, self.job, self.id, self.n), self.mac)
 
     def to_obj(self) -> dict:
-        return {"job": self.job, "id": int(self.id), "n": int(self.n), "mac": bytes(self.mac), "to": self.to}
+        obj = {"job": self.job, "id": int(self.id), "n": int(self.n), "mac": bytes(self.mac), "to": self.to}
+        if self.member is not None:  # a field added later: a proof without it is the bytes it always was
+            obj["member"] = bytes(self.member)
+        return obj
 
     @classmethod
     def from_obj(cls, obj) -> "Proof":
@@ -165,7 +183,8 @@ class Proof:
             raise ProtocolError("proof is not a map")
         mac = _sized(obj, "mac", MAC_BYTES, "proof mac", "proof")
         return cls(chunk(obj, "job", "job id"), count(obj, "id", MAX_ITEM_ID, "proof"),
-                   count(obj, "n", MAX_COUNTER, "proof"), mac, session_id(obj, "to", "proof"))
+                   count(obj, "n", MAX_COUNTER, "proof"), mac, session_id(obj, "to", "proof"),
+                   _optional_mac(obj, "member", "proof member mac", "proof"))
 
 
 def _credential(obj: dict) -> "Credential | None":
@@ -182,11 +201,15 @@ class Item:
     kind: str  # what the body is ("ga", "episodes")
     body: bytes
     auth: Credential | None = None  # the identity the job gives the asker (first contact only)
+    ack: bytes | None = None  # to a member of the job (it proved the job's key): member_mac(key, job, id, session, "ack")
 
     def encode(self) -> bytes:
-        return pack({"v": VERSION, "t": "item", "job": self.job, "item": int(self.item), "batch": int(self.batch),
-                     "lease": bytes(self.lease), "kind": self.kind, "body": bytes(self.body),
-                     "auth": None if self.auth is None else self.auth.to_obj()})
+        obj = {"v": VERSION, "t": "item", "job": self.job, "item": int(self.item), "batch": int(self.batch),
+               "lease": bytes(self.lease), "kind": self.kind, "body": bytes(self.body),
+               "auth": None if self.auth is None else self.auth.to_obj()}
+        if self.ack is not None:
+            obj["ack"] = bytes(self.ack)
+        return pack(obj)
 
     @classmethod
     def decode(cls, data: bytes) -> "Item":
@@ -197,7 +220,7 @@ class Item:
         lease = _sized(obj, "lease", LEASE_BYTES, "lease token")
         return cls(job=chunk(obj, "job", "job id"), item=count(obj, "item", MAX_ITEM_ID),
                    batch=count(obj, "batch", MAX_ITEM_ID), lease=lease, kind=_kind(obj),
-                   body=get(obj, "body", bytes), auth=_credential(obj))
+                   body=get(obj, "body", bytes), auth=_credential(obj), ack=_optional_mac(obj, "ack", "ack", "item"))
 
 
 @dataclass
@@ -258,11 +281,15 @@ class Request:
     wait: bool = False
     auth: list = field(default_factory=list)  # Proofs, one per job the worker has an identity of
     to: str | None = None
+    keyed: bool = False  # the worker holds a job key: no item until a job's proof of it holds (Proof.member)
 
     def encode(self) -> bytes:
-        return pack({"v": VERSION, "t": "req", "worker": self.worker, "wait": bool(self.wait),
-                     "result": None if self.result is None else self.result.to_obj(),
-                     "auth": [p.to_obj() for p in self.auth], "to": self.to})
+        obj = {"v": VERSION, "t": "req", "worker": self.worker, "wait": bool(self.wait),
+               "result": None if self.result is None else self.result.to_obj(),
+               "auth": [p.to_obj() for p in self.auth], "to": self.to}
+        if self.keyed:
+            obj["keyed"] = True
+        return pack(obj)
 
     def proof(self, job: str, session: str | None = None) -> "Proof | None":
         """The proof this request carries for `job` (at `session`: one naming that session or none)."""
@@ -281,12 +308,15 @@ class Request:
         wait = obj.get("wait", False)
         if not isinstance(wait, bool):
             raise ProtocolError("field 'wait' must be a boolean")
+        keyed = obj.get("keyed", False)
+        if not isinstance(keyed, bool):
+            raise ProtocolError("field 'keyed' must be a boolean")
         raw = obj.get("result")
         auth = obj.get("auth", [])
         if not isinstance(auth, list) or len(auth) > MAX_PROOFS:
             raise ProtocolError(f"field 'auth' must be a list of at most {MAX_PROOFS} proofs")
         return cls(worker=worker, result=None if raw is None else Result.from_obj(raw), wait=wait,
-                   auth=[Proof.from_obj(p) for p in auth], to=session_id(obj, "to", "request"))
+                   auth=[Proof.from_obj(p) for p in auth], to=session_id(obj, "to", "request"), keyed=keyed)
 
 
 @dataclass
@@ -297,10 +327,14 @@ class NoWork:
     retry_ms: int = 20
     accepted: bool = True  # whether the result sent with the request was used
     auth: Credential | None = None  # the identity the job gives the asker (first contact only)
+    ack: bytes | None = None  # as Item.ack
 
     def encode(self) -> bytes:
-        return pack({"v": VERSION, "t": "none", "job": self.job, "retry_ms": int(self.retry_ms),
-                     "accepted": bool(self.accepted), "auth": None if self.auth is None else self.auth.to_obj()})
+        obj = {"v": VERSION, "t": "none", "job": self.job, "retry_ms": int(self.retry_ms),
+               "accepted": bool(self.accepted), "auth": None if self.auth is None else self.auth.to_obj()}
+        if self.ack is not None:
+            obj["ack"] = bytes(self.ack)
+        return pack(obj)
 
     @classmethod
     def decode(cls, data: bytes) -> "NoWork":
@@ -312,7 +346,7 @@ class NoWork:
         if not isinstance(accepted, bool):
             raise ProtocolError("field 'accepted' must be a boolean")
         return cls(job=chunk(obj, "job", "job id"), retry_ms=count(obj, "retry_ms", 60_000), accepted=accepted,
-                   auth=_credential(obj))
+                   auth=_credential(obj), ack=_optional_mac(obj, "ack", "ack", "reply"))
 
 
 def decode_reply(data: bytes) -> Item | NoWork:

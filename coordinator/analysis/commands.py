@@ -19,6 +19,7 @@ import numpy as np
 from common.model.genome import N_IN
 from common.ops import write_csv
 from common.settings import add_flags, check, setting, to_mapping
+from common.wire.jobkey import KEY_FILE
 from common.wire.tmaze import MAX_ITEM_EPISODES
 from common.wire.zconfig import add_zenoh_args
 
@@ -284,7 +285,7 @@ def _runner(o: SweepOptions, genomes, spec: RunSpec):
             yield Sweeper(g, seed, spec, cache_dir=cache, progress=progress, names=list(genomes))
         else:
             with open_pool(o.transport, f"sweep-{uuid.uuid4().hex[:8]}", log_path=out / "workers.log",
-                           describe=describe) as server:
+                           describe=describe, key_file=out / KEY_FILE) as server:
                 yield Sweeper(g, seed, spec, cache_dir=cache, server=server, progress=progress, names=list(genomes))
     finally:
         progress.close()  # a stopped sweep's line ended

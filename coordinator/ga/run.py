@@ -15,6 +15,7 @@ from typing import Callable
 
 import numpy as np
 
+from common.wire.jobkey import KEY_FILE
 from common.wire.tmaze import GAWork
 
 from ..behaviour import SingleTokenBatch, single_class
@@ -85,13 +86,19 @@ class Display:
         self.t0 = self.progress.clock()
         self.first_gen = None
 
-    def start(self, path: Path, endpoints: list[str], local: int) -> None:
-        """Where the run writes, where its pool listens, and how to watch it: once, first."""
+    def start(self, path: Path, endpoints: list[str], local: int, worker_command: str | None = None) -> None:
+        """Where the run writes, where its pool listens, how to watch it and how to add a machine:
+        once, first."""
         if self.quiet:
             return
         where = ", ".join(endpoints) or "the configured endpoints"
-        self.progress.show([f"run {path}: pool at {where}, {local} local workers; "
+        self.progress.show([f"run {path}: pool at {where}, {local} local worker{'' if local == 1 else 's'}; "
                             f"`coordinator status {path}` shows it"], final=True)
+        if worker_command:
+            here = all("127.0.0.1" in e or "localhost" in e for e in endpoints)
+            self.progress.show([f"more cores: {worker_command}"
+                                + ("  (from other machines: start the run with --listen tcp/0.0.0.0:PORT)" if here else "")],
+                               final=True)
 
     def generation(self, rec: dict, best_class: Callable[[], str] | None = None) -> None:
         """Show generation `rec`'s line if it is due; `best_class()` (the best agent's class, which
@@ -321,12 +328,14 @@ class _RunJob:
         self.spec, self.transport, self.out, self.writer, self.run = spec, transport, out, writer, run
         self.early: list = []
         self.endpoints: list[str] = []
+        self.worker_command: str | None = None  # how a machine of the user's joins, with the run's key
         self.t0 = time.monotonic()
         self.gen0 = 0
 
     def event(self, kind: str, **kw) -> None:
         if kind == "pool":
             self.endpoints = list(kw.get("endpoints", []))
+            self.worker_command = kw.get("worker_command")
         if self.run is None:
             self.early.append((kind, kw))
         else:
@@ -364,9 +373,9 @@ def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: P
     eval_wall = 0.0
     try:
         with open_pool(transport, f"{spec.run_name}-{uuid.uuid4().hex[:8]}", events=job.event, log_path=job.ready,
-                       describe=job.describe) as server:
+                       describe=job.describe, key_file=lambda: job.run.rd.path / KEY_FILE) as server:
             r = job.run
-            display.start(r.rd.path, job.endpoints, server.local_workers)
+            display.start(r.rd.path, job.endpoints, server.local_workers, job.worker_command)
             client = pool_client(server)
             best = None if quiet else BestClass(spec, client)
 

@@ -1,17 +1,21 @@
 """The identities a job gives its workers: a number and a secret key each, handed out in a
 credential to a request that brings no valid proof (or, to the workers the job starts itself,
 at their start: those are trusted).  A request acts under the identity its proof shows; a proof
-that does not check, or whose counter is not above the last (a replay), is refused.  At most
-MAX_IDENTS are kept: past that the longest silent ones that hold nothing are forgotten, never a
-quarantined or a trusted one.
+that does not check, or whose counter is not above the last (a replay), is refused.  A job with
+a worker key (RUN_DIR/worker.key) trusts, as its own, an identity whose proof also shows that
+key (`Proof.member`): a member (the user's own workers on other machines); a member proof that
+does not check changes nothing (the identity stays on probation).  At most MAX_IDENTS are kept:
+past that the longest silent ones that hold nothing are forgotten, never a quarantined or a
+trusted one.
 """
 from __future__ import annotations
 
+import hmac
 import secrets
 from collections import OrderedDict
 from dataclasses import dataclass, replace
 
-from common.wire.envelope import KEY_BYTES, Credential, LocalIdentity, Request
+from common.wire.envelope import KEY_BYTES, Credential, LocalIdentity, Request, member_mac
 
 from .peers import Peers
 
@@ -38,10 +42,13 @@ class Ident:
 
 
 class Identities:
-    def __init__(self, job: str, zid: str, peers: Peers, most: int = MAX_IDENTS):
+    def __init__(self, job: str, zid: str, peers: Peers, most: int = MAX_IDENTS, key: bytes | None = None):
         self.job, self.zid, self.peers, self.most = job, zid, peers, most
+        self.key = key  # the job's worker key, if it has one
         self.known: OrderedDict[int, Ident] = OrderedDict()  # by number, the most recently heard last
         self.by_claim: dict[str, set[str]] = {}  # a name workers gave -> the identities using it
+        self.members: set[int] = set()  # identities that proved the job's key
+        self.wrong_keys = 0  # member proofs that did not check
         self.next = 1
 
     def __len__(self) -> int:
@@ -64,9 +71,27 @@ class Identities:
                     raise Refused(f"request counter {p.n} of identity {p.id} is not above the last ({ident.n})")
                 ident = self.known[p.id] = replace(ident, n=p.n)
                 self.known.move_to_end(p.id)
+                if p.member is not None and p.id not in self.members:
+                    self._join(ident, p.member)
                 return ident, None, []
         ident = self._new(req.worker)
         return ident, Credential(ident.id, ident.key), self._forget()
+
+    def _join(self, ident: Ident, member: bytes) -> None:
+        """A proof of identity `ident` shows a member proof: if it checks under the job's key, the
+        identity is one of the job's own from now on."""
+        if self.key is not None and hmac.compare_digest(member_mac(self.key, self.job, ident.id, self.zid, "member"),
+                                                        member):
+            self.members.add(ident.id)
+            self.peers.trust(ident.name)
+        else:
+            self.wrong_keys += 1
+
+    def ack(self, ident: Ident) -> bytes | None:
+        """The job's answer to a member (its proof of the key), for every reply to it; None for others."""
+        if ident.id not in self.members:
+            return None
+        return member_mac(self.key, self.job, ident.id, self.zid, "ack")
 
     def local(self, n: int) -> list[LocalIdentity]:
         """`n` identities for the worker processes this job starts itself, handed to them at their

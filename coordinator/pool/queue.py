@@ -141,9 +141,9 @@ class WorkQueue:
         return self.sizer.expected_s(b, count)
 
     # ----------------------------------------------------------------- handing out
-    def request(self, worker: str, now: float, auth=None) -> bytes | None:
-        """The next item for `worker` (an encoded Item, carrying `auth` if given), or None when
-        there is nothing to hand out or the worker may hold no more."""
+    def request(self, worker: str, now: float, auth=None, ack=None) -> bytes | None:
+        """The next item for `worker` (an encoded Item, carrying `auth` and `ack` if given), or
+        None when there is nothing to hand out or the worker may hold no more."""
         peer = self.peers.seen(worker, now)
         if peer.held + peer.owed >= self.peers.allowance(worker, now):
             return None
@@ -169,7 +169,7 @@ class WorkQueue:
                         now + max(p.lease_min_s, p.lease_factor * self.sizer.expected_s(b, c.count)), c.check))
         self.count["items"] += 1
         self.count["rechecks"] += c.check
-        return Item(self.job, item, b.id, token, b.kind, b.body(c.start, c.count), auth=auth).encode()
+        return Item(self.job, item, b.id, token, b.kind, b.body(c.start, c.count), auth=auth, ack=ack).encode()
 
     # ----------------------------------------------------------------- what comes back (results.py)
     def result(self, res: Result, now: float) -> bool:

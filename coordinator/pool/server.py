@@ -68,8 +68,43 @@ def turn_away(job: str, name: str, query) -> bytes | None:
 STARTING_NOTICE_S = 30.0  # the local workers' start is told once, within this long of the wait's start
 
 
+class Parked:
+    """Requests waiting for work (an idle worker's long poll): each gets an item as soon as there
+    is one for its identity, or "no work, ask again" after `hold_s`."""
+
+    def __init__(self, job: str, queue: WorkQueue, reply, hold_s: float = 1.0):
+        self.job, self.queue, self.reply, self.hold_s = job, queue, reply, hold_s
+        self.waiting: list = []  # (query, identity, since, accepted, credential, ack)
+
+    def __bool__(self) -> bool:
+        return bool(self.waiting)
+
+    def add(self, query, worker: str, since: float, accepted: bool, cred, ack) -> None:
+        self.waiting.append((query, worker, since, accepted, cred, ack))
+
+    def serve(self, now: float) -> None:
+        """Give waiting requests the new work, or let them go after `hold_s`."""
+        keep = []
+        for query, worker, since, accepted, cred, ack in self.waiting:
+            if now - since > self.hold_s:  # first: its asker may have stopped waiting
+                self.reply(query, NoWork(self.job, retry_ms=0, accepted=accepted, auth=cred, ack=ack).encode())
+                continue
+            item = self.queue.request(worker, now, auth=cred, ack=ack)
+            if item is not None:
+                self.reply(query, item)
+            else:
+                keep.append((query, worker, since, accepted, cred, ack))
+        self.waiting = keep
+
+    def release(self) -> None:
+        """Answer every waiting request at once (the job is closing)."""
+        for query, _, _, accepted, cred, ack in self.waiting:
+            self.reply(query, NoWork(self.job, retry_ms=100, accepted=accepted, auth=cred, ack=ack).encode())
+        self.waiting = []
+
+
 class PoolServer:
-    def __init__(self, session: zenoh.Session, ns: str, queue: WorkQueue, describe=None):
+    def __init__(self, session: zenoh.Session, ns: str, queue: WorkQueue, describe=None, key: bytes | None = None):
         self.session = session
         self.ns = ns
         self.job = keys.check_chunk(queue.job, "job id")
@@ -78,7 +113,7 @@ class PoolServer:
         self.limit = Limiter(EVENT_EVERY_S)
         self.key = keys.job_work(ns, self.job)
         self.zid = str(session.zid())  # the session workers see as the replier (reply.replier_id)
-        self.idents = Identities(self.job, self.zid, queue.peers)
+        self.idents = Identities(self.job, self.zid, queue.peers, key=key)  # `key`: the job's worker key
         self.elsewhere = 0  # requests addressed to another session on this key, left alone
         self.queryable = session.declare_queryable(self.key)
         self.status_key = keys.job_status(ns, self.job)
@@ -89,8 +124,7 @@ class PoolServer:
         self.held_by = session.liveliness().declare_subscriber(keys.identity_tokens(ns, self.job), history=True)
         # threads block on the queryables' channels (no busy polling); queries are handled here
         self.inbox: queue_mod.Queue = queue_mod.Queue()
-        self.parked: list = []  # (query, identity, since, accepted, credential): requests waiting for work
-        self.hold_s = 1.0  # how long a request may wait for work before "no work, ask again"
+        self.parked = Parked(self.job, queue, self._reply)  # requests waiting for work (long polls)
         self._closed = False
         self._closing = threading.Lock()  # closing and queuing a query exclude each other
         for name, qa in (("work", self.queryable), ("status", self.status_queryable), ("blob", self.blob_queryable)):
@@ -127,7 +161,7 @@ class PoolServer:
         queryable cannot be undeclared while a thread waits on it.)"""
         with self._closing:
             self._closed = True
-        self.release_parked()
+        self.parked.release()
         while True:
             try:
                 name, q = self.inbox.get_nowait()
@@ -160,7 +194,7 @@ class PoolServer:
         if n:
             self.throttled("lease_expired", items=n)
         self.queue.settle(now)
-        self._serve_parked()
+        self.parked.serve(time.monotonic())
         try:
             got = self.inbox.get(timeout=timeout) if timeout > 0 else self.inbox.get_nowait()
         except queue_mod.Empty:
@@ -179,28 +213,6 @@ class PoolServer:
             except queue_mod.Empty:
                 got = None
         return handled
-
-    def _serve_parked(self) -> None:
-        """Give waiting requests the new work, or let them go after `hold_s`."""
-        if not self.parked:
-            return
-        now = time.monotonic()
-        keep = []
-        for query, worker, since, accepted, cred in self.parked:
-            if now - since > self.hold_s:  # first: its asker may have stopped waiting
-                self._reply(query, NoWork(self.job, retry_ms=0, accepted=accepted, auth=cred).encode())
-                continue
-            item = self.queue.request(worker, now, auth=cred)
-            if item is not None:
-                self._reply(query, item)
-            else:
-                keep.append((query, worker, since, accepted, cred))
-        self.parked = keep
-
-    def release_parked(self) -> None:
-        for query, _, _, accepted, cred in self.parked:
-            self._reply(query, NoWork(self.job, retry_ms=100, accepted=accepted, auth=cred).encode())
-        self.parked = []
 
     def _reply(self, query, payload: bytes | None) -> None:
         with _answering(query, "reply"):
@@ -296,13 +308,19 @@ class PoolServer:
                 accepted = self.queue.result(res, now)
                 if accepted:
                     self.tally.delivered(w, res.agent_steps, now)
-        item = self.queue.request(name, now, auth=cred)
+        ack = self.idents.ack(ident)
+        if req.keyed and ack is None:  # it holds a key and has not shown this job's: no item (it would not take it)
+            self._reply(query, NoWork(self.job, retry_ms=0 if cred is not None else 1000, accepted=accepted,
+                                      auth=cred).encode())
+            return
+        item = self.queue.request(name, now, auth=cred, ack=ack)
         if item is not None:
             self._reply(query, item)
         elif req.wait and not self._closed:
-            self.parked.append((query, name, now, accepted, cred))
+            self.parked.add(query, name, now, accepted, cred, ack)
         else:
-            self._reply(query, NoWork(self.job, retry_ms=0 if req.wait else 5, accepted=accepted, auth=cred).encode())
+            self._reply(query, NoWork(self.job, retry_ms=0 if req.wait else 5, accepted=accepted, auth=cred,
+                                      ack=ack).encode())
 
     def local_identities(self, n: int) -> list[LocalIdentity]:
         """`n` trusted identities for the worker processes this job starts itself (Identities.local)."""

@@ -10,7 +10,8 @@ from dataclasses import dataclass, field
 import zenoh
 
 from common.ops import Call, StillWaiting
-from common.wire.keys import check_ns
+from common.wire.jobkey import KeyFileError, key_at, read_key
+from common.wire.keys import DEFAULT_NS, check_ns
 from common.wire.zconfig import ZenohFlags, free_port, make_config
 
 from .local import start_workers, stop_workers
@@ -62,12 +63,20 @@ def _open(cfg: zenoh.Config) -> zenoh.Session:
     return call.result()
 
 
+def worker_command(endpoints: list[str], key_file, ns: str) -> str:
+    """The command that adds a machine's cores to a job: its endpoints and its worker key."""
+    eps = " ".join(f"--connect {e}" for e in endpoints) or "--connect ENDPOINT"
+    return f"worker {eps} --key {key_file}" + ("" if ns == DEFAULT_NS else f" --namespace {ns}")
+
+
 @contextmanager
-def open_pool(transport: Transport, job: str, events=None, log_path=None, describe=None):
+def open_pool(transport: Transport, job: str, events=None, log_path=None, describe=None, key_file=None):
     """A Zenoh session, a PoolServer for `job` and the local workers; all closed on exit.
     `log_path` (the local workers' log) may be a function, called once the session is open:
     a client can then create its files only after start-up has succeeded.  `describe()` is what
-    the job tells `coordinator status` (PoolServer.describe)."""
+    the job tells `coordinator status` (PoolServer.describe).  The job's worker key is the
+    pool settings' `key` file, else `key_file` (a path, or a function called after `log_path`),
+    made there if missing; none without either (PoolServer, `key`)."""
     zcfg, worker_eps = transport.session_config()
     where = ", ".join(transport.zenoh.connect) or "the configured endpoints"
     unopened = StillWaiting(  # zenoh.open waits for ever for a router that refuses or is absent
@@ -82,18 +91,26 @@ def open_pool(transport: Transport, job: str, events=None, log_path=None, descri
     finally:
         unopened.stop()
     with session:
+        if callable(log_path):
+            log_path = log_path()
+        key_path = transport.pool.key or (key_file() if callable(key_file) else key_file)
+        try:
+            key = None if key_path is None else (read_key(key_path) if transport.pool.key else key_at(key_path))
+        except (OSError, KeyFileError) as exc:
+            raise PoolError(f"the job's worker key: {exc}") from None
         queue = WorkQueue(job, ItemPolicy.of(transport.pool), events=events)
-        server = PoolServer(session, transport.namespace, queue, describe=describe)
+        server = PoolServer(session, transport.namespace, queue, describe=describe, key=key)
         procs = None
         n_local, threads = transport.pool.local_layout()
         try:
-            if callable(log_path):
-                log_path = log_path()
             procs = start_workers(n_local, worker_eps, transport.namespace, transport.zenoh.zenoh_config, log_path=log_path,
                                   identities=server.local_identities(n_local), threads=threads)
             server.started_local(n_local if procs is not None else 0)
             if events:
-                events("pool", job=job, local_workers=n_local, endpoints=worker_eps)
+                events("pool", job=job, local_workers=n_local, endpoints=worker_eps,
+                       **({} if key is None else {"worker_key": str(key_path),
+                                                  "worker_command": worker_command(worker_eps, key_path,
+                                                                                   transport.namespace)}))
             yield server
         finally:
             server.close()  # parked requests get "no work" first, so workers stop at once

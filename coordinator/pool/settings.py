@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 from common.ops import MAX_PROCESSES
 from common.settings import check, setting
+from common.wire.jobkey import key_file_error
 
 # items one coordinator serves per second, with room to spare (docs/PERFORMANCE.md: about 2,500)
 ITEMS_PER_S = 2000.0
@@ -27,6 +28,9 @@ class PoolSettings:
                              "computed again by the job itself (its own workers or the coordinator) to catch "
                              "false ones (besides the generation's elites it computed)",
                              lo=0.0, hi=1.0)
+    key: str | None = setting(None, "the job's worker key file (default: worker.key in the run's, study's or "
+                              "sweep's directory, made at its start): workers given it (`worker --key FILE`) are "
+                              "trusted as the job's own", check=key_file_error)
     probation: int = setting(200, "results of an identity this job did not start that are all computed again by the "
                              "job itself (its own workers or the coordinator) before it is trusted to be checked "
                              "only at `recheck`", lo=0, hi=1_000_000)

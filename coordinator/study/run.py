@@ -18,6 +18,7 @@ import numpy as np
 
 from common.model.genome import load_genome
 from common.ops import append_event
+from common.wire.jobkey import KEY_FILE
 
 from ..ga.run import GARun, Writer
 from ..ga.rundir import RunDir, RunDirError, atomic_write, read_history
@@ -231,11 +232,14 @@ def run_study(study: StudySpec, out: Path, transport: Transport, concurrency: in
     slots: list[StudyRun] = []
     event("study_started", runs=len(todo), pending=len(pending), concurrency=k, pool=asdict(transport.pool))
     if pending:
-        with open_pool(transport, job, events=event, log_path=out / "workers.log") as server:
+        def describe():  # (done_gens grows below)
+            return {"kind": "study", "name": study.name, "seed": None, "done": done_gens, "total": total_gens,
+                    "unit": "generation", "eta_s": progress.eta(done_gens)}
+
+        with open_pool(transport, job, events=event, log_path=out / "workers.log", key_file=out / KEY_FILE,
+                       describe=describe) as server:
             client = pool_client(server)
             t0 = time.monotonic()
-            server.describe = lambda: {"kind": "study", "name": study.name, "seed": None, "done": done_gens,
-                                       "total": total_gens, "unit": "generation", "eta_s": progress.eta(done_gens)}
             try:
                 while pending or slots:
                     while pending and len(slots) < k:
