@@ -84,7 +84,8 @@ def test_units_are_handed_out_exactly_once_and_batch_finishes():
     q = Q(ItemPolicy())
     got = []
     q.start(make_batch(1000, got))
-    q.workers |= {"a", "b"}
+    for w in ("a", "b"):
+        q.trust(w)
     t = 0.0
     while not q.batch.finished:
         for w in ("a", "b"):
@@ -105,7 +106,8 @@ def test_items_of_a_dead_worker_are_requeued():
     q = Q()
     got = []
     q.start(make_batch(100, got))
-    q.workers |= {"a", "b"}
+    for w in ("a", "b"):
+        q.trust(w)
     item_a = q.request("a", 0.0)
     assert q.worker_gone("a") == 1
     item_b = q.request("b", 0.1)
@@ -142,7 +144,8 @@ def test_straggler_is_duplicated_and_first_result_wins():
     q = Q(ItemPolicy(straggler_min_s=1.0))
     got = []
     q.start(make_batch(40, got))
-    q.workers |= {"a", "b"}
+    for w in ("a", "b"):
+        q.trust(w)
     deliver_one(q, "a")
     deliver_one(q, "b")
     items = []
@@ -398,7 +401,8 @@ def test_items_grow_with_the_pool_past_what_one_coordinator_serves():
     for workers, want in ((2, 0.25), (500, 0.25), (1000, 0.5), (4000, 2.0)):
         q = Q(policy)
         q.start(make_batch(20_000_000, []))  # large enough for the guided cut not to bind
-        q.workers |= {f"w{k}" for k in range(workers)}
+        for k in range(workers):
+            q.trust(f"w{k}")
         q.sizer.unit_s["test"] = 0.001  # measured: a millisecond per unit
         assert q.sizer.target_s() == want
         item, start, count = q.request("w0", 0.0)
@@ -412,7 +416,8 @@ def test_an_item_for_a_worker_that_delivered_holds_at_least_tail_s_and_leaves_no
     policy = ItemPolicy(tail_s=0.004)
     q = Q(policy)
     q.start(make_batch(1000, []))
-    q.workers |= {"a", "b"}
+    for w in ("a", "b"):
+        q.trust(w)
     q.sizer.unit_s["test"] = 0.0001  # 0.1 ms a unit: tail_s is 40 units
     first = deliver_one(q, "a")[2]
     counts, rest = [], 1000 - first
@@ -661,3 +666,59 @@ def test_a_flood_of_quarantines_writes_a_bounded_number_of_lines():
     q.results.limit.last["liar"] -= LIAR_EVERY_S  # ...until a second has passed
     q.quarantine("sybil-500", "made up")
     assert [kw["count"] for kind, kw in events if kind == "liar"] == [1, 500]
+
+
+def test_item_sizes_count_the_workers_that_delivered_not_names_anyone_can_declare():
+    """Issue 36: 200 liveliness tokens (names anyone may declare) leave every item's size as it
+    is without them, and so do 200 identities that took an item and never delivered; the job's
+    trusted identities count from the start, and one that delivers counts."""
+    def sizes(fakes: int) -> list[int]:
+        q = Q(ItemPolicy(recheck=0.0))
+        q.start(make_batch(10_000_000, []))
+        q.trust("own")
+        for k in range(fakes):
+            q.alive(f"tmaze-worker-{k}", True)
+        out = []
+        for t in range(5):
+            it = q.request("own", float(t))
+            assert q.result(R(q, it[0], it[2]), float(t) + 0.5)
+            out.append(it[2])
+        return out
+
+    assert sizes(200) == sizes(0)
+    q = Q(ItemPolicy())
+    assert q.pool_size() == 1
+    q.trust("own-1")
+    q.trust("own-2")
+    assert q.pool_size() == 2
+    q.start(make_batch(10_000, []))
+    for k in range(200):
+        assert q.request(f"newcomer-{k}", 0.0) is not None  # takes an item and never answers
+    assert q.pool_size() == 2
+    deliver_one(q, "stranger")
+    assert q.pool_size() == 3
+
+
+def test_an_honest_workers_late_copy_catches_the_false_result_that_outran_it():
+    """Issue 36: two proven workers past their probation (nothing rechecked); a straggler's
+    range is copied for the other; the straggler answers first, falsely.  The honest copy,
+    late, is compared with the result that outran it, not dropped: the coordinator settles the
+    difference, the liar is quarantined and the range holds the truth."""
+    q = Q(ItemPolicy(recheck=0.0, probation=0, min_units=1))
+    ev = Evaluator()
+    q.start(make_batch(6, [], ev))
+    deliver_one(q, "honest")
+    deliver_one(q, "liar")
+    while q.batch.next_start < 6:  # the liar's last range stays out; the honest worker takes the rest
+        it = q.request("liar" if not any(v.worker == "liar" for v in q.leases.values()) else "honest", 0.1)
+        if q.leases[it[0]].worker == "honest":
+            assert q.result(R(q, it[0], it[2]), 0.1)
+    (slow, held), = [(k, v) for k, v in q.leases.items() if v.worker == "liar"]
+    copy = q.request("honest", 5.0)  # out far longer than usual: a straggler's copy
+    assert copy is not None and q.leases[copy[0]].start == held.start
+    false = b",".join([b"7"] * held.count)
+    assert q.result(R(q, slow, held.count, body=false), 5.1)  # the liar first: accepted
+    assert "liar" not in q.peers.liars and q.batch.accepted[held.start].body == false
+    assert not q.result(R(q, copy[0], copy[2], body=truth(held.start, held.count)), 5.2)  # late: settles it
+    assert "liar" in q.peers.liars and q.stats.mismatches == 1
+    assert q.batch.accepted[held.start].body == truth(held.start, held.count)

@@ -34,8 +34,9 @@ SELF_CHECK, CRITICAL = "self-check", "critical"  # what `Checks.due` asks the co
 @dataclass(frozen=True)
 class AfterAccept:
     """What follows the acceptance of a range: whether it is to be checked, the trusted copies
-    still out that become its second opinion, and the other copies to take back (`outrun`: those
-    of unproven identities, whose late result may still prove them)."""
+    still out that become its second opinion, and the other copies to take back (`outrun`: all
+    of them, remembered: a late result that is the same proves an unproven identity, or confirms
+    the range when a trusted worker sent it; one that differs is settled, a detection for free)."""
 
     check: bool
     convert: tuple[Lease, ...] = ()
@@ -72,15 +73,15 @@ class Checks:
 
     def after_accept(self, view: QueueView, b: Batch, lease: Lease) -> AfterAccept:
         """The range of `lease` was just accepted.  If it is to be checked, a trusted worker's
-        copy still out becomes its second opinion (else one is queued); other copies are
-        pointless now (an unproven identity's late result may still prove it)."""
+        copy still out becomes its second opinion (else one is queued); the other copies are
+        taken back, and their late results compared with the accepted one (AfterAccept)."""
         peers = view.peers
         wanted = b.evaluator is not None and lease.worker not in peers.trusted and (
             not peers.earned(lease.worker) or self.chosen(b, lease.start, lease.count))
         others = view.holders(b, lease.start)
         convert = tuple(v for v in others if wanted and v.worker in peers.trusted)
         back = tuple(v for v in others if v not in convert)
-        return AfterAccept(wanted, convert, back, tuple(v for v in back if not peers.proven(v.worker)))
+        return AfterAccept(wanted, convert, back, back)
 
     def due(self, view: QueueView, now: float) -> Iterator[tuple[str, Batch, int, int]]:
         """What the coordinator computes now, one at a time (each is applied before the next is

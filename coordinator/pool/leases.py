@@ -11,7 +11,7 @@ from typing import Iterator
 from .batch import Accepted, Batch, Lease
 from .peers import Peers
 
-MAX_OUTRUN = 10_000  # outrun copies remembered (an unproven identity holds one item at a time)
+MAX_OUTRUN = 10_000  # outrun copies remembered (the oldest forgotten first)
 
 
 class Leases:

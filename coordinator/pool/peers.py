@@ -126,6 +126,10 @@ class Peers:
         self._set(worker, delivered=self.of(worker).delivered + 1, errors=0, strikes=0)
         self.delivering.add(worker)
 
+    def working(self) -> int:
+        """How many identities have delivered, or are trusted (they will)."""
+        return len(self.delivering) + sum(1 for w in self.trusted if w not in self.delivering)
+
     def proven(self, worker: str) -> bool:
         """Trusted, or it has delivered a result."""
         return worker in self.trusted or self.of(worker).delivered > 0

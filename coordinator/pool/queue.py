@@ -68,7 +68,7 @@ class WorkQueue:
         self.checks = Checks(self.policy)
         self.results = Results(self, self.checks, self.leases, self.peers, self.sizer, self.events)
         self.count: Counter = Counter()  # the handing out's share of QueueStats' fields
-        self.workers: set[str] = set()  # alive (liveliness tokens): sizes the items
+        self.workers: set[str] = set()  # alive (liveliness tokens: names anyone may declare): counted, never sizing
         self._turn = 0  # round robin over open batches
 
     @property
@@ -87,7 +87,7 @@ class WorkQueue:
         self.peers.trust(worker)
 
     def alive(self, worker: str, alive: bool) -> None:
-        """A worker's liveliness token came (or went): the workers items are cut for."""
+        """A worker's liveliness token came (or went)."""
         (self.workers.add if alive else self.workers.discard)(worker)
 
     # ----------------------------------------------------------------- batches (and the view, view.py)
@@ -127,9 +127,10 @@ class WorkQueue:
         return bs[k:] + bs[:k]
 
     def pool_size(self) -> int:
-        """The workers items are cut for: liveliness tokens or identities that have delivered,
-        whichever are more (identities that never delivered do not count)."""
-        return max(1, len(self.workers), len(self.peers.delivering))
+        """The workers items are cut for: the identities that have delivered, and the trusted
+        ones (the job's own and its members) before they have.  Liveliness tokens and identities
+        that never delivered do not count: anyone can make them by the hundred."""
+        return max(1, self.peers.working())
 
     def holders(self, b: Batch, start: int) -> list[Lease]:
         return self.leases.holders(b, start)

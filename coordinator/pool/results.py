@@ -87,17 +87,18 @@ class Results:
             self.leases.make_check(v)
         for v in after.take_back:
             self.leases.take_back(v.item)
-        for v in after.outrun:  # its late result may still prove it
+        for v in after.outrun:  # its late result is compared with this one
             self.leases.outran(v, b.accepted[lease.start])
         if after.check:
             b.want(lease.start, lease.count, now, queued=not after.convert)
         return True
 
     def _late(self, lease: Lease, acc, res: Result, now: float) -> None:
-        """A result for an unproven identity's copy that another worker's result outran.  Equal to
-        the accepted one, it counts as delivered (else a far worker, whose every range a proven
-        one copies and finishes first in short generations, would never be proven); while its
-        batch is open a different one is settled by the coordinator."""
+        """A result for a copy that another worker's result outran.  Equal to the accepted one, it
+        counts as delivered (else a far worker, whose every range a proven one copies and finishes
+        first in short generations, would never be proven) and, from a trusted worker, confirms
+        it; while its batch is open a different one is settled by the coordinator (issue 36: an
+        honest worker's late copy catches a liar that outran it)."""
         if not hmac.compare_digest(lease.token, res.lease) or res.batch != lease.batch.id or lease.worker in self.peers.liars:
             self.count["refused"] += 1  # (kept: a forgery cannot take the holder's credit away)
             return
