@@ -20,6 +20,8 @@ STUDIES = [  # (label, directory, cells or None: every cell), in the order of th
     ("stem5-climb53-pair, 10 x 1500 (reconstruction rules)", "docs/study/paper", ["default"]),
     ("s3c60-bar, 20 x 1500 (reconstruction rules)", "docs/study/reconstruction-full", None),
     ("s3c60-bar, 20 x 1500 (readings rules)", "docs/study/reconstruction-full-readings", None),
+    # the same cell with 10 seeds more (issue 35's measurement of a study; seeds 1-20 are the runs above)
+    ("s3c60-bar, 30 x 1500 (reconstruction rules)", "docs/study/default-30", None),
     ("screening 8 x 300", "docs/study/readings", None),  # the readings screening (readings rules), by cell
     # the selection screening (readings rules); its cells bar and bar-arrival are the readings screening's runs
     ("selection 8 x 300", "docs/study/selection", ["bar-e2", "bar-e100", "bar-arrival-e2", "bar-arrival-e100", "bar-pg",
