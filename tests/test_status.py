@@ -69,8 +69,10 @@ def test_identities_that_have_not_delivered_are_a_count_in_the_status_table_and_
         for h in handlers:
             list(h)
         st = server.status()
+        tallied = len(server.tally.workers)
         server.close()
     assert st.workers == [] and st.other_workers == 25  # 25 identities asked, none delivered
+    assert tallied == 0  # (a tally is made at a worker's first result: a flood of identities makes none)
     back = JobStatus.decode(st.encode())
     assert back == st and back.other_workers == 25
     obj = st.to_obj()

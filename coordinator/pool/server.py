@@ -291,7 +291,7 @@ class PoolServer:
         now = time.monotonic()
         self.last_request, self.heard = now, True
         name = ident.name
-        w = self.tally.worker(name, now)
+        self.tally.seen(name, now)  # (a tally is made for a worker's first result: see below)
         accepted = True
         if req.result is not None:
             res = req.result
@@ -301,13 +301,13 @@ class PoolServer:
             elif res.kind == "error":
                 accepted = self.queue.fail(res)
                 if accepted:
-                    w.errored()
+                    self.tally.worker(name, now).errored()
                     if self.throttled("item_failed", worker=name, item=res.item, error=res.error):
                         log.error("worker %s could not compute item %d: %s", name, res.item, res.error)
             else:
                 accepted = self.queue.result(res, now)
                 if accepted:
-                    self.tally.delivered(w, res.agent_steps, now)
+                    self.tally.delivered(self.tally.worker(name, now), res.agent_steps, now)
         ack = self.idents.ack(ident)
         if req.keyed and ack is None:  # it holds a key and has not shown this job's: no item (it would not take it)
             self._reply(query, NoWork(self.job, retry_ms=0 if cred is not None else 1000, accepted=accepted,

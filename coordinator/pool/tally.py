@@ -66,6 +66,12 @@ class Tally:
         w.seen(now)
         return w
 
+    def seen(self, name: str, now: float) -> None:
+        """A request of `name` came: its tally's last-seen time, if it has a tally."""
+        w = self.workers.get(name)
+        if w is not None:
+            w.seen(now)
+
     def forget(self, name: str) -> None:
         self.workers.pop(name, None)
 
