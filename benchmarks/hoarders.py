@@ -70,7 +70,9 @@ def timed(out: Path, run: list[str], hoarders: int, resume: Path | None = None,
         if hoarders:
             t.start()
             end = time.monotonic() + 60
-            while counts["items"] < hoarders and time.monotonic() < end:  # every hoarder holds an item first
+            # every hoarder that keeps its identity holds an item first (an ask under a new identity is
+            # given the identity, no item)
+            while counts["items"] < ((hoarders + 1) // 2 if rotating else hoarders) and time.monotonic() < end:
                 time.sleep(0.05)
         workers = [subprocess.Popen([sys.executable, "-m", "worker", "--connect", f"tcp/127.0.0.1:{port}",
                                      "--jobs", "1", "--log-level", "WARNING"], cwd=ROOT) for _ in range(2)]

@@ -154,6 +154,25 @@ def decoded(replies, kind=None) -> list:
     return out
 
 
+def work_answers(s, name: str, creds, result=None, key: str = "tmaze/job/*/work", timeout: float = 2.0) -> list:
+    """A client's ask for work under `name`, as a worker asks (`creds`: its worker.loop.Credentials):
+    the decoded answers of one query carrying its proofs, after a first query that brings its
+    identities if the answers give new ones (a job's first answer to an identity is the identity,
+    never an item)."""
+    from common.wire.envelope import Request
+
+    msgs = []
+    for _ in range(2):
+        msgs = decoded(s.get(key, payload=Request(name, result, auth=creds.proofs()).encode(), timeout=timeout))
+        result = None  # (delivered with the first query)
+        new = [m for m in msgs if m.auth is not None]
+        for m in new:
+            creds.learn(m.job, None, m.auth)
+        if not new:
+            break
+    return msgs
+
+
 @contextmanager
 def attacking(attack, port: int, counts: dict):
     """`attack(port, stop, counts)` on its own thread for the block, stopped and joined after it."""
@@ -260,3 +279,38 @@ def reference_maze(maze, left: int, right: int) -> dict:
     return {"grid": maze.grid.tolist(), "start": tuple(maze.start), "left_ends": maze.left_end,
             "right_ends": maze.right_end, "L_cells": set(maze.token_cells("L", left)),
             "R_cells": set(maze.token_cells("R", right))}
+
+
+def flood(port: int, clients: int, stop: threading.Event, counts: dict, sessions: int = 4) -> None:
+    """`clients` threads asking every job for work without pause and without proofs, so that every
+    ask is a brand-new identity (issue 36's flood), over `sessions` Zenoh client sessions; counts
+    the asks, the answers and the items they were given."""
+    import zenoh
+
+    from common.wire.envelope import Item, Request
+    from common.wire.zconfig import make_config
+
+    counts.update(asks=0, answers=0, items=0)
+    lock = threading.Lock()
+
+    def client(s, k):
+        ask = Request(f"flood-{k}", wait=False).encode()
+        while not stop.is_set():
+            msgs = decoded(s.get("tmaze/job/*/work", payload=ask, timeout=2))
+            with lock:
+                counts["asks"] += 1
+                counts["answers"] += len(msgs)
+                counts["items"] += sum(isinstance(m, Item) for m in msgs)
+
+    opened = [zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"]))
+              for _ in range(max(1, min(sessions, clients)))]
+    try:
+        threads = [threading.Thread(target=client, args=(opened[k % len(opened)], k), daemon=True)
+                   for k in range(clients)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        for s in opened:
+            s.close()

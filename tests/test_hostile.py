@@ -13,7 +13,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from helpers import assert_same_run, attacking, client_session, decoded, free_port, generation_of, reference_run
+from helpers import assert_same_run, attacking, client_session, free_port, generation_of, reference_run, work_answers
+from worker.loop import Credentials
 
 RUN = ["--name", "h", "--seed", "21", "--population", "120", "--generations", "12"]
 
@@ -44,7 +45,7 @@ def _attack(port: int, stop: threading.Event, counts: dict) -> None:
         threading.Thread(target=late, daemon=True).start()
         body = GAScores(np.full((4, 4), 1000, dtype=np.int64) * [1, 1, 1, 3]).encode()
         while not stop.is_set():
-            items = decoded(s.get("tmaze/job/*/work", payload=Request("evil-probe").encode(), timeout=2), Item)
+            items = [m for m in work_answers(s, "evil-probe", Credentials()) if isinstance(m, Item)]
             for it in items:
                 # (sent without waiting for the answers: its own rogue queryable would hold each query
                 # for its timeout, and the workers no longer wait for it, so the run is quick)

@@ -8,8 +8,8 @@ import time
 import numpy as np
 import pytest
 
-from helpers import (assert_same_run, attacking, client_session, decoded, free_port, generation_of,
-                     reference_run)
+from helpers import (assert_same_run, attacking, client_session, decoded, flood, free_port, generation_of,
+                     reference_run, work_answers)
 from worker.loop import Credentials
 
 RUN = ["--name", "hp", "--seed", "23", "--population", "120", "--generations", "12"]
@@ -60,12 +60,14 @@ def _sybil_and_impersonator(port, stop, counts):
                     counts["forged_proofs"] += 1
             for name in names:
                 counts["asked"] += 1
-                todo = _items(s.get("tmaze/job/*/work", payload=Request(name).encode(), timeout=2))
+                creds = Credentials()  # a new identity for every name, every time
+                todo = [m for m in work_answers(s, name, creds) if type(m).__name__ == "Item"]
                 while todo and not stop.is_set():  # each error's reply brings the range back: error it again
                     it = todo.pop()
                     counts["jobs"].add(it.job)
                     err = Result(it.job, it.item, it.batch, it.lease, "error", error="RuntimeError: made up")
-                    todo += _items(s.get(f"tmaze/job/{it.job}/work", payload=Request(name, err).encode(), timeout=1))
+                    todo += [m for m in work_answers(s, name, creds, err, f"tmaze/job/{it.job}/work", 1)
+                             if type(m).__name__ == "Item"]
                     counts["errors"] += 1
             time.sleep(0.02)
 
@@ -95,7 +97,8 @@ def test_errors_from_rotating_and_borrowed_identities_neither_stop_the_run_nor_d
 
 def _hoarders(port, stop, counts, n=40):
     """`n` fake workers that take items and never answer, each asking again under a new identity
-    (and under its old one, with its proof) as fast as it is answered."""
+    (and under its old one, with its proof) as fast as it is answered.  (A job's first answer to
+    an identity is the identity, no item: the asks under new identities take nothing.)"""
     from common.wire.envelope import Request
 
     creds = [Credentials() for _ in range(n)]  # each hoarder keeps its identity as a worker does
@@ -141,7 +144,7 @@ def test_forty_hoarders_beside_two_honest_workers_hold_nothing_anyone_waits_for(
     events = [json.loads(line) for line in (out / "hh-24" / "events.jsonl").read_text().splitlines()]
     print(f"40 hoarders: {counts['held']} items taken by them in {counts['asked']} asks; "
           f"{summary['duplicates']} copies")
-    assert counts["held"] > 100, counts  # the hoarders did hold items
+    assert counts["held"] >= 20, counts  # the hoarders that keep their identity did hold items
     assert not [e for e in events if e["event"] == "lease_expired"]  # none was waited out
     assert summary["workers"] == 2 and counts["rows"] <= 2  # the status lists who delivered only
 
@@ -249,9 +252,10 @@ def test_hoarders_present_before_any_honest_worker_hold_little_and_no_lease_is_w
 @pytest.mark.slow
 def test_hoarders_present_at_a_resume_before_any_honest_worker_hold_nothing_back(reference, procs, tmp_path):
     """Issue 27: a run stopped after 5 generations is resumed with 40 hoarders (every other ask
-    under a new identity) asking before any honest worker exists.  They take every range of the
-    resumed generation and copies of them; the honest workers, newcomers too, copy those, prove
-    themselves and finish: no lease is waited out, and the history is an undisturbed run's."""
+    under a new identity, which takes nothing) asking before any honest worker exists.  They take
+    ranges of the resumed generation and copies of them; the honest workers, newcomers too, copy
+    those, prove themselves and finish: no lease is waited out, and the history is an undisturbed
+    run's."""
     first = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "1", "--stop-after", "5")
     assert first.wait(300) == 0, first.stderr()
     run_dir = tmp_path / "runs" / "hp-23"
@@ -261,9 +265,9 @@ def test_hoarders_present_at_a_resume_before_any_honest_worker_hold_nothing_back
     counts = {"asked": 0, "held": 0, "rows": 0}
     with attacking(_hoarders, port, counts):
         end = time.monotonic() + 60
-        while counts["held"] < 40 and time.monotonic() < end:  # the hoarders hold items first
-            time.sleep(0.1)
-        assert counts["held"] >= 40, counts
+        while counts["held"] < 20 and time.monotonic() < end:  # the hoarders hold items first (the 20
+            time.sleep(0.1)  # that keep their identity: one under a new identity takes nothing)
+        assert counts["held"] >= 20, counts
         procs.worker(port)
         procs.worker(port)
         assert c.wait(300) == 0, c.stderr()
@@ -271,3 +275,38 @@ def test_hoarders_present_at_a_resume_before_any_honest_worker_hold_nothing_back
     events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
     assert [e["generation"] for e in events if e["event"] == "resumed"] == [6]
     assert not [e for e in events if e["event"] == "lease_expired"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("at", ["start", "resume"])
+def test_a_flood_of_fresh_identities_before_any_honest_worker_gets_nothing_and_changes_nothing(
+        reference, procs, tmp_path, at):
+    """Issue 36: 40 clients asking without pause and without proofs (every ask a new identity),
+    from the run's first second or at a resume, before any honest worker: a job's first answer
+    to an identity is the identity and nothing more, so the flood is given no item, the job builds
+    none for it (nothing to copy, nothing to hand out again), and the history is an undisturbed
+    run's.  (The time it costs is a benchmark's: benchmarks/flood.py.)"""
+    run_dir = tmp_path / "runs" / "hp-23"
+    if at == "resume":
+        first = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "1", "--stop-after", "5")
+        assert first.wait(300) == 0, first.stderr()
+    port = free_port()
+    how = ["--resume", str(run_dir)] if at == "resume" else ["--out", str(tmp_path / "runs"), *RUN]
+    c = procs.start(["-m", "coordinator", "run", *how, "--quiet", "--jsonl", "--workers", "0",
+                     "--listen", f"tcp/127.0.0.1:{port}"], "flooded")
+    counts = {}
+    with attacking(lambda p, stop, n: flood(p, 40, stop, n), port, counts):
+        end = time.monotonic() + 60
+        while counts.get("answers", 0) < 200 and time.monotonic() < end:  # the flood is in first
+            assert c.p.poll() is None, c.stderr()
+            time.sleep(0.05)
+        assert counts.get("answers", 0) >= 200, counts
+        procs.worker(port)
+        procs.worker(port)
+        assert c.wait(300) == 0, c.stderr()
+    assert_same_run(reference, run_dir)
+    summary = json.loads(c.all_lines[-1])["summary"]
+    print(f"flood at {at}: {counts}; identities {summary['identities']}, items {summary['items']}, "
+          f"coordinator CPU {summary['coordinator_cpu_s']} s")
+    assert counts["items"] == 0 and counts["asks"] >= 200, counts
+    assert summary["workers"] == 2

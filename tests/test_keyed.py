@@ -163,3 +163,28 @@ def test_a_worker_with_a_wrong_key_serves_nothing_and_is_not_trusted(reference, 
     assert_same_run(reference, Path(summary["run_dir"]))
     w.stop()
     assert "does not prove the worker key" in w.stderr()
+
+
+def test_the_identities_kept_are_bounded_and_the_ones_that_matter_are_never_forgotten():
+    """Past `most` identities the longest silent ones are forgotten, oldest first, never a trusted
+    one, a quarantined one or one that holds a lease (issue 36: a flood of fresh identities made
+    each new one walk the whole table; now one step)."""
+    from coordinator.pool.identities import Identities
+    from coordinator.pool.peers import Peers
+    from coordinator.pool.policy import ItemPolicy
+
+    peers = Peers(ItemPolicy())
+    ids = Identities("j1", ZID, peers, most=5)
+    (own,) = ids.local(1)
+    liar, _, _ = ids.of(Request("liar"))
+    peers.quarantine(liar.name, "lied")
+    holder, _, _ = ids.of(Request("holder"))
+    peers.hold(holder.name, 1)
+    names = []
+    for k in range(1000):
+        ident, cred, gone = ids.of(Request(f"flood-{k}"))
+        names.append(ident.name)
+        assert len(ids) <= 5 and cred is not None
+    kept = {i.name for i in ids.known.values()}
+    assert {f"local-1#{own.cred.id}", liar.name, holder.name} <= kept
+    assert kept - {f"local-1#{own.cred.id}", liar.name, holder.name} == set(names[-2:])  # the newest

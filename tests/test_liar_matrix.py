@@ -39,9 +39,10 @@ def lie(mode: str, scores: np.ndarray, k: int, lo: np.ndarray, hi: np.ndarray, r
     if mode in INSIDE:
         every, first = INSIDE[mode]
         j = int(np.argmax(s[:, 0]))
-        # from the first items: not the very first; from a later generation: its first item, so that
-        # the case does not hang on how many items the liar gets before the run ends (issue 39)
-        if k % every != (7 % every if first == 1 else 0) or s[j, 0] - 50 < lo[0]:
+        # from the first items: its second (not the very first); from a later generation: its first
+        # item, so that the case does not hang on how many items the liar gets before the run ends
+        # (issue 39; a job's first answer is an identity, no item, so a liar gets fewer than before)
+        if k % every != (1 if first == 1 else 0) or s[j, 0] - 50 < lo[0]:
             return None
         s[j, 0] -= 50
     elif mode == "max":

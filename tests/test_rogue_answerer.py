@@ -233,7 +233,7 @@ def test_a_job_leaves_requests_for_another_session_alone():
     session is not this job's."""
     import zenoh
 
-    from common.wire.envelope import Item, Proof, Request, Result
+    from common.wire.envelope import Item, NoWork, Proof, Request, Result
     from common.wire.zconfig import make_config
     from coordinator.pool.batch import Batch
     from coordinator.pool.policy import ItemPolicy
@@ -259,19 +259,23 @@ def test_a_job_leaves_requests_for_another_session_alone():
         assert server.zid != elsewhere
         assert ask(Request("w", to=elsewhere)) == []  # not ours: no answer at all
         assert server.elsewhere == 1 and not server.idents and not server.queue.leases
-        (a,) = ask(Request("w-a", to=server.zid))  # ours: an identity and an item
-        (b,) = ask(Request("w-b"))  # for any session: ours too
-        assert isinstance(a, Item) and isinstance(b, Item) and a.auth and b.auth and len(server.idents) == 2
+        (a0,) = ask(Request("w-a", to=server.zid))  # ours: an identity (a first answer carries no item)
+        (b0,) = ask(Request("w-b"))  # for any session: ours too
+        assert isinstance(a0, NoWork) and isinstance(b0, NoWork) and a0.auth and b0.auth and len(server.idents) == 2
+        assert not server.queue.leases  # nothing built for a first contact
+        cred = a0.auth
+        (a,) = ask(Request("w-a", auth=[Proof.make("job-s", cred, 1, server.zid)], to=server.zid))  # proved: an item
+        assert isinstance(a, Item) and a.auth is None
         ok = Result("job-s", a.item, a.batch, a.lease, "ok", agent_steps=1, body=b"x")
         # its result, in a request for another session: not looked at, the lease stays out
-        assert ask(Request("w-a", ok, auth=[Proof.make("job-s", a.auth, 1, server.zid)], to=elsewhere)) == []
+        assert ask(Request("w-a", ok, auth=[Proof.make("job-s", cred, 2, server.zid)], to=elsewhere)) == []
         assert not absorbed and a.item in server.queue.leases and server.elsewhere == 2
         # a proof of w-a's identity that names another session is not for this job: a new identity
         n = len(server.idents)
-        ask(Request("w-a", auth=[Proof.make("job-s", a.auth, 2, elsewhere)]))
+        ask(Request("w-a", auth=[Proof.make("job-s", cred, 3, elsewhere)]))
         assert len(server.idents) == n + 1
         # w-a hands it in to this session, with its proof for it: accepted
-        ask(Request("w-a", ok, auth=[Proof.make("job-s", a.auth, 3, server.zid)], to=server.zid))
+        ask(Request("w-a", ok, auth=[Proof.make("job-s", cred, 4, server.zid)], to=server.zid))
         assert absorbed == [tuple(map(int, a.body.decode().split(":")))] and a.item not in server.queue.leases
         server.close()
 

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import assert_same_run, free_port, generation_of, reference_run, run_outcome, undisturbed_run
+from helpers import assert_same_run, free_port, generation_of, reference_run, run_outcome, undisturbed_run, work_answers
+from worker.loop import Credentials
 
 RUN = ["--name", "t", "--seed", "11", "--population", "120", "--generations", "10"]
 # two generations: the first population's items and offspring items, for the test whose every
@@ -281,24 +282,22 @@ def test_items_held_by_a_vanished_worker_are_requeued(reference, procs, tmp_path
     import zenoh
 
     from common.wire import keys
-    from common.wire.envelope import Item, Request, decode_reply
+    from common.wire.envelope import Item
     from common.wire.zconfig import make_config
 
     port = free_port()
     c = procs.coordinator(tmp_path / "runs", *RUN, "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}")
     with zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
         taken = []
+        creds = Credentials()  # the identity the job gives it on first contact, as a worker keeps it
         end = time.time() + 60
         while not taken and time.time() < end:
-            for reply in s.get("tmaze/job/*/work", payload=Request("fake-1").encode(), timeout=5):
-                if reply.ok is not None:
-                    msg = decode_reply(reply.ok.payload.to_bytes())
-                    if isinstance(msg, Item):
-                        taken.append(msg)
+            taken = [m for m in work_answers(s, "fake-1", creds, timeout=5) if isinstance(m, Item)]
             time.sleep(0.05)
         assert taken, "the coordinator never handed out an item"
-        it = taken[0]  # as a worker does: the token of the identity the job gave it with the item
-        s.liveliness().declare_token(keys.identity_token("tmaze", it.job, it.auth.id, it.auth.alive_tag(it.job)))
+        it = taken[0]
+        cred = creds.data[(it.job, None)][0]  # as a worker does: the token of that identity
+        s.liveliness().declare_token(keys.identity_token("tmaze", it.job, cred.id, cred.alive_tag(it.job)))
         time.sleep(0.5)
     # the fake worker's session ends holding its item: its identity token goes with it
     procs.worker(port)
@@ -354,7 +353,7 @@ def test_items_reported_failed_everywhere_are_computed_by_the_coordinator(short_
     Two generations: the initial population's items and offspring items."""
     import zenoh
 
-    from common.wire.envelope import Item, Request, Result, decode_reply
+    from common.wire.envelope import Item, Result
     from common.wire.zconfig import make_config
 
     port = free_port()
@@ -366,15 +365,14 @@ def test_items_reported_failed_everywhere_are_computed_by_the_coordinator(short_
         end = time.time() + 60
         k = 0
         while c.p.poll() is None and time.time() < end:
-            k += 1  # three broken workers: one alone would only be dropped, not stop the run
-            for reply in s.get("tmaze/job/*/work", payload=Request(f"broken-{k % 3}", pending).encode(), timeout=5):
-                pending = None
-                if reply.ok is not None:
-                    msg = decode_reply(reply.ok.payload.to_bytes())
-                    if isinstance(msg, Item):
-                        pending = Result(msg.job, msg.item, msg.batch, msg.lease, "error",
-                                         error="RuntimeError: simulated failure")
-                        failed += 1
+            k += 1  # broken workers under a new identity every time: one alone would only be dropped
+            answers = work_answers(s, f"broken-{k % 3}", Credentials(), pending, timeout=5)
+            pending = None
+            for msg in answers:
+                if isinstance(msg, Item):
+                    pending = Result(msg.job, msg.item, msg.batch, msg.lease, "error",
+                                     error="RuntimeError: simulated failure")
+                    failed += 1
             time.sleep(0.05)
         token.undeclare()
     assert c.wait(120) == 0, c.stderr()

@@ -145,6 +145,7 @@ class Credentials:
         self.data: OrderedDict[tuple, list] = OrderedDict()
         self.most = most
         self.job_key = job_key
+        self.met: list[tuple] = []  # (job, session) pairs that gave a new identity since `take_met`
         self.declare = declare  # (job, credential) -> the identity's liveliness token, held while it is known
         self.tokens: dict[tuple, object] = {}
 
@@ -154,6 +155,8 @@ class Credentials:
         self.data[pair] = [cred, counter]
         self.data.move_to_end(pair)
         if old is None or old[0] != cred:
+            if len(self.met) < self.most:
+                self.met.append(pair)
             self._withdraw(pair)
             if self.declare is not None:
                 try:
@@ -163,6 +166,12 @@ class Credentials:
         while len(self.data) > self.most:
             gone, _ = self.data.popitem(last=False)
             self._withdraw(gone)
+
+    def take_met(self) -> list[tuple]:
+        """The (job, session) pairs that gave a new identity since the last call: a job's first
+        answer is an identity and no item, so that job is to be asked again at once."""
+        met, self.met = self.met, []
+        return met
 
     def _withdraw(self, pair: tuple) -> None:
         token = self.tokens.pop(pair, None)
@@ -558,6 +567,14 @@ class Hand:
     def holds(self, pair: tuple) -> bool:
         return any(it.job == pair[0] for it in self.by.get(pair[1], ()))
 
+    def met(self, pairs) -> None:
+        """(job, session) pairs that have just given us an identity: their turn is due, as if they
+        had given an item (their work comes to the request that proves the identity)."""
+        now = time.monotonic()
+        for pair in pairs:
+            self.recent[pair] = now
+            self.recent.move_to_end(pair)
+
     def peek(self) -> Item | None:
         """The item `pop` would return now."""
         return next(iter(self.by.values()))[0] if self.by else None
@@ -657,6 +674,7 @@ class Serving:
             return
         if self.hand.add(self.poll.drain()):
             self.turn_wait = 0.0
+        self.hand.met(self.creds.take_met())
         if self.poll.done:
             self.poll = None
 
@@ -674,6 +692,7 @@ class Serving:
         if self.poll is None:
             self.poll = self.new_poll()
         self.hand.add(self.poll.drain(block=True))
+        self.hand.met(self.creds.take_met())
         if self.hand:
             self.sleep = 0.005
             return

@@ -113,15 +113,16 @@ class Identities:
 
     def _forget(self) -> list[str]:
         """Keep at most `most` identities: forget the longest silent ones that hold no lease, never
-        a quarantined one (it stays refused) nor a trusted one; their names."""
+        a quarantined one (it stays refused) nor a trusted one; their names.  The oldest is at the
+        head: one that must be kept goes to the tail (it is looked past until all others were), so
+        that a new identity costs one step here, not a walk over every identity kept."""
         tries, gone = 0, []
-        for num in list(self.known):
-            if len(self.known) <= self.most or tries > 1000:
-                break
+        while len(self.known) > self.most and tries <= 1000:
             tries += 1
-            ident = self.known[num]
+            num, ident = next(iter(self.known.items()))
             peer = self.peers.records.get(ident.name)
             if ident.name in self.peers.trusted or ident.name in self.peers.liars or (peer is not None and peer.held):
+                self.known.move_to_end(num)
                 continue
             del self.known[num]
             self.peers.forget(ident.name)

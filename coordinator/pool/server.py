@@ -308,19 +308,21 @@ class PoolServer:
                 accepted = self.queue.result(res, now)
                 if accepted:
                     self.tally.delivered(self.tally.worker(name, now), res.agent_steps, now)
+        if cred is not None:  # first contact: its identity and nothing more (no item is built: a flood of fresh
+            # identities costs one small reply each); a worker comes back at once with its proof for work
+            self._reply(query, NoWork(self.job, retry_ms=0, accepted=accepted, auth=cred).encode())
+            return
         ack = self.idents.ack(ident)
         if req.keyed and ack is None:  # it holds a key and has not shown this job's: no item (it would not take it)
-            self._reply(query, NoWork(self.job, retry_ms=0 if cred is not None else 1000, accepted=accepted,
-                                      auth=cred).encode())
+            self._reply(query, NoWork(self.job, retry_ms=1000, accepted=accepted).encode())
             return
-        item = self.queue.request(name, now, auth=cred, ack=ack)
+        item = self.queue.request(name, now, ack=ack)
         if item is not None:
             self._reply(query, item)
         elif req.wait and not self._closed:
-            self.parked.add(query, name, now, accepted, cred, ack)
+            self.parked.add(query, name, now, accepted, None, ack)
         else:
-            self._reply(query, NoWork(self.job, retry_ms=0 if req.wait else 5, accepted=accepted, auth=cred,
-                                      ack=ack).encode())
+            self._reply(query, NoWork(self.job, retry_ms=0 if req.wait else 5, accepted=accepted, ack=ack).encode())
 
     def local_identities(self, n: int) -> list[LocalIdentity]:
         """`n` trusted identities for the worker processes this job starts itself (Identities.local)."""
