@@ -330,7 +330,8 @@ class Answers:
         if self.creds is not None and msg.auth is not None:
             self.creds.learn(msg.job, sid, msg.auth)
         if self.creds is not None and not self.creds.admits(msg, sid):
-            if msg.auth is None:  # (a first contact's answer cannot prove it yet)
+            if msg.auth is None and (isinstance(msg, Item) or msg.accepted):  # (not a first contact's answer, which
+                # cannot prove it yet, nor a closing job's "no work", which is not read)
                 _refused(logging.WARNING, "job %s (session %s) does not prove the worker key: it is not served "
                                           "(is it the job whose RUN_DIR/worker.key was given?)", msg.job, sid)
             if isinstance(msg, Item):  # refused: it costs its decode and nothing more
