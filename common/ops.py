@@ -37,6 +37,24 @@ class Limiter:
         return n
 
 
+class Bucket:
+    """A token bucket: `take()` is True at most `burst` times at once and `rate` times a second
+    after that."""
+
+    def __init__(self, rate: float, burst: float, clock=time.monotonic):
+        self.rate, self.burst, self.clock = float(rate), float(burst), clock
+        self.tokens, self.t = float(burst), clock()
+
+    def take(self) -> bool:
+        now = self.clock()
+        self.tokens = min(self.burst, self.tokens + (now - self.t) * self.rate)
+        self.t = now
+        if self.tokens < 1.0:
+            return False
+        self.tokens -= 1.0
+        return True
+
+
 class ThrottledLog:
     """Log lines through one Limiter: at most one per `every_s` seconds, whatever its text, each
     saying how many were held back since the last."""

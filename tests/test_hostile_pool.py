@@ -310,3 +310,41 @@ def test_a_flood_of_fresh_identities_before_any_honest_worker_gets_nothing_and_c
           f"coordinator CPU {summary['coordinator_cpu_s']} s")
     assert counts["items"] == 0 and counts["asks"] >= 200, counts
     assert summary["workers"] == 2
+
+
+def test_first_contacts_past_the_rate_are_held_then_told_to_ask_again_and_make_no_identity():
+    """Issue 36: past its rate, a first contact (a request proving no identity of the job) is held
+    for a while and answered "ask again" without an identity; a request that proves one always
+    goes through; closing the job answers every held one."""
+    import zenoh
+
+    from common.wire.envelope import Credential, Item, NoWork, Proof, Request
+    from common.wire.zconfig import make_config
+    from coordinator.pool.batch import Batch
+    from coordinator.pool.policy import ItemPolicy
+    from coordinator.pool.queue import WorkQueue
+    from coordinator.pool.server import Newcomers, PoolServer
+
+    with zenoh.open(make_config(mode="router", listen=[f"tcp/127.0.0.1:{free_port()}"])) as session:
+        server = PoolServer(session, "tmaze-test", WorkQueue("job-n", ItemPolicy(min_units=2)))
+        server.newcomers = Newcomers("job-n", rate=0.0, burst=5.0, hold_s=3600.0)  # five at once, then none
+        server.queue.start(Batch(100, "test", lambda s, c: b"x", lambda s, c, body: None))
+        key = "tmaze-test/job/job-n/work"
+        handlers = [session.get(key, payload=Request(f"new-{k}").encode(), timeout=30) for k in range(20)]
+        end = time.monotonic() + 10
+        while len(server.newcomers.held) + len(server.idents) < 20 and time.monotonic() < end:
+            server.poll(0.01)
+        assert len(server.idents) == 5 and len(server.newcomers.held) == 15  # identities for five only
+        ident = next(iter(server.idents.known.values()))
+        proof = Proof.make("job-n", Credential(ident.id, ident.key), 1, server.zid)
+        proved = session.get(key, payload=Request("new-0", auth=[proof]).encode(), timeout=30)
+        end = time.monotonic() + 10
+        while not server.queue.leases and time.monotonic() < end:
+            server.poll(0.01)
+        assert len(server.queue.leases) == 1 and len(server.newcomers.held) == 15  # a proven request is never held
+        server.close()  # answers the held ones
+        answers = [m for h in handlers for m in decoded(h)]
+        (item,) = decoded(proved)
+    assert isinstance(item, Item) and len(answers) == 20 and all(isinstance(m, NoWork) for m in answers)
+    assert sum(m.auth is not None for m in answers) == 5  # five identities given...
+    assert all(m.retry_ms == 0 for m in answers if m.auth is None)  # ...fifteen told to ask again, no identity

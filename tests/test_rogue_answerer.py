@@ -152,11 +152,11 @@ class Rogue:
         self.session.close()
 
 
-def _timed_run(tmp, mode: str | None):
-    """A run with two workers and, unless `mode` is None, a rogue that is up before they start,
-    all clients of one router (so that the job and the rogue are as far from the workers).
-    Returns (seconds from the workers' start to the run's end, the rogue's counts, summary, the
-    workers' logs)."""
+def _timed_run(tmp, mode: str | None, keyed: bool = False):
+    """A run with two workers (with the run's key if `keyed`) and, unless `mode` is None, a rogue
+    that is up before they start, all clients of one router (so that the job and the rogue are as
+    far from the workers).  Returns (seconds from the workers' start to the run's end, the rogue's
+    counts, summary, the workers' logs)."""
     ps = Procs(tmp)
     rogue = c = None
     try:
@@ -168,8 +168,14 @@ def _timed_run(tmp, mode: str | None):
         job = _job_id(port)
         if rogue is not None:
             rogue.job = job
+        key = []
+        if keyed:
+            path, end = tmp / "runs" / RUN_DIR / "worker.key", time.monotonic() + 60
+            while not (path.exists() and path.stat().st_size) and time.monotonic() < end:
+                time.sleep(0.02)
+            key = ["--key", str(path)]
         t0 = time.monotonic()
-        w1, w2 = ps.worker(port), ps.worker(port)
+        w1, w2 = ps.worker(port, 1, *key), ps.worker(port, 1, *key)
         bound = None if mode is None else SLOW * _timed_run.plain + SLACK_S
         code = c.wait(bound if bound is not None else 600)
         wall = time.monotonic() - t0
@@ -225,6 +231,23 @@ def test_a_rogue_answering_bogus_items_costs_at_most_its_share(reference, plain,
     some of the rogue's (its share of the asks) and the run finishes."""
     counts = _attacked("bogus", reference, plain, tmp_path)
     assert counts["results"] > 0, counts  # the workers did compute bogus items, and sent them to the rogue
+
+
+@pytest.mark.slow
+def test_a_rogue_answering_bogus_items_gets_nothing_from_keyed_workers(reference, plain, tmp_path):
+    """Issue 36: beside workers holding the run's key, the rogue of the case above (computable
+    items of the real job's id and of a made-up job, answering first) gets none of their time:
+    a keyed worker takes only items whose job proves the key back.  Its cost to the run is
+    printed (`pytest -s -k keyed_workers`; docs/PERFORMANCE.md)."""
+    (tmp_path / "alone").mkdir()
+    alone, _, _, _ = _timed_run(tmp_path / "alone", None, keyed=True)
+    wall, counts, summary, _ = _timed_run(tmp_path, "bogus", keyed=True)
+    assert_same_run(reference, tmp_path / "runs" / RUN_DIR)
+    assert_same_run(reference, tmp_path / "alone" / "runs" / RUN_DIR)
+    print(f"rogue answering bogus items beside keyed workers: {wall:.1f} s against {alone:.1f} s undisturbed "
+          f"({wall / alone:.2f} x; unkeyed workers undisturbed: {plain[1]:.1f} s); rogue {counts}")
+    assert counts["answers"] > 0 and counts["results"] == 0, counts  # it answered; nobody computed its items
+    assert summary["workers"] == 2 and summary["evaluated_in_process"] == 0  # trusted: nothing computed again
 
 
 def test_a_job_leaves_requests_for_another_session_alone():

@@ -93,6 +93,11 @@ class Identities:
             return None
         return member_mac(self.key, self.job, ident.id, self.zid, "ack")
 
+    def is_new(self, req: Request) -> bool:
+        """Whether `req` would be given a new identity (it proves none this job knows)."""
+        p = req.proof(self.job, self.zid)
+        return p is None or p.id not in self.known
+
     def local(self, n: int) -> list[LocalIdentity]:
         """`n` identities for the worker processes this job starts itself, handed to them at their
         start (never over the network): trusted, so none of their results is computed a second

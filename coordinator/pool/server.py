@@ -18,11 +18,12 @@ import logging
 import queue as queue_mod
 import threading
 import time
+from collections import deque
 from contextlib import contextmanager
 
 import zenoh
 
-from common.ops import Limiter, StillWaiting
+from common.ops import Bucket, Limiter, StillWaiting
 from common.wire import keys
 from common.wire.envelope import LocalIdentity, NoWork, ProtocolError, Request, alive_tag
 from common.wire.status import JobStatus
@@ -66,6 +67,40 @@ def turn_away(job: str, name: str, query) -> bytes | None:
 
 
 STARTING_NOTICE_S = 30.0  # the local workers' start is told once, within this long of the wait's start
+NEW_PER_S, NEW_BURST = 200.0, 400.0  # first contacts given an identity at once: this many a second, after a burst
+MAX_HELD = 10_000  # first contacts held back at once (past this, dropped: an asker that does not wait for answers)
+
+
+class Newcomers:
+    """The gate for first contacts (requests that prove no identity of the job) past NEW_PER_S a
+    second: held for `hold_s`, then answered "ask again" without an identity.  A flood of fresh
+    identities asking as fast as it is answered then asks about once per hold per asker and costs
+    the job nothing else; an honest newcomer gets in within a few asks."""
+
+    def __init__(self, job: str, rate: float = NEW_PER_S, burst: float = NEW_BURST, hold_s: float = 1.0,
+                 most: int = MAX_HELD, clock=time.monotonic):
+        self.bucket, self.hold_s, self.most, self.clock = Bucket(rate, burst, clock), hold_s, most, clock
+        self.held: deque = deque()  # (query, since), oldest first
+        self.again = NoWork(job, retry_ms=0).encode()
+        self.holds = self.dropped = 0  # counted, for the summary
+
+    def admit(self, query) -> bool:
+        """True: serve it now; else it is held (or dropped, past `most`)."""
+        if self.bucket.take():
+            return True
+        if len(self.held) >= self.most:
+            self.dropped += 1
+            query.drop()
+        else:
+            self.holds += 1
+            self.held.append((query, self.clock()))
+        return False
+
+    def release(self, reply, every: bool = False) -> None:
+        """Answer the held queries whose hold is over (`every`: all of them)."""
+        now = self.clock()
+        while self.held and (every or now - self.held[0][1] >= self.hold_s):
+            reply(self.held.popleft()[0], self.again)
 
 
 class Parked:
@@ -125,6 +160,7 @@ class PoolServer:
         # threads block on the queryables' channels (no busy polling); queries are handled here
         self.inbox: queue_mod.Queue = queue_mod.Queue()
         self.parked = Parked(self.job, queue, self._reply)  # requests waiting for work (long polls)
+        self.newcomers = Newcomers(self.job)  # first contacts past a rate: held, then "ask again"
         self._closed = False
         self._closing = threading.Lock()  # closing and queuing a query exclude each other
         for name, qa in (("work", self.queryable), ("status", self.status_queryable), ("blob", self.blob_queryable)):
@@ -162,6 +198,7 @@ class PoolServer:
         with self._closing:
             self._closed = True
         self.parked.release()
+        self.newcomers.release(self._reply, every=True)
         while True:
             try:
                 name, q = self.inbox.get_nowait()
@@ -195,6 +232,7 @@ class PoolServer:
             self.throttled("lease_expired", items=n)
         self.queue.settle(now)
         self.parked.serve(time.monotonic())
+        self.newcomers.release(self._reply)
         try:
             got = self.inbox.get(timeout=timeout) if timeout > 0 else self.inbox.get_nowait()
         except queue_mod.Empty:
@@ -278,6 +316,8 @@ class PoolServer:
             self.elsewhere += 1
             query.drop()
             return
+        if req.result is None and self.idents.is_new(req) and not self.newcomers.admit(query):
+            return
         try:
             ident, cred, forgotten = self.idents.of(req)
         except Refused as exc:
@@ -337,7 +377,7 @@ class PoolServer:
         st = self.queue.stats
         return {"liars": sorted(self.queue.peers.liars), "rechecks": st.rechecks, "confirmed": st.confirmed,
                 "mismatches": st.mismatches, "evaluated_in_process": st.evaluated,
-                "identities": self.idents.given}
+                "identities": self.idents.given, "first_contacts_held": self.newcomers.holds}
 
     def status(self) -> JobStatus:
         return self.tally.status(self.job, self.describe(), self.queue, len(self.idents))
