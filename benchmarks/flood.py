@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import subprocess
 import sys
 import threading
@@ -24,42 +23,33 @@ sys.path.insert(0, str(ROOT / "tests"))  # the tests' flood client (as benchmark
 
 from common.wire.zconfig import free_port  # noqa: E402
 from helpers import flood  # noqa: E402
+from run_rate import halfway, run_or_resume, with_workers_by_hand  # noqa: E402
 
 
 def timed(out: Path, run: list[str], clients: int, resume: Path | None = None) -> tuple[float, str, dict, dict]:
     """(seconds from the coordinator's start to its end, history, summary, the flood's counts)."""
     port = free_port()
-    if resume is not None:
-        shutil.copytree(resume, out / resume.name)
-        what = ["--resume", str(out / resume.name)]
-    else:
-        what = ["--out", str(out), *run]
+    what = run_or_resume(out, run, resume)
     t0 = time.monotonic()
-    c = subprocess.Popen([sys.executable, "-m", "coordinator", "run", "--quiet", "--jsonl", *what, "--workers", "0",
-                          "--listen", f"tcp/127.0.0.1:{port}"], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    lines = out / "coordinator.jsonl"  # (a file, not a pipe: a long run's lines would fill a pipe)
+    with open(lines, "w") as fh:
+        c = subprocess.Popen([sys.executable, "-m", "coordinator", "run", "--quiet", "--jsonl", *what, "--workers",
+                              "0", "--listen", f"tcp/127.0.0.1:{port}"], cwd=ROOT, stdout=fh)
     stop, counts = threading.Event(), {}
     t = threading.Thread(target=flood, args=(port, clients, stop, counts), daemon=True)
-    workers = []
     try:
         if clients:
             t.start()
             end = time.monotonic() + 60
             while counts.get("answers", 0) < clients and time.monotonic() < end:  # the flood is in first
                 time.sleep(0.02)
-        workers = [subprocess.Popen([sys.executable, "-m", "worker", "--connect", f"tcp/127.0.0.1:{port}",
-                                     "--log-level", "WARNING"], cwd=ROOT) for _ in range(2)]
-        stdout, _ = c.communicate(timeout=1800)
+        with_workers_by_hand(c, port)
         wall = time.monotonic() - t0
     finally:
         stop.set()
-        for w in workers:
-            w.terminate()
-        for w in workers:
-            w.wait(10)
-        if c.poll() is None:
-            c.kill()
-        t.join(10) if clients else None
-    summary = json.loads(stdout.strip().splitlines()[-1])["summary"]
+        if clients:
+            t.join(10)
+    summary = json.loads(lines.read_text().strip().splitlines()[-1])["summary"]
     return wall, (Path(summary["run_dir"]) / "history.csv").read_text(), summary, dict(counts)
 
 
@@ -73,11 +63,7 @@ def main() -> None:
     run = ["--name", "fl", "--seed", "24", "--population", str(a.population), "--generations", str(a.generations)]
     tmp = Path(mkdtemp(prefix="flood-"))
     for at in a.at:
-        resume = None
-        if at == "resume":  # stopped halfway on the job's own workers: its checkpoint is what every case resumes
-            subprocess.run([sys.executable, "-m", "coordinator", "run", "--quiet", "--out", str(tmp / "half"), *run,
-                            "--workers", "2", "--stop-after", str(a.generations // 2)], cwd=ROOT, check=True)
-            resume = next((tmp / "half").iterdir())
+        resume = halfway(tmp / "half", run, a.generations) if at == "resume" else None
         (tmp / f"{at}-plain").mkdir()
         plain, history, s, _ = timed(tmp / f"{at}-plain", run, 0, resume)
         print(f"{at}, undisturbed: {plain:.1f} s, coordinator CPU {s['coordinator_cpu_s']:.1f} s "

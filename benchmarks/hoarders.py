@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import subprocess
 import sys
 import threading
@@ -29,6 +28,7 @@ import zenoh  # noqa: E402
 from common.wire.envelope import Request  # noqa: E402
 from common.wire.zconfig import free_port, make_config  # noqa: E402
 from helpers import decoded  # noqa: E402
+from run_rate import halfway, run_or_resume, with_workers_by_hand  # noqa: E402
 from worker.loop import Credentials  # noqa: E402
 
 
@@ -55,17 +55,12 @@ def timed(out: Path, run: list[str], hoarders: int, resume: Path | None = None,
     """(seconds from the coordinator's start to its end, items the hoarders took, history): a
     run, or the resume of a copy of `resume`."""
     port = free_port()
-    if resume is not None:
-        shutil.copytree(resume, out / resume.name)
-        what = ["--resume", str(out / resume.name)]
-    else:
-        what = ["--out", str(out), *run]
+    what = run_or_resume(out, run, resume)
     t0 = time.monotonic()
     c = subprocess.Popen([sys.executable, "-m", "coordinator", "run", "--quiet", *what,
                           "--workers", "0", "--listen", f"tcp/127.0.0.1:{port}"], cwd=ROOT)
     stop, counts = threading.Event(), {"items": 0}
     t = threading.Thread(target=hoard, args=(port, hoarders, stop, counts, rotating), daemon=True)
-    workers = []
     try:
         if hoarders:
             t.start()
@@ -74,18 +69,10 @@ def timed(out: Path, run: list[str], hoarders: int, resume: Path | None = None,
             # given the identity, no item)
             while counts["items"] < ((hoarders + 1) // 2 if rotating else hoarders) and time.monotonic() < end:
                 time.sleep(0.05)
-        workers = [subprocess.Popen([sys.executable, "-m", "worker", "--connect", f"tcp/127.0.0.1:{port}",
-                                     "--jobs", "1", "--log-level", "WARNING"], cwd=ROOT) for _ in range(2)]
-        c.wait(1800)
+        with_workers_by_hand(c, port, 2, "--jobs", "1")
         wall = time.monotonic() - t0
     finally:
         stop.set()
-        for w in workers:
-            w.terminate()
-        for w in workers:
-            w.wait(10)
-        if c.poll() is None:
-            c.kill()
     return wall, counts["items"], next(out.glob("*/history.csv")).read_text()
 
 
@@ -102,11 +89,7 @@ def main() -> None:
     rows = {}
     kind = "rotating identities" if a.rotating else "each keeping its identity"
     for at in a.at:
-        resume = None
-        if at == "resume":  # stopped halfway on the job's own workers: its checkpoint is what every case resumes
-            subprocess.run([sys.executable, "-m", "coordinator", "run", "--quiet", "--out", str(tmp / "half"), *run,
-                            "--workers", "2", "--stop-after", str(a.generations // 2)], cwd=ROOT, check=True)
-            resume = next((tmp / "half").iterdir())
+        resume = halfway(tmp / "half", run, a.generations) if at == "resume" else None
         (tmp / f"{at}-plain").mkdir()
         plain, _, history = timed(tmp / f"{at}-plain", run, 0, resume)
         print(f"{at}, undisturbed: {plain:.1f} s (2 workers, {a.population} genomes x {a.generations} generations)")
