@@ -107,7 +107,7 @@ def test_resume_refuses_a_mix_of_two_runs(reference, procs, tmp_path):
                      "--population", "120", "--generations", "12", "--workers", "1", "--quiet",
                      "--stop-after", "6"], "b")
     assert c.wait() == 0, c.stderr()
-    for f in ("settings.json", "checkpoint.npz"):
+    for f in ("settings.json", "checkpoint.npz", "ledger.npz"):  # B's checkpoint with what goes with it
         shutil.copy(tmp_path / "b" / "h-22" / f, a / f)
     before = (a / "history.csv").read_text()
     r = procs.start(["-m", "coordinator", "run", "--resume", str(a), "--workers", "0"], "mixed")

@@ -26,9 +26,9 @@ class LyingPool(PoolClient):
     its best task-1 score is lowered by 50 (a value the score allows); the liar is found out once
     generation `found_at` has been submitted."""
 
-    def __init__(self, lie_in=(), found_at=None):
+    def __init__(self, lie_in=(), found_at=None, name="x"):
         super().__init__(None, pool_client().evaluator)
-        self.lie_in, self.found_at = set(lie_in), found_at
+        self.lie_in, self.found_at, self.name = set(lie_in), found_at, name
         self.found = False
         self.generation = 0
 
@@ -39,7 +39,7 @@ class LyingPool(PoolClient):
             self.found = True
         unverified = {}
         if not self.found:
-            unverified["x"] = [(4, 6)]
+            unverified[self.name] = [(4, 6)]
             if work.generation in self.lie_in:
                 s = sub.results["scores"]
                 k = 4 + int(np.argmax(s[4:10, 0]))
@@ -49,7 +49,7 @@ class LyingPool(PoolClient):
         return sub
 
     def liars(self):
-        return {"x"} if self.found else set()
+        return {self.name} if self.found else set()
 
 
 def run_through(tmp: Path, client: PoolClient) -> tuple[Path, GARun]:
@@ -102,6 +102,68 @@ def test_without_the_liar_found_out_the_lie_stays_this_is_what_recheck_bounds(tm
     _, r = run_through(tmp_path / "lied", LyingPool(lie_in=(3,)))
     assert r.rollbacks == 0
     assert (honest / "history.csv").read_bytes() != (r.rd.path / "history.csv").read_bytes()
+
+
+def test_a_crash_between_a_lie_and_its_discovery_loses_nothing_the_resume_goes_back(tmp_path):
+    """Issue 36: the ledger is kept beside the checkpoint.  A lie of `x#1` is taken in generation
+    3 and not found out; the coordinator dies after generation 5 (nothing of it is left but its
+    files, as after kill -9: its lock goes with it).  The run is resumed; the same worker comes
+    back under a new identity of its name (`x#2`) and is found out in generation 6: the resumed
+    run goes back to generation 3, and its files end as those of a run nobody lied to."""
+    from coordinator.ga.ledger import LEDGER_FILE
+    from coordinator.ga.rundir import RunDir
+
+    honest, _ = run_through(tmp_path / "honest", LyingPool())
+    spec = RunSpec().with_flat(SETTINGS)
+    writer = Writer()
+    r = GARun.create(tmp_path / "lied", spec, writer)
+    pool = LyingPool(lie_in=(3,), name="x#1")
+    while r.state.generation <= 5:
+        r.submit(pool)
+        r.finish(1)
+    r.checkpoint()
+    writer.flush()
+    writer.close()
+    r.rd.unlock()  # the process is gone
+    path = r.rd.path
+    assert (path / LEDGER_FILE).exists()
+    writer = Writer()
+    again = GARun.resume(RunDir.open(path), writer)
+    assert sorted(again.ledger) == [1, 2, 3, 4, 5]  # what those generations took unconfirmed, back from disk
+    try:
+        found = LyingPool(found_at=6, name="x#2")
+        while not again.done:
+            again.submit(found)
+            again.finish(1)
+        again.checkpoint()
+        writer.flush()
+    finally:
+        writer.close()
+        again.rd.unlock()
+    assert again.rollbacks == 1
+    back = [e for e in _events(path) if e["event"] == "rolled_back"]
+    assert [(e["generation"], e["worker"]) for e in back] == [(3, "x#1")]  # the first generation it changed
+    mine, theirs = files(honest), files(path)
+    assert mine.keys() == theirs.keys()
+    for name in mine:
+        assert mine[name] == theirs[name], name
+
+
+def test_a_ledger_that_is_not_the_runs_is_refused_at_a_resume(tmp_path):
+    """A torn or foreign ledger.npz stops the resume with one line that says what to do; nothing
+    of the run directory changes."""
+    import pytest
+
+    from coordinator.ga.ledger import LEDGER_FILE
+    from coordinator.ga.rundir import RunDir, RunDirError
+
+    path, _ = run_through(tmp_path / "run", LyingPool())
+    for bad in (b"not a ledger", (path / "checkpoint.npz").read_bytes()):
+        (path / LEDGER_FILE).write_bytes(bad)
+        before = {p.name: p.read_bytes() for p in path.iterdir() if p.is_file()}
+        with pytest.raises(RunDirError, match="ledger"):
+            GARun.resume(RunDir.open(path), Writer())
+        assert {p.name: p.read_bytes() for p in path.iterdir() if p.is_file()} == before
 
 
 def _events(run_dir: Path) -> list[dict]:

@@ -9,7 +9,7 @@ import resource
 import threading
 import time
 import uuid
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Callable
 
@@ -24,7 +24,9 @@ from ..pool.client import PoolClient, Submission
 from ..pool.session import Transport, open_pool
 from ..progress import Progress, eta_s, fmt_duration
 from ..spec import RunSpec
+from . import ledger as ledgers
 from .ga import GA, GAState
+from .ledger import Unverified
 from .rundir import RunDir
 
 log = logging.getLogger("coordinator")
@@ -148,17 +150,6 @@ class BestClass:
         return self.label
 
 
-@dataclass
-class Unverified:
-    """What a closed generation took from identities the job did not start that no trusted
-    computation confirmed: the generation (to compute it again), each identity's ranges, and
-    the scores each range gave (by its start)."""
-
-    state: GAState
-    ranges: dict[str, list[tuple[int, int]]]
-    scores: dict[int, np.ndarray]
-
-
 class GARun:
     """One GA run as a client of the pool, one generation at a time: `submit(client)` opens the
     batch of the current generation, `finish(workers)` tells the GA its scores and writes the
@@ -201,8 +192,12 @@ class GARun:
     @classmethod
     def resume(cls, rd: RunDir, writer: "Writer") -> "GARun":
         r = cls(rd, writer)
+        # what the generations before the checkpoint took unconfirmed (a liar found out later still counts),
+        # read before the resume changes anything
+        kept = ledgers.load(rd.path / ledgers.LEDGER_FILE, rd.hash)
         gen, population = rd.resume()
-        rd.event("resumed", generation=gen)
+        r.ledger = {g: e for g, e in kept.items() if g < gen}  # (the later ones are evaluated again)
+        rd.event("resumed", generation=gen, **({"ledger": sorted(r.ledger)} if r.ledger else {}))
         r.state = GAState(gen, given=population)
         r.saved_gen = gen
         return r
@@ -240,7 +235,7 @@ class GARun:
         self.audited |= liars
         for g in sorted(self.ledger):
             e = self.ledger[g]
-            suspects = sorted(liars & e.ranges.keys())
+            suspects = ledgers.suspects(e.ranges, liars)  # (by the name claimed too: the ledger may be a resume's)
             work = self.work(e.state) if suspects else None
             for w in suspects:
                 for start, count in e.ranges.pop(w):
@@ -266,7 +261,9 @@ class GARun:
         self.state = state
         w, rd = self.writer, self.rd
         w.submit(rd.rewind, g)
-        w.submit(lambda: rd.save_checkpoint(g, self.ga.population(state)))
+        kept = self._ledger_copy()
+        w.submit(lambda: (ledgers.save(rd.path / ledgers.LEDGER_FILE, kept, rd.hash),
+                          rd.save_checkpoint(g, self.ga.population(state))))
         w.flush()  # on disk before anything else: a resume must not continue the false line
         self.saved_gen, self.saved_t = g, time.monotonic()
         self.rollbacks += 1
@@ -278,9 +275,17 @@ class GARun:
         """Checkpoint the generation to evaluate next (in the background), unless it is on disk."""
         st = self.state
         if st is not None and st.generation != self.saved_gen:
-            # the population is computed (if bred) on the writer's thread, off the workers' path
-            self.writer.submit(lambda: self.rd.save_checkpoint(st.generation, self.ga.population(st)))
+            # the population is computed (if bred) on the writer's thread, off the workers' path; the ledger
+            # first (one newer than its checkpoint is cut back to it when read)
+            kept, rd = self._ledger_copy(), self.rd
+            self.writer.submit(lambda: (ledgers.save(rd.path / ledgers.LEDGER_FILE, kept, rd.hash),
+                                        rd.save_checkpoint(st.generation, self.ga.population(st))))
             self.saved_gen, self.saved_t = st.generation, time.monotonic()
+
+    def _ledger_copy(self) -> dict:
+        """The ledger as it is now, for the writer's thread (audits change it meanwhile)."""
+        return {g: Unverified(e.state, {w: list(r) for w, r in e.ranges.items()}, dict(e.scores))
+                for g, e in self.ledger.items()}
 
     def finish(self, workers: int) -> dict | None:
         """The generation's scores are in: select, write its files (in the background), move on.

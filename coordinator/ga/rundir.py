@@ -6,6 +6,8 @@
         timing.csv           per generation: wall seconds, agent-steps/s, workers, requeued
         best/gen_00001.npz   best genome of every generation (docs/MODEL.md section 5 arrays + scores)
         checkpoint.npz       population of the next generation, written atomically
+        ledger.npz           what closed generations took unconfirmed (coordinator/ga/ledger.py), written before it
+        worker.key           the run's worker key (common/wire/jobkey.py), made at its start
         events.jsonl         what happened, with wall-clock times
 """
 from __future__ import annotations
