@@ -160,6 +160,7 @@ def test_a_worker_with_a_wrong_key_serves_nothing_and_is_not_trusted(reference, 
     assert c.wait(300) == 0, c.stderr()
     summary = json.loads(c.all_lines[-1])["summary"]
     assert summary["workers"] == 1 and summary["evaluated_in_process"] == 0, summary  # only the local worker
+    assert summary["wrong_keys"] >= 1  # its proofs of the key were counted, and refused
     assert_same_run(reference, Path(summary["run_dir"]))
     w.stop()
     assert "does not prove the worker key" in w.stderr()

@@ -52,10 +52,8 @@ class LyingPool(PoolClient):
         return {self.name} if self.found else set()
 
 
-def run_through(tmp: Path, client: PoolClient) -> tuple[Path, GARun]:
-    spec = RunSpec().with_flat(SETTINGS)
-    writer = Writer()
-    r = GARun.create(tmp, spec, writer)
+def to_the_end(r: GARun, client: PoolClient, writer: Writer) -> None:
+    """Drive `r` to its last generation on `client`, its files written, its directory let go."""
     try:
         while not r.done:
             r.submit(client)
@@ -65,6 +63,12 @@ def run_through(tmp: Path, client: PoolClient) -> tuple[Path, GARun]:
     finally:
         writer.close()
         r.rd.unlock()
+
+
+def run_through(tmp: Path, client: PoolClient) -> tuple[Path, GARun]:
+    writer = Writer()
+    r = GARun.create(tmp, RunSpec().with_flat(SETTINGS), writer)
+    to_the_end(r, client, writer)
     return r.rd.path, r
 
 
@@ -75,16 +79,20 @@ def files(run_dir: Path) -> dict[str, bytes]:
     return out
 
 
+def assert_same_files(a: Path, b: Path) -> None:
+    mine, theirs = files(a), files(b)
+    assert mine.keys() == theirs.keys()
+    for name in mine:
+        assert mine[name] == theirs[name], name
+
+
 def test_a_lie_found_out_later_sends_the_run_back_and_its_files_end_as_an_honest_run(tmp_path):
     honest, _ = run_through(tmp_path / "honest", LyingPool())
     lied, r = run_through(tmp_path / "lied", LyingPool(lie_in=(3, 4), found_at=6))
     assert r.rollbacks == 1
     back = [e for e in _events(lied) if e["event"] == "rolled_back"]
     assert [(e["generation"], e["worker"]) for e in back] == [(3, "x")]  # the first generation it changed
-    mine, theirs = files(honest), files(lied)
-    assert mine.keys() == theirs.keys()
-    for name in mine:
-        assert mine[name] == theirs[name], name
+    assert_same_files(honest, lied)
 
 
 def test_a_liar_found_out_whose_ledger_results_are_true_sends_nothing_back(tmp_path):
@@ -130,23 +138,11 @@ def test_a_crash_between_a_lie_and_its_discovery_loses_nothing_the_resume_goes_b
     writer = Writer()
     again = GARun.resume(RunDir.open(path), writer)
     assert sorted(again.ledger) == [1, 2, 3, 4, 5]  # what those generations took unconfirmed, back from disk
-    try:
-        found = LyingPool(found_at=6, name="x#2")
-        while not again.done:
-            again.submit(found)
-            again.finish(1)
-        again.checkpoint()
-        writer.flush()
-    finally:
-        writer.close()
-        again.rd.unlock()
+    to_the_end(again, LyingPool(found_at=6, name="x#2"), writer)
     assert again.rollbacks == 1
     back = [e for e in _events(path) if e["event"] == "rolled_back"]
     assert [(e["generation"], e["worker"]) for e in back] == [(3, "x#1")]  # the first generation it changed
-    mine, theirs = files(honest), files(path)
-    assert mine.keys() == theirs.keys()
-    for name in mine:
-        assert mine[name] == theirs[name], name
+    assert_same_files(honest, path)
 
 
 def test_a_ledger_that_is_not_the_runs_is_refused_at_a_resume(tmp_path):

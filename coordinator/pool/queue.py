@@ -142,8 +142,8 @@ class WorkQueue:
         return self.sizer.expected_s(b, count)
 
     # ----------------------------------------------------------------- handing out
-    def request(self, worker: str, now: float, auth=None, ack=None) -> bytes | None:
-        """The next item for `worker` (an encoded Item, carrying `auth` and `ack` if given), or
+    def request(self, worker: str, now: float, ack=None) -> bytes | None:
+        """The next item for `worker` (an encoded Item, carrying `ack` if given: Item.ack), or
         None when there is nothing to hand out or the worker may hold no more."""
         peer = self.peers.seen(worker, now)
         if peer.held + peer.owed >= self.peers.allowance(worker, now):
@@ -166,11 +166,11 @@ class WorkQueue:
         self.next_item += 1
         p = self.policy
         token = secrets.token_bytes(LEASE_BYTES)  # a capability, not a model draw: never seeded
-        self.leases.add(Lease(item, b, c.start, c.count, worker, token, now,
-                        now + max(p.lease_min_s, p.lease_factor * self.sizer.expected_s(b, c.count)), c.check))
+        deadline = now + max(p.lease_min_s, p.lease_factor * self.sizer.expected_s(b, c.count))
+        self.leases.add(Lease(item, b, c.start, c.count, worker, token, now, deadline, c.check))
         self.count["items"] += 1
         self.count["rechecks"] += c.check
-        return Item(self.job, item, b.id, token, b.kind, b.body(c.start, c.count), auth=auth, ack=ack).encode()
+        return Item(self.job, item, b.id, token, b.kind, b.body(c.start, c.count), ack=ack).encode()
 
     # ----------------------------------------------------------------- what comes back (results.py)
     def result(self, res: Result, now: float) -> bool:
@@ -189,11 +189,6 @@ class WorkQueue:
         self.results.quarantine(worker, why)
 
     # ----------------------------------------------------------------- faults
-    def drop_worker(self, worker: str) -> None:
-        """No more items for `worker`; its leases go back to the queue."""
-        self.peers.drop(worker)
-        self.leases.drop_of(worker, self.results.now)
-
     def worker_gone(self, worker: str) -> int:
         """Requeue every item leased to `worker`; returns how many."""
         self.peers.gone(worker)

@@ -125,7 +125,7 @@ class Results:
             return False
         self.credit(lease.worker, res, lease, now)
         verdict = judge(self.view, acc, lease, bytes(res.body), int(res.agent_steps),
-                                    lambda: self._evaluate(b, lease.start, lease.count, "two workers' results differ"))
+                        lambda: self._evaluate(b, lease.start, lease.count, "two workers' results differ"))
         self._apply(b, lease.start, verdict)
         return True
 

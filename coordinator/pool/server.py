@@ -109,32 +109,32 @@ class Parked:
 
     def __init__(self, job: str, queue: WorkQueue, reply, hold_s: float = 1.0):
         self.job, self.queue, self.reply, self.hold_s = job, queue, reply, hold_s
-        self.waiting: list = []  # (query, identity, since, accepted, credential, ack)
+        self.waiting: list = []  # (query, identity, since, accepted, ack)
 
     def __bool__(self) -> bool:
         return bool(self.waiting)
 
-    def add(self, query, worker: str, since: float, accepted: bool, cred, ack) -> None:
-        self.waiting.append((query, worker, since, accepted, cred, ack))
+    def add(self, query, worker: str, since: float, accepted: bool, ack) -> None:
+        self.waiting.append((query, worker, since, accepted, ack))
 
     def serve(self, now: float) -> None:
         """Give waiting requests the new work, or let them go after `hold_s`."""
         keep = []
-        for query, worker, since, accepted, cred, ack in self.waiting:
+        for query, worker, since, accepted, ack in self.waiting:
             if now - since > self.hold_s:  # first: its asker may have stopped waiting
-                self.reply(query, NoWork(self.job, retry_ms=0, accepted=accepted, auth=cred, ack=ack).encode())
+                self.reply(query, NoWork(self.job, retry_ms=0, accepted=accepted, ack=ack).encode())
                 continue
-            item = self.queue.request(worker, now, auth=cred, ack=ack)
+            item = self.queue.request(worker, now, ack=ack)
             if item is not None:
                 self.reply(query, item)
             else:
-                keep.append((query, worker, since, accepted, cred, ack))
+                keep.append((query, worker, since, accepted, ack))
         self.waiting = keep
 
     def release(self) -> None:
         """Answer every waiting request at once (the job is closing)."""
-        for query, _, _, accepted, cred, ack in self.waiting:
-            self.reply(query, NoWork(self.job, retry_ms=100, accepted=accepted, auth=cred, ack=ack).encode())
+        for query, _, _, accepted, ack in self.waiting:
+            self.reply(query, NoWork(self.job, retry_ms=100, accepted=accepted, ack=ack).encode())
         self.waiting = []
 
 
@@ -360,7 +360,7 @@ class PoolServer:
         if item is not None:
             self._reply(query, item)
         elif req.wait and not self._closed:
-            self.parked.add(query, name, now, accepted, None, ack)
+            self.parked.add(query, name, now, accepted, ack)
         else:
             self._reply(query, NoWork(self.job, retry_ms=0 if req.wait else 5, accepted=accepted, ack=ack).encode())
 
@@ -377,7 +377,8 @@ class PoolServer:
         st = self.queue.stats
         return {"liars": sorted(self.queue.peers.liars), "rechecks": st.rechecks, "confirmed": st.confirmed,
                 "mismatches": st.mismatches, "evaluated_in_process": st.evaluated,
-                "identities": self.idents.given, "first_contacts_held": self.newcomers.holds}
+                "identities": self.idents.given, "first_contacts_held": self.newcomers.holds,
+                "wrong_keys": self.idents.wrong_keys}
 
     def status(self) -> JobStatus:
         return self.tally.status(self.job, self.describe(), self.queue, len(self.idents))
