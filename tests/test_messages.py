@@ -114,6 +114,13 @@ def test_items_past_their_work_budget_are_refused():
     obj.update(e=n, gi=b"\x00" * 4 * n, left=b"\x00" * 2 * n, right=b"\x00" * 2 * n, x0=b"\x00" * 96 * n)
     with pytest.raises(ProtocolError):
         EpisodesPayload.decode(msgpack.packb(obj, use_bin_type=True))
+    # the costly item of issue 36's rogue (about 2 x 10^9 agent-steps: 6,667 genomes of 30 trials of
+    # 10,000 steps) is refused at its decode, before anything is built
+    rng = np.random.default_rng(1)
+    costly = GAPayload(rng.uniform(-1, 1, (6667, 360)), {"task1": np.ones(10, int), "task2": np.ones(10, int),
+                                                         "task3": np.ones((10, 2), int)}, ModelParams(t_max=10_000))
+    with pytest.raises(ProtocolError, match="agent-steps"):
+        GAPayload.decode(costly.encode())
     assert max_units_ga(1000, 10_000) >= 1 and max_units_ga(1000, 10_000) * 3000 * 10_000 <= MAX_ITEM_AGENT_STEPS
     assert max_units_episodes(10_000) * 10_000 <= MAX_ITEM_AGENT_STEPS
 

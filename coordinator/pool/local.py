@@ -12,10 +12,12 @@ from common.wire.envelope import LOCAL_IDENTITIES_ENV, LocalIdentity
 
 def start_workers(n: int, connect: list[str], ns: str, zenoh_config: str | None = None,
                   log_path: Path | None = None, identities: list[LocalIdentity] | None = None,
-                  threads: int = 1) -> subprocess.Popen | None:
+                  threads: int = 1, key_file: Path | None = None) -> subprocess.Popen | None:
     """`worker --jobs n --threads threads` connected to `connect`, in its own process group;
     None if n == 0.  `identities` (the job's, one per process) reach it in its environment,
-    which only this user can read (LOCAL_IDENTITIES_ENV, worker/cli.py)."""
+    which only this user can read (LOCAL_IDENTITIES_ENV, worker/cli.py).  With the job's
+    `key_file` the workers serve that job alone (`worker --key`): a rogue answering their polls
+    gets none of their time."""
     if n <= 0:
         return None
     env = dict(os.environ)
@@ -28,6 +30,8 @@ def start_workers(n: int, connect: list[str], ns: str, zenoh_config: str | None 
         cmd += ["--connect", ep]
     if zenoh_config:
         cmd += ["--zenoh-config", str(zenoh_config)]
+    if key_file is not None:
+        cmd += ["--key", str(key_file)]
     out = open(log_path, "ab") if log_path else subprocess.DEVNULL
     try:
         return subprocess.Popen(cmd, stdout=out, stderr=out, stdin=subprocess.DEVNULL, start_new_session=True,

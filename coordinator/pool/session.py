@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import zenoh
 
@@ -104,7 +105,8 @@ def open_pool(transport: Transport, job: str, events=None, log_path=None, descri
         n_local, threads = transport.pool.local_layout()
         try:
             procs = start_workers(n_local, worker_eps, transport.namespace, transport.zenoh.zenoh_config, log_path=log_path,
-                                  identities=server.local_identities(n_local), threads=threads)
+                                  identities=server.local_identities(n_local), threads=threads,
+                                  key_file=None if key is None else Path(key_path).resolve())
             server.started_local(n_local if procs is not None else 0)
             if events:
                 events("pool", job=job, local_workers=n_local, endpoints=worker_eps,
