@@ -121,3 +121,96 @@ def test_blob_cache_keeps_only_content_that_matches_its_name_and_evicts_the_olde
     for o in others:
         cache.get(Session([o]), "ns", "job", hashlib.sha256(o).digest())
     assert name not in cache.data and len(cache.data) == 2  # the oldest went
+
+
+class Clock:
+    def __init__(self):
+        self.t = 1000.0
+
+    def __call__(self):
+        return self.t
+
+
+def _turns(hand, clock, cost, seconds):
+    """Serve `hand` for `seconds` of its clock, each item costing cost[session] seconds, every
+    session's hand kept full (a job with work); returns each session's seconds of the worker."""
+    got = dict.fromkeys(cost, 0.0)
+    end = clock.t + seconds
+    while clock.t < end:
+        for sid in cost:
+            while not hand.by.get(sid) or len(hand.by[sid]) < 2:
+                hand.add([(Item(f"job-{sid}", 1, 1, bytes(16), "ga", b""), sid)])
+        _, sid = hand.pop()
+        clock.t += cost[sid]
+        hand.charge(sid, cost[sid])
+        got[sid] += cost[sid]
+    return got
+
+
+def test_the_sessions_in_hand_share_the_workers_time_not_its_turns():
+    """Issue 36: a session whose items cost 100 times more (a rogue's, within the item bound)
+    gets the same share of the worker's time as a job's cheap items, not 100 times more, as
+    taking items in turn would give it; its share is its time, whatever it pushes."""
+    from worker.loop import Hand
+
+    clock = Clock()
+    hand = Hand(clock=clock)
+    got = _turns(hand, clock, {"job": 0.01, "rogue": 1.0}, 120.0)
+    assert 0.45 < got["job"] / (got["job"] + got["rogue"]) < 0.55, got
+    # three sessions: a third each
+    clock3 = Clock()
+    got3 = _turns(Hand(clock=clock3), clock3, {"a": 0.02, "b": 0.5, "c": 2.0}, 300.0)
+    total = sum(got3.values())
+    assert all(0.28 < v / total < 0.39 for v in got3.values()), got3
+
+
+def test_a_session_that_was_away_gets_the_worker_first_and_a_new_one_no_extra_turns():
+    """A job back from its generation barrier (the rogue kept the worker meanwhile) is served
+    first, until its share catches up; a session first heard starts level with the least served
+    one in hand, so making new sessions buys nothing; the time a session took fades (a half-life)."""
+    from worker.loop import SHARE_HALF_LIFE_S, Hand
+
+    clock = Clock()
+    hand = Hand(clock=clock)
+    _turns(hand, clock, {"job": 0.1, "rogue": 1.0}, 20.0)  # both with work: about equal shares
+    hand.pop()  # the job's hand runs out: its barrier
+    while hand.by.get("job"):
+        hand.pop()
+    _turns(hand, clock, {"rogue": 1.0}, 5.0)  # the job at its barrier: the rogue alone
+    order = []
+    for _ in range(4):
+        hand.add([(Item("job-rogue", 1, 1, bytes(16), "ga", b""), "rogue")])
+        hand.add([(Item("job-job", 1, 1, bytes(16), "ga", b""), "job")])
+        _, sid = hand.pop()
+        order.append(sid)
+        hand.charge(sid, 0.1)
+        clock.t += 0.1
+    assert order == ["job"] * 4  # its share is still below the rogue's, which took its barrier's 5 s
+    least = min(hand.share(s, clock.t) for s in hand.by)
+    hand.add([(Item("job-new", 1, 1, bytes(16), "ga", b""), "new")])
+    assert hand.share("new", clock.t) == pytest.approx(least) and least > 1.0
+    before = hand.share("rogue", clock.t)
+    clock.t += SHARE_HALF_LIFE_S
+    assert hand.share("rogue", clock.t) == pytest.approx(before / 2)
+
+
+def test_a_delivery_a_session_holds_up_is_charged_to_it():
+    """The wait for a session's answer is its time: a rogue that holds the worker's requests
+    until their timeout loses its turns for that long, and the job's are taken first."""
+    from common.wire.envelope import Result
+    from worker.loop import Hand, Serving
+
+    clock = Clock()
+    serving = Serving.__new__(Serving)  # only its hand and its delivery
+    serving.hand = Hand(clock=clock)
+
+    def slow(result, job, to):
+        clock.t += 10.0
+        return [], [], 0
+
+    serving._deliver = slow
+    serving.deliver(Result("job-r", 1, 1, bytes(16), "error", error="x"), "job-r", "rogue")
+    serving.hand.add([(Item("job-j", 2, 1, bytes(16), "ga", b""), "job"),
+                      (Item("job-r", 2, 1, bytes(16), "ga", b""), "rogue")])
+    assert serving.hand.share("rogue", clock.t) == pytest.approx(10.0)
+    assert serving.hand.pop()[1] == "job"

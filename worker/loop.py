@@ -17,9 +17,12 @@ knows each answer by the Zenoh session that sent it: it takes at most one answer
 and job from a query, keeps the identities of each session apart, and addresses every request
 that carries a result, or asks for the next item, to the session whose item it was
 (`Request.to`; a job ignores requests addressed to another session, the worker every other
-session's answer to them).  Items of every answering session are computed in turn, so a
-session that answers "no work", garbage or bogus items gets its share of the worker's asks and
-no more (`Sessions` logs once a job answered by several sessions)."""
+session's answer to them).  The answering sessions share the worker's time: the next item is
+the one of the session given the least of it lately (its items' compute, the waits for its
+answers), so a session that answers "no work", garbage, bogus or costly items gets its share of
+the worker's time and no more (`Hand`; `Sessions` logs once a job answered by several sessions).
+No item may ask for more than MAX_ITEM_AGENT_STEPS (common/wire/tmaze.py): a larger one is
+refused at its decode.  A worker with a job's key (`worker --key`) serves that job alone."""
 from __future__ import annotations
 
 import hmac
@@ -49,6 +52,7 @@ QUICK_POLL_S = 0.1  # an idle poll over sooner than this was held by no job: bac
 MAX_JOBS_PER_SESSION = 4  # answers one session may give to one query (one per job)
 MAX_IN_HAND = 4  # items of one session the worker holds (a job leases at most 4 to one identity)
 RECENT_S = 10.0  # a (job, session) that gave an item this recently and has none in hand gets idle turns
+SHARE_HALF_LIFE_S = 10.0  # the worker's time a session was given counts half this much later (Hand)
 NO_JOB_WARN_S = 15.0  # warn when no job has answered for this long
 QUIET_S = 60.0  # refused or malformed replies are logged at most once a minute
 
@@ -535,14 +539,20 @@ def run_item(prepare, item: Item, fetch=None, base_s: float = BUDGET_BASE_S, rat
 
 class Hand:
     """The items the worker holds, by the session that leased them (at most MAX_IN_HAND each: an
-    honest job leases no more to one identity, a rogue's extra items are dropped), taken in turn:
-    the next item comes from the session served least recently, so every session with items gets
-    the same share of the worker, however many it pushes."""
+    honest job leases no more to one identity, a rogue's extra items are dropped), and whose turn
+    is next: the session given the least of the worker's time lately (`used`: seconds of its turns
+    and deliveries, `charge`d as they end, halved every SHARE_HALF_LIFE_S), so that every session
+    with items gets the same share of the worker's time, however many items it pushes and
+    however costly each is (within MAX_ITEM_AGENT_STEPS); on a tie, the one served least
+    recently.  A session first heard starts level with the least served one in hand: making new
+    sessions buys no extra turns."""
 
-    def __init__(self, most: int = MAX_IN_HAND):
+    def __init__(self, most: int = MAX_IN_HAND, clock=time.monotonic):
         self.by: OrderedDict[str | None, deque] = OrderedDict()
         self.most = most
+        self.clock = clock
         self.recent: OrderedDict[tuple, float] = OrderedDict()  # (job, session) -> when it last gave an item
+        self.used: OrderedDict[str | None, list] = OrderedDict()  # session -> [decayed seconds, as of when]
 
     def __bool__(self) -> bool:
         return bool(self.by)
@@ -550,9 +560,15 @@ class Hand:
     def add(self, items) -> int:
         """Keep (item, session) pairs; returns how many came from a (job, session) with none in hand."""
         fresh = 0
-        now = time.monotonic()
+        now = self.clock()
         for item, sid in items:
-            q = self.by.setdefault(sid, deque())
+            q = self.by.get(sid)
+            if q is None:
+                if sid not in self.used:
+                    self.used[sid] = [min((self.share(s, now) for s in self.by), default=0.0), now]
+                    while len(self.used) > 1000:
+                        self.used.popitem(last=False)
+                q = self.by[sid] = deque()
             if len(q) >= self.most:
                 _refused(logging.WARNING, "dropped an item of job %s from session %s: %d of its items in hand already",
                          item.job, sid, len(q))
@@ -565,32 +581,55 @@ class Hand:
                 self.recent.popitem(last=False)
         return fresh
 
+    def share(self, sid: str | None, now: float) -> float:
+        """The seconds of the worker's time `sid` was given, decayed to `now`."""
+        got = self.used.get(sid)
+        if got is None:
+            return 0.0
+        return got[0] * 0.5 ** ((now - got[1]) / SHARE_HALF_LIFE_S)
+
+    def charge(self, sid: str | None, seconds: float) -> None:
+        """`sid` took `seconds` of the worker (an item's turn, a delivery and its wait)."""
+        now = self.clock()
+        self.used[sid] = [self.share(sid, now) + max(0.0, seconds), now]
+        self.used.move_to_end(sid)
+        while len(self.used) > 1000:
+            self.used.popitem(last=False)
+
     def holds(self, pair: tuple) -> bool:
         return any(it.job == pair[0] for it in self.by.get(pair[1], ()))
 
     def met(self, pairs) -> None:
         """(job, session) pairs that have just given us an identity: their turn is due, as if they
         had given an item (their work comes to the request that proves the identity)."""
-        now = time.monotonic()
+        now = self.clock()
         for pair in pairs:
             self.recent[pair] = now
             self.recent.move_to_end(pair)
 
-    def peek(self) -> Item | None:
-        """The item `pop` would return now."""
-        return next(iter(self.by.values()))[0] if self.by else None
+    def _next(self) -> str | None:
+        """The session whose turn it is (min keeps the first of equals: the least recently served)."""
+        now = self.clock()
+        return min(self.by, key=lambda sid: self.share(sid, now))
+
+    def peek(self) -> tuple[Item, str | None] | None:
+        """The (item, session) `pop` would return now."""
+        if not self.by:
+            return None
+        sid = self._next()
+        return self.by[sid][0], sid
 
     def pop(self) -> tuple[Item, str | None]:
-        sid, q = next(iter(self.by.items()))
+        sid = self._next()
+        q = self.by.pop(sid)
         item = q.popleft()
-        del self.by[sid]
         if q:
-            self.by[sid] = q  # at the end: the other sessions' turns come first
+            self.by[sid] = q  # at the end: of equals, the other sessions' turns come first
         return item, sid
 
     def starved(self) -> bool:
         """Whether a (job, session) that gave items lately has none in hand (its turn is due)."""
-        now = time.monotonic()
+        now = self.clock()
         return any(now - t < RECENT_S and not self.holds(p) for p, t in self.recent.items())
 
 
@@ -632,7 +671,7 @@ class Serving:
     round trip nor the result delivery leaves the core idle.  Every item is tied to the session
     that leased it: its result goes to that session only, with the next request for that session
     (or on its own when the worker holds no other item of it: `home`), and the sessions' items
-    are computed in turn (`Hand`).  An idle worker (nothing in hand, nothing to deliver) sends a
+    share the worker's time equally, whatever their items cost (`Hand`).  An idle worker (nothing in hand, nothing to deliver) sends a
     waiting request to every job (a `Poll`), which a job may hold until it has work; so does a
     busy one while a session that gave it items lately has none in hand (a job at its generation
     barrier while a rogue keeps the worker busy), so that the job gets its turn back as soon as
@@ -728,15 +767,22 @@ class Serving:
         come (decode it, rebuild its genomes, fetch its blobs, queue its pieces behind this
         one's); then hold the item's result."""
         item, sid = self.take()
+        clock = self.hand.clock
+        t0, ahead = clock(), 0.0
         pending, carried = self.ask_next(item, sid)
         p, started = self.started(item)
         answer = self.collect(pending, item.job, sid)
         self.hand.add(answer[0])
         nxt = self.hand.peek()
         if nxt is not None and self.ready is None:
-            q = self.prepare_one(nxt)
+            t1 = clock()
+            q = self.prepare_one(nxt[0])
             self.ready = (q, self.kernel.start(q))
-        self.finish(item, sid, answer, carried, self.result(p, started, item, sid))
+            ahead = clock() - t1
+            self.hand.charge(nxt[1], ahead)  # its preparation (a blob fetched from its job) is its session's time
+        res = self.result(p, started, item, sid)
+        self.hand.charge(sid, clock() - t0 - ahead)  # its turn: the answer awaited, the compute
+        self.finish(item, sid, answer, carried, res)
 
     def prepare_one(self, item: Item) -> Prepared:
         return prepare_item(self.prepare, item, lambda d, job=item.job: self.blobs.get(self.session, self.ns, job, d))
@@ -803,6 +849,14 @@ class Serving:
     def deliver(self, result: Result, job: str, to: str | None):
         """Send a result to the session `to` of `job` that leased its item, with retries; returns
         what that session answered with ((item, session) pairs, no-work answers, answers)."""
+        clock = self.hand.clock
+        t0 = clock()
+        try:
+            return self._deliver(result, job, to)
+        finally:
+            self.hand.charge(to, clock() - t0)  # the wait for its answer is its session's time
+
+    def _deliver(self, result: Result, job: str, to: str | None):
         for attempt in range(DELIVER_TRIES):
             payload = Request(self.worker_id, result, auth=self.creds.proofs(job, to), to=to, keyed=self.keyed).encode()
             answer = ask(self.session, keys.job_work(self.ns, job), payload, DELIVER_TIMEOUT_S, to, self.watch,
