@@ -314,3 +314,136 @@ def flood(port: int, clients: int, stop: threading.Event, counts: dict, sessions
     finally:
         for s in opened:
             s.close()
+
+
+def job_id(port, seconds=60.0) -> str:
+    """The real job's id, from its status answer (retried: the job may not be declared yet)."""
+    from common.wire.status import JobStatus
+
+    end, pause = time.monotonic() + seconds, 0.05
+    with client_session(port) as s:
+        while time.monotonic() < end:
+            for r in s.get("tmaze/job/*/status", timeout=2):
+                if r.ok is not None:
+                    return JobStatus.decode(r.ok.payload.to_bytes()).job
+            time.sleep(pause)
+            pause = min(1.0, pause * 2)
+    raise AssertionError("the job never answered its status")
+
+
+class Rogue:
+    """A client with a queryable on every job key that answers every work query at once, in the
+    real job's place (issues 20 and 36).  `mode`: "nowork", "garbage", "bogus" (small items a
+    worker can compute, of the real job's id and of a made-up job), "costly" (such items of about
+    2 x 10^9 agent-steps, past what an item may ask for) or "heavy" (items as costly as an item may
+    be: one genome that never moves, 1000 trials a task of t_max 10,000, 3 x 10^7 agent-steps).  Queries are
+    taken from the queryable's channel on its own thread (never in a zenoh callback), each
+    handled in `with`.  Set `job` to the real job's id (`job_id`) for it to answer."""
+
+    def __init__(self, port: int, mode: str):
+        from common.model.params import ModelParams
+        from common.wire.envelope import Credential, Item, NoWork
+        from common.wire.tmaze import DrawnArrangements, GAPayload
+
+        self.port, self.job, self.mode = port, None, mode  # the real job's id: set once known
+        self.counts = {"queries": 0, "answers": 0, "results": 0, "refused": 0, "fake_job_results": 0}
+        self.rng = np.random.default_rng(7)
+        self.leases: set[bytes] = set()
+        self.fake = "rogue-job-1"
+        self.garbage: dict[str, list[bytes]] = {}
+        self.stopped = False
+        arr = {"task1": np.arange(1, 4), "task2": np.arange(1, 3), "task3": np.ones((1, 2), int)}
+        if mode == "costly":
+            self.body = GAPayload(np.zeros((67, 360)), DrawnArrangements(7, 1, 0, 1000), ModelParams(t_max=10_000)).encode()
+        elif mode == "heavy":
+            self.body = GAPayload(np.zeros((1, 360)), DrawnArrangements(7, 1, 0, 1000), ModelParams(t_max=10_000)).encode()
+        else:
+            self.body = GAPayload(self.rng.uniform(-1, 1, (4, 360)), arr, ModelParams()).encode()
+        self._Item, self._NoWork, self._Credential = Item, NoWork, Credential
+        self.session = client_session(port)
+        self.queryable = self.session.declare_queryable("tmaze/job/**")
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+        self._wait_live()
+
+    def _wait_live(self, seconds=30.0) -> None:
+        """A just-declared queryable may miss the first queries: ask a key only the rogue
+        answers until it does (with back-off)."""
+        end, pause = time.monotonic() + seconds, 0.02
+        with client_session(self.port) as probe:
+            while time.monotonic() < end:
+                if any(r.ok is not None for r in probe.get("tmaze/job/probe/work", timeout=1)):
+                    return
+                time.sleep(pause)
+                pause = min(0.5, pause * 2)
+        raise AssertionError("the rogue's queryable never answered")
+
+    def _garbage(self, job: str) -> list[bytes]:
+        """Envelopes holding garbage (a random credential, an item body of random bytes) and bytes
+        that are no message."""
+        cred = self._Credential(1, bytes(self.rng.integers(0, 256, 16, dtype=np.uint8)))
+        junk = bytes(self.rng.integers(0, 256, 64, dtype=np.uint8))
+        return [self._NoWork(job, retry_ms=0, auth=cred).encode(), junk[:40],
+                self._Item(job, 1, 1, bytes(16), "ga", junk, auth=cred).encode()]
+
+    def _item(self, job: str) -> bytes:
+        lease = bytes(self.rng.integers(0, 256, 16, dtype=np.uint8))
+        self.leases.add(lease)
+        return self._Item(job, int(self.rng.integers(1, 2**40)), 1, lease, "ga", self.body).encode()
+
+    def _run(self) -> None:
+        from common.wire.envelope import Request
+
+        k = 0
+        while not self.stopped:
+            try:
+                q = self.queryable.recv()
+            except Exception:  # undeclared: the test is over
+                return
+            with q:
+                if self.stopped:
+                    break
+                key = str(q.key_expr)
+                if key == "tmaze/job/probe/work":
+                    q.reply(key, b"here")
+                    continue
+                if not key.endswith("/work") or self.job is None:
+                    continue
+                self.counts["queries"] += 1
+                target = key.split("/")[2]  # "*" on an idle poll
+                job = self.job if target in ("*", self.job) else target
+                at = f"tmaze/job/{job}/work"
+                k += 1
+                # answer first (to win the race with the real job), look at the request after
+                if self.mode == "nowork":
+                    q.reply(at, self._NoWork(job, retry_ms=60_000).encode())
+                elif self.mode == "garbage":
+                    for reply in self.garbage.get(job) or self.garbage.setdefault(job, self._garbage(job)):
+                        q.reply(at, reply)
+                    q.reply_err("garbage error")
+                else:  # bogus, costly, heavy: items of the real job (leases it never gave) and of a made-up job
+                    if target == "*":
+                        first, second = (self.job, self.fake) if k % 2 else (self.fake, self.job)
+                        q.reply(f"tmaze/job/{first}/work", self._item(first))
+                        q.reply(f"tmaze/job/{second}/work", self._item(second))
+                    else:
+                        q.reply(at, self._item(job))
+                self.counts["answers"] += 1
+                try:
+                    req = Request.decode(q.payload.to_bytes())
+                except Exception:
+                    req = None
+                if req is not None and req.result is not None and req.result.lease in self.leases:
+                    computed = req.result.kind == "ok"
+                    self.counts["results"] += computed  # a worker computed one of ours
+                    self.counts["refused"] += not computed  # its error result: refused at its decode
+                    self.counts["fake_job_results"] += computed and req.result.job == self.fake
+
+    def close(self) -> None:
+        self.stopped = True
+        with client_session(self.port) as probe:  # wakes the thread up if it waits for a query
+            list(probe.get("tmaze/job/probe/work", timeout=1))
+        self.thread.join(10)
+        assert not self.thread.is_alive()
+        self.queryable.undeclare()
+        self.session.close()

@@ -13,13 +13,11 @@ session apart, addresses every request that carries a result (or asks for the ne
 leased one) to the session that leased it, and honest jobs ignore requests addressed to another
 session, so a rogue costs the real job at most its share of the asks."""
 import json
-import threading
 import time
 
-import numpy as np
 import pytest
 
-from helpers import Procs, assert_same_run, client_session, decoded, free_port, generation_of, reference_run
+from helpers import Procs, Rogue, assert_same_run, client_session, decoded, free_port, generation_of, job_id, reference_run
 
 RUN = ["--name", "ra", "--seed", "31", "--population", "400", "--generations", "10"]
 RUN_DIR = "ra-31"
@@ -30,129 +28,7 @@ SLACK_S = 20.0  # ...plus this (the 2 cores are shared with background studies)
 reference = reference_run(RUN)
 
 
-def _job_id(port, seconds=60.0) -> str:
-    """The real job's id, from its status answer (retried: the job may not be declared yet)."""
-    from common.wire.status import JobStatus
-
-    end, pause = time.monotonic() + seconds, 0.05
-    with client_session(port) as s:
-        while time.monotonic() < end:
-            for r in s.get("tmaze/job/*/status", timeout=2):
-                if r.ok is not None:
-                    return JobStatus.decode(r.ok.payload.to_bytes()).job
-            time.sleep(pause)
-            pause = min(1.0, pause * 2)
-    raise AssertionError("the job never answered its status")
-
-
-class Rogue:
-    """A client with a queryable on every job key that answers every work query at once, in the
-    real job's place.  `mode`: "nowork", "garbage" or "bogus".  Queries are taken from the
-    queryable's channel on its own thread (never in a zenoh callback), each handled in `with`."""
-
-    def __init__(self, port: int, mode: str):
-        from common.model.params import ModelParams
-        from common.wire.envelope import Credential, Item, NoWork
-        from common.wire.tmaze import GAPayload
-
-        self.port, self.job, self.mode = port, None, mode  # the real job's id: set once known
-        self.counts = {"queries": 0, "answers": 0, "results": 0, "fake_job_results": 0}
-        self.rng = np.random.default_rng(7)
-        self.leases: set[bytes] = set()
-        self.fake = "rogue-job-1"
-        self.garbage: dict[str, list[bytes]] = {}
-        self.stopped = False
-        arr = {"task1": np.arange(1, 4), "task2": np.arange(1, 3), "task3": np.ones((1, 2), int)}
-        self.body = GAPayload(self.rng.uniform(-1, 1, (4, 360)), arr, ModelParams()).encode()
-        self._Item, self._NoWork, self._Credential = Item, NoWork, Credential
-        self.session = client_session(port)
-        self.queryable = self.session.declare_queryable("tmaze/job/**")
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-        self._wait_live()
-
-    def _wait_live(self, seconds=30.0) -> None:
-        """A just-declared queryable may miss the first queries: ask a key only the rogue
-        answers until it does (with back-off)."""
-        end, pause = time.monotonic() + seconds, 0.02
-        with client_session(self.port) as probe:
-            while time.monotonic() < end:
-                if any(r.ok is not None for r in probe.get("tmaze/job/probe/work", timeout=1)):
-                    return
-                time.sleep(pause)
-                pause = min(0.5, pause * 2)
-        raise AssertionError("the rogue's queryable never answered")
-
-    def _garbage(self, job: str) -> list[bytes]:
-        """Envelopes holding garbage (a random credential, an item body of random bytes) and bytes
-        that are no message."""
-        cred = self._Credential(1, bytes(self.rng.integers(0, 256, 16, dtype=np.uint8)))
-        junk = bytes(self.rng.integers(0, 256, 64, dtype=np.uint8))
-        return [self._NoWork(job, retry_ms=0, auth=cred).encode(), junk[:40],
-                self._Item(job, 1, 1, bytes(16), "ga", junk, auth=cred).encode()]
-
-    def _item(self, job: str) -> bytes:
-        lease = bytes(self.rng.integers(0, 256, 16, dtype=np.uint8))
-        self.leases.add(lease)
-        return self._Item(job, int(self.rng.integers(1, 2**40)), 1, lease, "ga", self.body).encode()
-
-    def _run(self) -> None:
-        from common.wire.envelope import Request
-
-        k = 0
-        while not self.stopped:
-            try:
-                q = self.queryable.recv()
-            except Exception:  # undeclared: the test is over
-                return
-            with q:
-                if self.stopped:
-                    break
-                key = str(q.key_expr)
-                if key == "tmaze/job/probe/work":
-                    q.reply(key, b"here")
-                    continue
-                if not key.endswith("/work") or self.job is None:
-                    continue
-                self.counts["queries"] += 1
-                target = key.split("/")[2]  # "*" on an idle poll
-                job = self.job if target in ("*", self.job) else target
-                at = f"tmaze/job/{job}/work"
-                k += 1
-                # answer first (to win the race with the real job), look at the request after
-                if self.mode == "nowork":
-                    q.reply(at, self._NoWork(job, retry_ms=60_000).encode())
-                elif self.mode == "garbage":
-                    for reply in self.garbage.get(job) or self.garbage.setdefault(job, self._garbage(job)):
-                        q.reply(at, reply)
-                    q.reply_err("garbage error")
-                else:  # bogus: computable items, of the real job (leases it never gave) and of a made-up job
-                    if target == "*":
-                        first, second = (self.job, self.fake) if k % 2 else (self.fake, self.job)
-                        q.reply(f"tmaze/job/{first}/work", self._item(first))
-                        q.reply(f"tmaze/job/{second}/work", self._item(second))
-                    else:
-                        q.reply(at, self._item(job))
-                self.counts["answers"] += 1
-                try:
-                    req = Request.decode(q.payload.to_bytes())
-                except Exception:
-                    req = None
-                if req is not None and req.result is not None and req.result.lease in self.leases:
-                    self.counts["results"] += 1  # a worker computed one of ours
-                    self.counts["fake_job_results"] += req.result.job == self.fake
-
-    def close(self) -> None:
-        self.stopped = True
-        with client_session(self.port) as probe:  # wakes the thread up if it waits for a query
-            list(probe.get("tmaze/job/probe/work", timeout=1))
-        self.thread.join(10)
-        assert not self.thread.is_alive()
-        self.queryable.undeclare()
-        self.session.close()
-
-
-def _timed_run(tmp, mode: str | None, keyed: bool = False):
+def _timed_run(tmp, mode: str | None, keyed: bool = False, bound: float | None = None):
     """A run with two workers (with the run's key if `keyed`) and, unless `mode` is None, a rogue
     that is up before they start, all clients of one router (so that the job and the rogue are as
     far from the workers).  Returns (seconds from the workers' start to the run's end, the rogue's
@@ -165,7 +41,7 @@ def _timed_run(tmp, mode: str | None, keyed: bool = False):
         if mode is not None:  # the rogue's queryable is declared first (routed to first, too)
             rogue = Rogue(port, mode)
         c = ps.coordinator(tmp / "runs", *RUN, "--workers", "0", "--connect", f"tcp/127.0.0.1:{port}")
-        job = _job_id(port)
+        job = job_id(port)
         if rogue is not None:
             rogue.job = job
         key = []
@@ -176,7 +52,8 @@ def _timed_run(tmp, mode: str | None, keyed: bool = False):
             key = ["--key", str(path)]
         t0 = time.monotonic()
         w1, w2 = ps.worker(port, 1, *key), ps.worker(port, 1, *key)
-        bound = None if mode is None else SLOW * _timed_run.plain + SLACK_S
+        if bound is None and mode is not None:
+            bound = SLOW * _timed_run.plain + SLACK_S
         code = c.wait(bound if bound is not None else 600)
         wall = time.monotonic() - t0
         assert code == 0, c.stderr()
@@ -231,6 +108,31 @@ def test_a_rogue_answering_bogus_items_costs_at_most_its_share(reference, plain,
     some of the rogue's (its share of the asks) and the run finishes."""
     counts = _attacked("bogus", reference, plain, tmp_path)
     assert counts["results"] > 0, counts  # the workers did compute bogus items, and sent them to the rogue
+
+
+def test_a_rogue_answering_items_past_the_item_bound_costs_their_decode(reference, plain, tmp_path):
+    """Issue 36's rogue: valid items of about 2 x 10^9 agent-steps each, answering first.  Before,
+    a worker computed them (the run took 74 s against 8.8 s).  Now an item may ask for
+    MAX_ITEM_AGENT_STEPS at most: each is refused at its decode, and the rogue gets error results
+    and nothing else (`benchmarks/rogue_cost.py` times it: docs/PERFORMANCE.md)."""
+    counts = _attacked("costly", reference, plain, tmp_path)
+    assert counts["refused"] > 0 and counts["results"] == 0, counts
+
+
+HEAVY_SLOW = 8.0  # a rogue with items as costly as allowed gets half of each worker, a second at a time
+
+
+def test_a_rogue_answering_the_costliest_items_allowed_gets_its_share_of_time_not_more(reference, plain, tmp_path):
+    """A rogue answering first with items as costly as an item may be (about a second of a core
+    each) against a job whose items take milliseconds: the workers share their time, not their
+    turns, so the rogue's items are computed, but the run still ends, with the undisturbed history
+    (by turns, each worker would give the rogue 99 % of its time).  The workers wait briefly for
+    the job between its generations rather than start another rogue item."""
+    wall, counts, summary, _ = _timed_run(tmp_path, "heavy", bound=HEAVY_SLOW * _timed_run.plain + SLACK_S)
+    assert_same_run(reference, tmp_path / "runs" / RUN_DIR)
+    print(f"rogue answering heavy items: {wall:.1f} s against {plain[1]:.1f} s undisturbed "
+          f"({wall / plain[1]:.2f} x); rogue {counts}")
+    assert counts["results"] > 0 and summary["workers"] == 2, counts  # it had its share, and the job its workers
 
 
 @pytest.mark.slow

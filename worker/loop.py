@@ -53,6 +53,7 @@ MAX_JOBS_PER_SESSION = 4  # answers one session may give to one query (one per j
 MAX_IN_HAND = 4  # items of one session the worker holds (a job leases at most 4 to one identity)
 RECENT_S = 10.0  # a (job, session) that gave an item this recently and has none in hand gets idle turns
 SHARE_HALF_LIFE_S = 10.0  # the worker's time a session was given counts half this much later (Hand)
+GRACE_S = 0.3  # how long a worker waits for a job between generations rather than serve one that had more
 NO_JOB_WARN_S = 15.0  # warn when no job has answered for this long
 QUIET_S = 60.0  # refused or malformed replies are logged at most once a minute
 
@@ -627,6 +628,22 @@ class Hand:
             self.by[sid] = q  # at the end: of equals, the other sessions' turns come first
         return item, sid
 
+    def awaited(self) -> tuple | None:
+        """A (job, session) that gave items lately, has none in hand now and had less of the
+        worker than the session whose item is next (a job between two generations while a rogue
+        keeps items in hand): worth a short wait, which is then its time.  None if there is none."""
+        if not self.by:
+            return None
+        now = self.clock()
+        nxt = self._next()
+        bar = self.share(nxt, now)
+        for (job, sid), t in reversed(self.recent.items()):
+            if now - t >= RECENT_S:
+                break
+            if sid != nxt and sid not in self.by and self.share(sid, now) < bar:
+                return job, sid
+        return None
+
     def starved(self) -> bool:
         """Whether a (job, session) that gave items lately has none in hand (its turn is due)."""
         now = self.clock()
@@ -761,6 +778,27 @@ class Serving:
             self.turn_wait = min(max(self.turn_wait * 2, 0.005), MAX_IDLE_SLEEP_S)  # reset when it brings an item
             self.turn_due = now + self.turn_wait
 
+    def wait_for_due(self) -> None:
+        """Before serving a session, wait up to GRACE_S for one that had less of the worker and
+        gave items lately (`Hand.awaited`): a job between generations gets its turn back at once
+        rather than after a rogue's costly item.  The wait is charged to the session waited for,
+        so that none can make the worker wait longer than its share."""
+        if self.hand.awaited() is None:
+            return
+        self.home()  # its result held here may be what it waits for (the end of its generation)
+        pair = self.hand.awaited()
+        if pair is None:
+            return
+        clock = self.hand.clock
+        t0 = clock()
+        if self.poll is None:
+            self.poll = self.new_poll()
+        while self.poll is not None and not self.hand.holds(pair) and clock() - t0 < GRACE_S \
+                and not self.stop.is_set():
+            time.sleep(0.001)
+            self.take_polled()
+        self.hand.charge(pair[1], clock() - t0)
+
     def compute_next(self) -> None:
         """Take the next item (started already, or start it now), ask its session for the one
         after; while it computes, take the session's answer and prepare and start the item to
@@ -800,6 +838,7 @@ class Serving:
     def take(self) -> tuple[Item, str | None]:
         """The next item in turn; the results of sessions whose items ran out go home first."""
         self.take_turn()
+        self.wait_for_due()
         item, sid = self.hand.pop()
         self.jobs.serving(item.job)
         self.home(keep=(item.job, sid))

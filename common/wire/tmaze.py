@@ -26,11 +26,12 @@ from .keys import DIGEST_BYTES
 
 MAX_ITEM_GENOMES = 10_000  # genomes in one item
 MAX_ITEM_EPISODES = 1_000_000  # episodes one item may run (memory: about 150 bytes each)
-# episodes x t_max of one item: a few seconds of one core if every episode ran to t_max (the
-# pool's items hold about 0.25 s of work), and at least one genome at the largest settings (3 x
-# MAX_TRIALS x MAX_T_MAX).  It bounds what a worker gives any one item before starting it: a
-# larger one, from whoever, is refused at its decode.
-MAX_ITEM_AGENT_STEPS = 100_000_000
+# episodes x t_max of one item: one genome at the largest settings (3 tasks x MAX_TRIALS x
+# MAX_T_MAX), about a second of one core if every episode ran to t_max (the pool's items hold
+# about 0.25 s of work).  It bounds what a worker gives any one item before starting it: a larger
+# one, from whoever, is refused at its decode; and so how long a job may wait for a worker busy
+# with another job's item.
+MAX_ITEM_AGENT_STEPS = 3 * MAX_TRIALS * MAX_T_MAX
 
 
 def max_units_ga(trials: int, t_max: int) -> int:
