@@ -334,8 +334,9 @@ def job_id(port, seconds=60.0) -> str:
 class Rogue:
     """A client with a queryable on every job key that answers every work query at once, in the
     real job's place (issues 20 and 36).  `mode`: "nowork", "garbage", "bogus" (small items a
-    worker can compute, of the real job's id and of a made-up job), "costly" (such items of about
-    2 x 10^9 agent-steps, past what an item may ask for) or "heavy" (items as costly as an item may
+    worker can compute, of the real job's id and of a made-up job), "costly" (items of about
+    2 x 10^9 agent-steps, past what an item may ask for: 67 genomes to breed, 1000 trials a task
+    of t_max 10,000) or "heavy" (items as costly as an item may
     be: one genome that never moves, 1000 trials a task of t_max 10,000, 3 x 10^7 agent-steps).  Queries are
     taken from the queryable's channel on its own thread (never in a zenoh callback), each
     handled in `with`.  Set `job` to the real job's id (`job_id`) for it to answer."""
@@ -343,7 +344,7 @@ class Rogue:
     def __init__(self, port: int, mode: str):
         from common.model.params import ModelParams
         from common.wire.envelope import Credential, Item, NoWork
-        from common.wire.tmaze import DrawnArrangements, GAPayload
+        from common.wire.tmaze import DrawnArrangements, GAPayload, OffspringPayload
 
         self.port, self.job, self.mode = port, None, mode  # the real job's id: set once known
         self.counts = {"queries": 0, "answers": 0, "results": 0, "refused": 0, "fake_job_results": 0}
@@ -353,8 +354,11 @@ class Rogue:
         self.garbage: dict[str, list[bytes]] = {}
         self.stopped = False
         arr = {"task1": np.arange(1, 4), "task2": np.arange(1, 3), "task3": np.ones((1, 2), int)}
-        if mode == "costly":
-            self.body = GAPayload(np.zeros((67, 360)), DrawnArrangements(7, 1, 0, 1000), ModelParams(t_max=10_000)).encode()
+        self.kind = "ga"
+        if mode == "costly":  # 67 genomes bred from parents it names (a message of 200 bytes)
+            self.kind = OffspringPayload.kind
+            self.body = OffspringPayload(bytes(32), 1, 7, 1, 0.1, 0, 67, bytes(32), DrawnArrangements(7, 1, 0, 1000),
+                                         ModelParams(t_max=10_000)).encode()
         elif mode == "heavy":
             self.body = GAPayload(np.zeros((1, 360)), DrawnArrangements(7, 1, 0, 1000), ModelParams(t_max=10_000)).encode()
         else:
@@ -389,7 +393,7 @@ class Rogue:
     def _item(self, job: str) -> bytes:
         lease = bytes(self.rng.integers(0, 256, 16, dtype=np.uint8))
         self.leases.add(lease)
-        return self._Item(job, int(self.rng.integers(1, 2**40)), 1, lease, "ga", self.body).encode()
+        return self._Item(job, int(self.rng.integers(1, 2**40)), 1, lease, self.kind, self.body).encode()
 
     def _run(self) -> None:
         from common.wire.envelope import Request

@@ -54,6 +54,8 @@ MAX_IN_HAND = 4  # items of one session the worker holds (a job leases at most 4
 RECENT_S = 10.0  # a (job, session) that gave an item this recently and has none in hand gets idle turns
 SHARE_HALF_LIFE_S = 10.0  # the worker's time a session was given counts half this much later (Hand)
 GRACE_S = 0.3  # how long a worker waits for a job between generations rather than serve one that had more
+WAIT_STEP_S = 0.005  # ...looking at the answers this often (a finer step slowed a job on 2 cores: 1.7 x against 1.15 x)
+REFUSED_S = 0.1  # an item that cannot be computed counts as this much of the worker's time at least (Hand)
 NO_JOB_WARN_S = 15.0  # warn when no job has answered for this long
 QUIET_S = 60.0  # refused or malformed replies are logged at most once a minute
 
@@ -545,7 +547,8 @@ class Hand:
     and deliveries, `charge`d as they end, halved every SHARE_HALF_LIFE_S), so that every session
     with items gets the same share of the worker's time, however many items it pushes and
     however costly each is (within MAX_ITEM_AGENT_STEPS); on a tie, the one served least
-    recently.  A session first heard starts level with the least served one in hand: making new
+    recently.  An item that cannot be computed counts as REFUSED_S at least: a session answering
+    with items a worker refuses (past the item bound, malformed) gets few turns, not half of them.  A session first heard starts level with the least served one in hand: making new
     sessions buys no extra turns."""
 
     def __init__(self, most: int = MAX_IN_HAND, clock=time.monotonic):
@@ -795,7 +798,7 @@ class Serving:
             self.poll = self.new_poll()
         while self.poll is not None and not self.hand.holds(pair) and clock() - t0 < GRACE_S \
                 and not self.stop.is_set():
-            time.sleep(0.001)
+            time.sleep(WAIT_STEP_S)
             self.take_polled()
         self.hand.charge(pair[1], clock() - t0)
 
@@ -819,7 +822,8 @@ class Serving:
             ahead = clock() - t1
             self.hand.charge(nxt[1], ahead)  # its preparation (a blob fetched from its job) is its session's time
         res = self.result(p, started, item, sid)
-        self.hand.charge(sid, clock() - t0 - ahead)  # its turn: the answer awaited, the compute
+        took = clock() - t0 - ahead  # its turn: the answer awaited, the compute
+        self.hand.charge(sid, max(took, REFUSED_S) if res.kind == "error" else took)
         self.finish(item, sid, answer, carried, res)
 
     def prepare_one(self, item: Item) -> Prepared:
