@@ -26,6 +26,8 @@ from helpers import reference_run  # noqa: E402
 RUN = ["--name", "lm", "--seed", "25", "--population", "120", "--generations", "20"]
 INSIDE = {"inside-50": (50, 1), "inside-10": (10, 1), "inside-50-from-10": (50, 10), "inside-10-from-10": (10, 10),
           "past-probation": (1, 6)}  # (lie on 1 item in this many, from this generation)
+CRASH_FROM = 6  # mode "crash": hidden lies from this generation until the coordinator is killed, then "max"
+ELITES = 10  # the runs' (the default)
 MODES = ["max", "zero", "noisy", "inverted", *INSIDE]
 # past its probation (5 results here) only `recheck` of the liar's ranges is verified: a lie may pass
 # and its generation close; the liar is found out later and the run goes back to the first it changed
@@ -43,6 +45,11 @@ def lie(mode: str, scores: np.ndarray, k: int, lo: np.ndarray, hi: np.ndarray, r
         # item, so that the case does not hang on how many items the liar gets before the run ends
         # (issue 39; a job's first answer is an identity, no item, so a liar gets fewer than before)
         if k % every != (1 if first == 1 else 0) or s[j, 0] - 50 < lo[0]:
+            return None
+        s[j, 0] -= 50
+    elif mode == "hidden":  # the worst genome of an item of more genomes than elites: never one of them
+        j = int(np.argmin(s[:, 3]))
+        if len(s) <= ELITES or s[j, 0] - 50 < lo[0]:
             return None
         s[j, 0] -= 50
     elif mode == "max":
@@ -68,13 +75,16 @@ def liar_main(port: int, mode: str, log: str) -> None:
     rng = np.random.default_rng(0)
     seen = [0]
 
+    found = Path(log + ".found")  # (mode "crash": the test says the coordinator was killed)
+
     def lying(kind, body, fetch):
         job = prepare(kind, body, fetch)
         p = PAYLOADS[kind].decode(body)
         lo, hi = score_bounds(p.params, 10)  # the run's trials: scores it cannot tell from the maximal
 
         generation = p.generation + 1 if isinstance(p, OffspringPayload) else 1
-        first = INSIDE.get(mode, (0, 1))[1]
+        first = CRASH_FROM if mode == "crash" else INSIDE.get(mode, (0, 1))[1]
+        now = mode if mode != "crash" else ("max" if found.exists() else "hidden")
 
         def lie_on(parts):
             out, work, simulated = job.combine(parts)
@@ -82,11 +92,11 @@ def liar_main(port: int, mode: str, log: str) -> None:
                 return out, work, simulated
             k = seen[0]
             seen[0] += 1
-            false = lie(mode, GAScores.decode(out).scores, k, lo, hi, rng)
+            false = lie(now, GAScores.decode(out).scores, k, lo, hi, rng)
             if false is None:
                 return out, work, simulated
             with open(log, "a") as fh:
-                fh.write(f"lied on item {k}\n")
+                fh.write(f"lied on item {k} generation {generation} ({now})\n")
             return GAScores(false).encode(), work, simulated  # the agent-steps are true: only the scores lie
 
         return Job(job.pieces, lie_on, job.steps)
@@ -129,6 +139,68 @@ def test_one_liar_among_three_workers_changes_nothing(honest, procs, tmp_path, m
     events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
     named = [e for e in events if e.get("event") == "liar"]
     assert [e["worker"] for e in named] == summary["liars"]
+
+
+CRASH_RUN = ["--name", "lc", "--seed", "26", "--population", "120", "--generations", "40"]
+CRASH_POOL = ["--workers", "0", "--probation", "5", "--recheck", "0"]
+crash_honest = reference_run(CRASH_RUN, "crash_honest")
+
+
+def test_a_coordinator_killed_between_a_lie_and_its_discovery_goes_back_after_its_resume(crash_honest, procs, tmp_path):
+    """Issue 36: the ledger survives a kill -9.  The liar serves alone (so no other worker's copy
+    of its ranges finds it out), past its probation, with nothing rechecked: from generation 6 it
+    lowers the worst genome of each item (never an elite, which the job computes itself), and the
+    run takes it.  The coordinator is killed once such a generation is in a checkpoint; the run is
+    resumed, the liar, under a new identity, now lies openly and is found out, and two honest
+    workers finish the run.  The run goes back to the first generation it changed, and its history ends as an
+    honest run's, byte for byte."""
+    from helpers import assert_same_run, free_port
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    procs.start(["-m", "coordinator.router", "--listen", ep], "router")
+    log = tmp_path / "lies.txt"
+    run_dir = tmp_path / "runs" / "lc-26"
+    c = procs.coordinator(tmp_path / "runs", *CRASH_RUN, *CRASH_POOL, "--connect", ep, "--checkpoint-every", "0")
+    procs.start([str(Path(__file__).resolve()), str(port), "crash", str(log)], "liar-crash")
+    history = run_dir / "history.csv"
+    end = time.time() + 240
+    while True:  # a hidden lie taken, and its generation's checkpoint written (the next history row follows it)
+        lied = [int(line.split()[5]) for line in (log.read_text().splitlines() if log.exists() else [])
+                if line.startswith("lied")]
+        rows = len(history.read_text().splitlines()) - 1 if history.exists() else 0
+        if lied and rows >= min(lied) + 1:
+            break
+        assert time.time() < end and c.p.poll() is None, f"no lie taken and saved: {c.stderr()}"
+        time.sleep(0.01)
+    c.kill()  # SIGKILL: nothing is written from here
+    c.p.wait(30)
+    first = min(lied)
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines() if line.strip()]
+    assert not [e for e in events if e.get("event") in ("liar", "rolled_back")], events  # found out by nobody yet
+    assert (run_dir / "ledger.npz").exists()
+    saved = len(history.read_text().splitlines()) - 1
+    assert first < saved < 40  # the run did not end: it stopped between a lie and its discovery
+
+    (tmp_path / "lies.txt.found").touch()
+    c2 = procs.start(["-m", "coordinator", "run", "--resume", str(run_dir), "--quiet", "--jsonl", *CRASH_POOL,
+                      "--connect", ep], "coordinator-resumed")
+    end = time.time() + 120
+    while "(max)" not in log.read_text():  # the liar, under its new identity, lies openly first
+        assert time.time() < end and c2.p.poll() is None, c2.stderr()
+        time.sleep(0.05)
+    procs.worker(port)
+    procs.worker(port)
+    assert c2.wait(300) == 0, c2.stderr()
+    summary = json.loads(c2.all_lines[-1])["summary"]
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines() if line.strip()]
+    kinds = [e.get("event") for e in events]
+    after = events[kinds.index("resumed"):]
+    print(f"hidden lies from generation {first}; killed with {saved} generations saved; after the resume: liars "
+          f"{summary['liars']}, rolled back to {[e['generation'] for e in after if e.get('event') == 'rolled_back']}")
+    assert summary["liars"] and all(w.startswith("liar-crash#") for w in summary["liars"]), summary
+    assert [e["generation"] for e in after if e.get("event") == "rolled_back"][:1] == [first]
+    assert_same_run(crash_honest, run_dir)
 
 
 if __name__ == "__main__":

@@ -214,3 +214,30 @@ def test_a_delivery_a_session_holds_up_is_charged_to_it():
                       (Item("job-r", 2, 1, bytes(16), "ga", b""), "rogue")])
     assert serving.hand.share("rogue", clock.t) == pytest.approx(10.0)
     assert serving.hand.pop()[1] == "job"
+
+
+def test_a_job_that_answers_no_delivery_is_gone_its_items_and_results_dropped(monkeypatch):
+    """A coordinator killed (and resumed under a new job id) leaves its items in the workers'
+    hands: once a delivery to it has gone unanswered every try, its other items and results are
+    dropped instead of each being computed and delivered in vain (a few seconds apiece); an item
+    from it later makes it live again."""
+    import worker.loop as loop
+    from common.wire.envelope import Result
+    from worker.loop import Hand, Serving
+
+    monkeypatch.setattr(loop, "ask", lambda *a, **kw: ([], [], 0))
+    serving = Serving.__new__(Serving)
+    serving.hand = Hand()
+    serving.worker_id, serving.keyed, serving.ns = "w", False, "tmaze"
+    serving.session = serving.watch = serving.sessions = None
+    serving.creds = loop.Credentials()
+    serving.stop = type("NoWait", (), {"wait": lambda self, s: False})()
+    dead, live = ("job-d", "s1"), ("job-l", "s2")
+    serving.hand.add([(Item(dead[0], k, 1, bytes(16), "ga", b""), dead[1]) for k in range(3)]
+                     + [(Item(live[0], 9, 1, bytes(16), "ga", b""), live[1])])
+    serving.held = {dead: Result(dead[0], 0, 1, bytes(16), "ok", body=b"x")}
+    assert serving.deliver(serving.held.pop(dead), *dead) == ([], [], 0)
+    assert not serving.hand.holds(dead) and serving.hand.holds(live) and dead in serving.hand.dead
+    assert serving.hand.awaited() is None  # and no wait for it
+    serving.hand.add([(Item(dead[0], 5, 1, bytes(16), "ga", b""), dead[1])])
+    assert dead not in serving.hand.dead

@@ -557,6 +557,7 @@ class Hand:
         self.clock = clock
         self.recent: OrderedDict[tuple, float] = OrderedDict()  # (job, session) -> when it last gave an item
         self.used: OrderedDict[str | None, list] = OrderedDict()  # session -> [decayed seconds, as of when]
+        self.dead: OrderedDict[tuple, None] = OrderedDict()  # (job, session) pairs that answered no delivery
 
     def __bool__(self) -> bool:
         return bool(self.by)
@@ -578,6 +579,7 @@ class Hand:
                          item.job, sid, len(q))
                 continue
             fresh += not self.holds((item.job, sid))
+            self.dead.pop((item.job, sid), None)  # it answers again
             q.append(item)
             self.recent[(item.job, sid)] = now
             self.recent.move_to_end((item.job, sid))
@@ -602,6 +604,24 @@ class Hand:
 
     def holds(self, pair: tuple) -> bool:
         return any(it.job == pair[0] for it in self.by.get(pair[1], ()))
+
+    def drop(self, pair: tuple) -> int:
+        """Drop the items of (job, session) `pair`, gone (`dead` until it gives an item again);
+        returns how many."""
+        self.dead[pair] = None
+        while len(self.dead) > 1000:
+            self.dead.popitem(last=False)
+        self.recent.pop(pair, None)  # (no wait for it, no turn)
+        job, sid = pair
+        q = self.by.get(sid)
+        if not q:
+            return 0
+        keep = deque(it for it in q if it.job != job)
+        if keep:
+            self.by[sid] = keep
+        else:
+            del self.by[sid]
+        return len(q) - len(keep)
 
     def met(self, pairs) -> None:
         """(job, session) pairs that have just given us an identity: their turn is due, as if they
@@ -872,7 +892,8 @@ class Serving:
         if carried is not None and not answer[2]:
             self.hand.add(self.deliver(carried, item.job, sid)[0])
         self.done += res.kind != "error"
-        self.held[(item.job, sid)] = res
+        if (item.job, sid) not in self.hand.dead:
+            self.held[(item.job, sid)] = res
 
     def collect(self, pending, job: str, to: str | None):
         """The answers of the query `pending` to the session `to` of `job` (see _collect)."""
@@ -908,5 +929,17 @@ class Serving:
                 return answer
             log.warning("job %s did not answer (try %d of %d)", job, attempt + 1, DELIVER_TRIES)
             if self.stop.wait(0.2 * 2 ** attempt):
-                break
+                return [], [], 0
+        self.gone(job, to)
         return [], [], 0
+
+    def gone(self, job: str, to: str | None) -> None:
+        """The session `to` of `job` did not answer any try (a job that has ended or died): its
+        other items in hand and results held are dropped rather than computed and delivered in
+        vain, one by one (were it alive, it requeues them when their leases run out)."""
+        items = self.hand.drop((job, to))
+        results = [k for k in self.held if k == (job, to)]
+        for k in results:
+            del self.held[k]
+        if items or results:
+            log.warning("job %s is gone: dropped its %d items in hand and %d results held", job, items, len(results))

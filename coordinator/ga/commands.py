@@ -16,7 +16,7 @@ from ..pool.server import PoolError
 from ..pool.session import Transport
 from ..pool.settings import PoolSettings
 from ..spec import MAX_GENERATIONS, RunSpec, add_spec_flags, given_flat
-from .run import run
+from .run import CHECKPOINT_S, MAX_CHECKPOINT_S, run
 from .rundir import RunDirError
 
 RUN_ERRORS = (RunDirError, ZenohConfigError, PoolError, ValueError)  # what a run or a study says as CLIError
@@ -58,6 +58,7 @@ class RunCommand:
     quiet: bool = False
     jsonl: bool = False
     stop_after: int | None = None  # (tests) stop after this many generations
+    checkpoint_s: float = CHECKPOINT_S  # at most one checkpoint this often, in seconds (and one at every stop)
 
     @property
     def run_dir(self) -> Path:
@@ -73,16 +74,18 @@ def validate(args) -> RunCommand:
             raise UsageError("--resume takes the run's settings from RUN_DIR/settings.json; drop " + ", ".join(flags))
     if args.stop_after is not None and not 1 <= args.stop_after <= MAX_GENERATIONS:
         raise UsageError(f"--stop-after {args.stop_after} is outside its range 1..{MAX_GENERATIONS}")
+    if not 0.0 <= args.checkpoint_every <= MAX_CHECKPOINT_S:  # (NaN is not)
+        raise UsageError(f"--checkpoint-every {args.checkpoint_every} is outside its range 0..{MAX_CHECKPOINT_S:.0f}")
     spec, pool = settings_of(args)  # each flag is in its bounds already; with the file: one line
     return RunCommand(spec, validate_transport(args, pool), Path(args.out), Path(args.resume) if args.resume else None,
-                      args.quiet, args.jsonl, args.stop_after)
+                      args.quiet, args.jsonl, args.stop_after, args.checkpoint_every)
 
 
 def cmd_run(c: RunCommand) -> int:
     run_dir = c.run_dir
     try:
         summary = run(c.spec, c.transport, out=c.out, resume=c.resume, quiet=c.quiet, jsonl=c.jsonl,
-                      stop_after=c.stop_after)
+                      stop_after=c.stop_after, checkpoint_s=c.checkpoint_s)
     except RUN_ERRORS as exc:
         raise CLIError(str(exc)) from None
     except KeyboardInterrupt:
@@ -107,6 +110,9 @@ def add_commands(sub) -> None:
     r.add_argument("--quiet", action="store_true", help="no progress display")
     r.add_argument("--jsonl", action="store_true", help="one JSON object per generation on stdout")
     r.add_argument("--stop-after", type=int, default=None, help=argparse.SUPPRESS)
+    r.add_argument("--checkpoint-every", type=float, default=CHECKPOINT_S, metavar="SECONDS",
+                   help=f"write a checkpoint at most this often (default {CHECKPOINT_S:.0f}; 0: every generation); "
+                        "after a crash a resume repeats at most this much work, with the same results")
     add_spec_flags(r)
     add_flags(r, PoolSettings, "local pool")
     add_zenoh_args(r)

@@ -36,6 +36,7 @@ log = logging.getLogger("coordinator")
 # workers) took about a tenth of a short generation's throughput.  After a crash, a resume
 # repeats at most this much work, with the same results.
 CHECKPOINT_S = 10.0
+MAX_CHECKPOINT_S = 86_400.0  # (--checkpoint-every)
 
 
 class Writer:
@@ -164,8 +165,9 @@ class GARun:
     and the unconfirmed ranges' scores (16 bytes a genome), not populations: at most about 45 kB
     a generation, and nothing for a pool of the job's own workers."""
 
-    def __init__(self, rd: RunDir, writer: "Writer"):
+    def __init__(self, rd: RunDir, writer: "Writer", checkpoint_s: float = CHECKPOINT_S):
         self.rd, self.spec, self.writer = rd, rd.spec, writer
+        self.checkpoint_s = checkpoint_s  # at most one checkpoint this often (and one at every stop)
         self.ga = GA(self.spec.ga, self.spec.maze.load().positions)
         self.state: GAState | None = None
         self.submission: Submission | None = None
@@ -181,8 +183,9 @@ class GARun:
         self.rollbacks = 0
 
     @classmethod
-    def create(cls, out: Path, spec: RunSpec, writer: "Writer", runtime: dict | None = None) -> "GARun":
-        r = cls(RunDir.create(out, spec, runtime=runtime), writer)
+    def create(cls, out: Path, spec: RunSpec, writer: "Writer", runtime: dict | None = None,
+               checkpoint_s: float = CHECKPOINT_S) -> "GARun":
+        r = cls(RunDir.create(out, spec, runtime=runtime), writer, checkpoint_s)
         r.rd.event("started", spec=spec.flat())
         r.state = r.ga.init()
         r.rd.save_checkpoint(r.state.generation, r.state.given)
@@ -190,8 +193,8 @@ class GARun:
         return r
 
     @classmethod
-    def resume(cls, rd: RunDir, writer: "Writer") -> "GARun":
-        r = cls(rd, writer)
+    def resume(cls, rd: RunDir, writer: "Writer", checkpoint_s: float = CHECKPOINT_S) -> "GARun":
+        r = cls(rd, writer, checkpoint_s)
         # what the generations before the checkpoint took unconfirmed (a liar found out later still counts),
         # read before the resume changes anything
         kept = ledgers.load(rd.path / ledgers.LEDGER_FILE, rd.hash)
@@ -315,7 +318,7 @@ class GARun:
         w.submit(rd.append, "timing.csv", [g, f"{wall:.4f}", f"{b.agent_steps / wall:.0f}" if wall > 0 else "0",
                                            workers, b.items, b.requeued, b.simulated])
         self.state = nxt
-        if self.done or time.monotonic() - self.saved_t >= CHECKPOINT_S:
+        if self.done or time.monotonic() - self.saved_t >= self.checkpoint_s:
             self.checkpoint()
         self.agent_steps += b.agent_steps
         self.generations += 1
@@ -329,8 +332,10 @@ class _RunJob:
     fails leaves nothing behind), its events (the pool's first ones kept until the run directory
     exists), the endpoints its workers were told, and what it says to `coordinator status`."""
 
-    def __init__(self, spec: RunSpec, transport: Transport, out: Path, writer: "Writer", run: GARun | None):
+    def __init__(self, spec: RunSpec, transport: Transport, out: Path, writer: "Writer", run: GARun | None,
+                 checkpoint_s: float = CHECKPOINT_S):
         self.spec, self.transport, self.out, self.writer, self.run = spec, transport, out, writer, run
+        self.checkpoint_s = checkpoint_s
         self.early: list = []
         self.endpoints: list[str] = []
         self.worker_command: str | None = None  # how a machine of the user's joins, with the run's key
@@ -350,7 +355,8 @@ class _RunJob:
         """The session is open: the run directory may be made now; its workers' log."""
         if self.run is None:
             self.run = GARun.create(self.out, self.spec, self.writer,
-                                    runtime={"pool": asdict(self.transport.pool), "namespace": self.transport.namespace})
+                                    runtime={"pool": asdict(self.transport.pool), "namespace": self.transport.namespace},
+                                    checkpoint_s=self.checkpoint_s)
             for kind, kw in self.early:
                 self.run.rd.event(kind, **kw)
         self.gen0 = self.run.state.generation - 1
@@ -364,16 +370,17 @@ class _RunJob:
 
 
 def run(spec: RunSpec, transport: Transport, out: Path = Path("runs"), resume: Path | None = None,
-        quiet: bool = False, jsonl: bool = False, stop_after: int | None = None) -> dict:
+        quiet: bool = False, jsonl: bool = False, stop_after: int | None = None,
+        checkpoint_s: float = CHECKPOINT_S) -> dict:
     """Run (or resume) the GA; returns the summary."""
     writer = Writer()
     if resume is not None:
-        r = GARun.resume(RunDir.open(resume), writer)
+        r = GARun.resume(RunDir.open(resume), writer, checkpoint_s)
         spec = r.spec
     else:
         RunDir.free(out, spec)  # fail before the pool opens
         r = None
-    job = _RunJob(spec, transport, out, writer, r)
+    job = _RunJob(spec, transport, out, writer, r, checkpoint_s)
     display = Display(quiet, jsonl, spec.ga.generations)
     eval_wall = 0.0
     try:
