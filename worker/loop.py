@@ -53,8 +53,9 @@ MAX_JOBS_PER_SESSION = 4  # answers one session may give to one query (one per j
 MAX_IN_HAND = 4  # items of one session the worker holds (a job leases at most 4 to one identity)
 RECENT_S = 10.0  # a (job, session) that gave an item this recently and has none in hand gets idle turns
 SHARE_HALF_LIFE_S = 10.0  # the worker's time a session was given counts half this much later (Hand)
-GRACE_S = 0.3  # how long a worker waits for a job between generations rather than serve one that had more
-WAIT_STEP_S = 0.005  # ...looking at the answers this often (a finer step slowed a job on 2 cores: 1.7 x against 1.15 x)
+GRACE_S = 0.3  # how long a worker waits for a job between generations rather than serve one that had more...
+COSTLY_S = 0.05  # ...whose last item took longer than this (a cheap item is served: waiting cost a job more)
+WAIT_STEP_S = 0.005  # ...looking at the answers this often
 REFUSED_S = 0.1  # an item that cannot be computed counts as this much of the worker's time at least (Hand)
 NO_JOB_WARN_S = 15.0  # warn when no job has answered for this long
 QUIET_S = 60.0  # refused or malformed replies are logged at most once a minute
@@ -558,6 +559,7 @@ class Hand:
         self.recent: OrderedDict[tuple, float] = OrderedDict()  # (job, session) -> when it last gave an item
         self.used: OrderedDict[str | None, list] = OrderedDict()  # session -> [decayed seconds, as of when]
         self.dead: OrderedDict[tuple, None] = OrderedDict()  # (job, session) pairs that answered no delivery
+        self.turn_s: dict[str | None, float] = {}  # session -> the seconds its last item's turn took
 
     def __bool__(self) -> bool:
         return bool(self.by)
@@ -594,9 +596,14 @@ class Hand:
             return 0.0
         return got[0] * 0.5 ** ((now - got[1]) / SHARE_HALF_LIFE_S)
 
-    def charge(self, sid: str | None, seconds: float) -> None:
-        """`sid` took `seconds` of the worker (an item's turn, a delivery and its wait)."""
+    def charge(self, sid: str | None, seconds: float, turn: float | None = None) -> None:
+        """`sid` took `seconds` of the worker (an item's turn, which took `turn` seconds; a
+        delivery and its wait)."""
         now = self.clock()
+        if turn is not None:
+            self.turn_s[sid] = turn
+            while len(self.turn_s) > 1000:
+                self.turn_s.pop(next(iter(self.turn_s)))
         self.used[sid] = [self.share(sid, now) + max(0.0, seconds), now]
         self.used.move_to_end(sid)
         while len(self.used) > 1000:
@@ -653,12 +660,16 @@ class Hand:
 
     def awaited(self) -> tuple | None:
         """A (job, session) that gave items lately, has none in hand now and had less of the
-        worker than the session whose item is next (a job between two generations while a rogue
-        keeps items in hand): worth a short wait, which is then its time.  None if there is none."""
+        worker than the session whose item is next, when that session's last item took longer
+        than COSTLY_S (a job between two generations while a rogue keeps costly items in hand):
+        worth a short wait, which is then its time.  None if there is none (a cheap item is
+        served rather than waited out)."""
         if not self.by:
             return None
         now = self.clock()
         nxt = self._next()
+        if self.turn_s.get(nxt, 0.0) <= COSTLY_S:
+            return None
         bar = self.share(nxt, now)
         for (job, sid), t in reversed(self.recent.items()):
             if now - t >= RECENT_S:
@@ -843,7 +854,7 @@ class Serving:
             self.hand.charge(nxt[1], ahead)  # its preparation (a blob fetched from its job) is its session's time
         res = self.result(p, started, item, sid)
         took = clock() - t0 - ahead  # its turn: the answer awaited, the compute
-        self.hand.charge(sid, max(took, REFUSED_S) if res.kind == "error" else took)
+        self.hand.charge(sid, max(took, REFUSED_S) if res.kind == "error" else took, turn=took)
         self.finish(item, sid, answer, carried, res)
 
     def prepare_one(self, item: Item) -> Prepared:
