@@ -549,8 +549,9 @@ class Hand:
     with items gets the same share of the worker's time, however many items it pushes and
     however costly each is (within MAX_ITEM_AGENT_STEPS); on a tie, the one served least
     recently.  An item that cannot be computed counts as REFUSED_S at least: a session answering
-    with items a worker refuses (past the item bound, malformed) gets few turns, not half of them.  A session first heard starts level with the least served one in hand: making new
-    sessions buys no extra turns."""
+    with items a worker refuses (past the item bound, malformed) gets few turns, not half of them.
+    A session first heard starts level with the least served one in hand: making new sessions buys
+    no extra turns.  `awaited` names a job worth a short wait before a costly item of another."""
 
     def __init__(self, most: int = MAX_IN_HAND, clock=time.monotonic):
         self.by: OrderedDict[str | None, deque] = OrderedDict()
@@ -722,11 +723,11 @@ class Serving:
     round trip nor the result delivery leaves the core idle.  Every item is tied to the session
     that leased it: its result goes to that session only, with the next request for that session
     (or on its own when the worker holds no other item of it: `home`), and the sessions' items
-    share the worker's time equally, whatever their items cost (`Hand`).  An idle worker (nothing in hand, nothing to deliver) sends a
-    waiting request to every job (a `Poll`), which a job may hold until it has work; so does a
-    busy one while a session that gave it items lately has none in hand (a job at its generation
-    barrier while a rogue keeps the worker busy), so that the job gets its turn back as soon as
-    it has work."""
+    share the worker's time equally, whatever their items cost (`Hand`).  An idle worker (nothing
+    in hand, nothing to deliver) sends a waiting request to every job (a `Poll`), which a job may
+    hold until it has work; so does a busy one while a session that gave it items lately has none
+    in hand (a job at its generation barrier while a rogue keeps the worker busy), so that the job
+    gets its turn back as soon as it has work (`wait_for_due`: before a costly item, briefly)."""
 
     def __init__(self, session: zenoh.Session, ns: str, worker_id: str, prepare, stop: threading.Event,
                  watch: NoJobWatch, threads: int = 1, job_key: bytes | None = None):
@@ -949,8 +950,7 @@ class Serving:
         other items in hand and results held are dropped rather than computed and delivered in
         vain, one by one (were it alive, it requeues them when their leases run out)."""
         items = self.hand.drop((job, to))
-        results = [k for k in self.held if k == (job, to)]
-        for k in results:
-            del self.held[k]
-        if items or results:
-            log.warning("job %s is gone: dropped its %d items in hand and %d results held", job, items, len(results))
+        held = self.held.pop((job, to), None) is not None
+        if items or held:
+            log.warning("job %s is gone (no answer to %d tries): dropped its %d items in hand%s", job, DELIVER_TRIES,
+                        items, " and a result held" if held else "")
