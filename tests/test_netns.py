@@ -263,7 +263,8 @@ def test_a_worker_50_ms_away_each_way_computes_and_the_run_is_unchanged(referenc
     dep.router()
     proxy = dep.proxy(h["w1"], DELAY_MS)  # w1's `zenohd` is now the proxy on its own loopback
     c = dep.coordinator(h["coord"], WAN)
-    w1, w2 = dep.worker(h["w1"]), dep.worker(h["w2"])
+    w1 = dep.worker(h["w1"])
+    dep.worker(h["w2"])
     code = c.wait(300)
     assert code == 0, c.stderr()
     assert_same_run(ref.get()[0], dep.runs / "wan-2")
@@ -286,7 +287,8 @@ def test_a_tls_run_through_the_router_with_the_tls_compose_configs(references, n
     mon = net.host("mon")
     c = dep.coordinator(h["coord"], SHORT)
     assert "--zenoh-config" in c.args and any(a.endswith("deploy/tls/coordinator.json5") for a in c.args)
-    w1, w2 = dep.worker(h["w1"]), dep.worker(h["w2"])
+    dep.worker(h["w1"])
+    dep.worker(h["w2"])
     plain = net.start(mon, [sys.executable, "-m", "worker", "--connect", "tcp/zenohd:7447", "--jobs", "1",
                             "--warn-after", "2"], tmp_path / "plain.log")  # no TLS: refused
     c.wait_line(lambda l: (generation_of(l) or 0) >= 2, timeout=120)
