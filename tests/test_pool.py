@@ -722,3 +722,41 @@ def test_an_honest_workers_late_copy_catches_the_false_result_that_outran_it():
     assert not q.result(R(q, copy[0], copy[2], body=truth(held.start, held.count)), 5.2)  # late: settles it
     assert "liar" in q.peers.liars and q.stats.mismatches == 1
     assert q.batch.accepted[held.start].body == truth(held.start, held.count)
+
+
+def test_a_poll_that_computed_checks_returns_without_waiting_for_a_query():
+    """When the coordinator's own checks finish a batch inside `poll` (a generation of workers
+    started by hand: its elites, its probation results), `poll` looks at its queries without
+    waiting for one, so that its owner sees the batch finished at once.  Before, it then waited
+    its whole timeout for a query that every worker, parked in a long poll, would not send: about
+    45 ms of every such generation."""
+    import queue as queue_mod
+
+    import zenoh
+
+    from common.wire.zconfig import free_port, make_config
+    from coordinator.pool.server import PoolServer
+
+    class Inbox:
+        def __init__(self):
+            self.calls = []
+
+        def get(self, timeout=None):
+            self.calls.append(("get", timeout))
+            raise queue_mod.Empty
+
+        def get_nowait(self):
+            self.calls.append(("get_nowait", None))
+            raise queue_mod.Empty
+
+    with zenoh.open(make_config(mode="router", listen=[f"tcp/127.0.0.1:{free_port()}"])) as session:
+        server = PoolServer(session, "tmaze-t", WorkQueue("job-p", ItemPolicy(min_units=2)))
+        try:
+            real, server.inbox = server.inbox, Inbox()
+            for computed, wanted in ((False, ("get", 5.0)), (True, ("get_nowait", None))):
+                server.queue.settle = lambda now, c=computed: c
+                server.poll(timeout=5.0)
+                assert server.inbox.calls[-1] == wanted
+        finally:
+            server.inbox = real
+            server.close()

@@ -54,7 +54,6 @@ MAX_IN_HAND = 4  # items of one session the worker holds (a job leases at most 4
 RECENT_S = 10.0  # a (job, session) that gave an item this recently and has none in hand gets idle turns
 SHARE_HALF_LIFE_S = 10.0  # the worker's time a session was given counts half this much later (Hand)
 GRACE_S = 0.3  # how long a worker waits for a job between generations rather than serve one that had more...
-COSTLY_S = 0.05  # ...whose last item took longer than this (a cheap item is served: waiting cost a job more)
 WAIT_STEP_S = 0.005  # ...looking at the answers this often
 REFUSED_S = 0.1  # an item that cannot be computed counts as this much of the worker's time at least (Hand)
 NO_JOB_WARN_S = 15.0  # warn when no job has answered for this long
@@ -551,7 +550,7 @@ class Hand:
     recently.  An item that cannot be computed counts as REFUSED_S at least: a session answering
     with items a worker refuses (past the item bound, malformed) gets few turns, not half of them.
     A session first heard starts level with the least served one in hand: making new sessions buys
-    no extra turns.  `awaited` names a job worth a short wait before a costly item of another."""
+    no extra turns.  `awaited` names a job worth a short wait before another session's item."""
 
     def __init__(self, most: int = MAX_IN_HAND, clock=time.monotonic):
         self.by: OrderedDict[str | None, deque] = OrderedDict()
@@ -560,7 +559,6 @@ class Hand:
         self.recent: OrderedDict[tuple, float] = OrderedDict()  # (job, session) -> when it last gave an item
         self.used: OrderedDict[str | None, list] = OrderedDict()  # session -> [decayed seconds, as of when]
         self.dead: OrderedDict[tuple, None] = OrderedDict()  # (job, session) pairs that answered no delivery
-        self.turn_s: dict[str | None, float] = {}  # session -> the seconds its last item's turn took
 
     def __bool__(self) -> bool:
         return bool(self.by)
@@ -597,14 +595,9 @@ class Hand:
             return 0.0
         return got[0] * 0.5 ** ((now - got[1]) / SHARE_HALF_LIFE_S)
 
-    def charge(self, sid: str | None, seconds: float, turn: float | None = None) -> None:
-        """`sid` took `seconds` of the worker (an item's turn, which took `turn` seconds; a
-        delivery and its wait)."""
+    def charge(self, sid: str | None, seconds: float) -> None:
+        """`sid` took `seconds` of the worker (an item's turn, a delivery and its wait)."""
         now = self.clock()
-        if turn is not None:
-            self.turn_s[sid] = turn
-            while len(self.turn_s) > 1000:
-                self.turn_s.pop(next(iter(self.turn_s)))
         self.used[sid] = [self.share(sid, now) + max(0.0, seconds), now]
         self.used.move_to_end(sid)
         while len(self.used) > 1000:
@@ -661,16 +654,12 @@ class Hand:
 
     def awaited(self) -> tuple | None:
         """A (job, session) that gave items lately, has none in hand now and had less of the
-        worker than the session whose item is next, when that session's last item took longer
-        than COSTLY_S (a job between two generations while a rogue keeps costly items in hand):
-        worth a short wait, which is then its time.  None if there is none (a cheap item is
-        served rather than waited out)."""
+        worker than the session whose item is next (a job between two generations while a rogue
+        keeps items in hand): worth a short wait, which is then its time.  None if there is none."""
         if not self.by:
             return None
         now = self.clock()
         nxt = self._next()
-        if self.turn_s.get(nxt, 0.0) <= COSTLY_S:
-            return None
         bar = self.share(nxt, now)
         for (job, sid), t in reversed(self.recent.items()):
             if now - t >= RECENT_S:
@@ -727,7 +716,7 @@ class Serving:
     in hand, nothing to deliver) sends a waiting request to every job (a `Poll`), which a job may
     hold until it has work; so does a busy one while a session that gave it items lately has none
     in hand (a job at its generation barrier while a rogue keeps the worker busy), so that the job
-    gets its turn back as soon as it has work (`wait_for_due`: before a costly item, briefly)."""
+    gets its turn back as soon as it has work (`wait_for_due`: before another's item, briefly)."""
 
     def __init__(self, session: zenoh.Session, ns: str, worker_id: str, prepare, stop: threading.Event,
                  watch: NoJobWatch, threads: int = 1, job_key: bytes | None = None):
@@ -855,7 +844,7 @@ class Serving:
             self.hand.charge(nxt[1], ahead)  # its preparation (a blob fetched from its job) is its session's time
         res = self.result(p, started, item, sid)
         took = clock() - t0 - ahead  # its turn: the answer awaited, the compute
-        self.hand.charge(sid, max(took, REFUSED_S) if res.kind == "error" else took, turn=took)
+        self.hand.charge(sid, max(took, REFUSED_S) if res.kind == "error" else took)
         self.finish(item, sid, answer, carried, res)
 
     def prepare_one(self, item: Item) -> Prepared:

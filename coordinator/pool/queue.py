@@ -181,9 +181,10 @@ class WorkQueue:
         """The lease holder could not compute its item (Results.fail); False if the error is not the holder's."""
         return self.results.fail(res)
 
-    def settle(self, now: float) -> None:
-        """Finish the checks of every batch whose units are all in (Results.settle)."""
-        self.results.settle(now)
+    def settle(self, now: float) -> bool:
+        """Finish the checks of every batch whose units are all in (Results.settle); whether any
+        was computed."""
+        return self.results.settle(now)
 
     def quarantine(self, worker: str, why: str) -> None:
         self.results.quarantine(worker, why)

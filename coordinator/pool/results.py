@@ -201,11 +201,14 @@ class Results:
             b.give_up(error)
         return truth
 
-    def settle(self, now: float) -> None:
+    def settle(self, now: float) -> bool:
         """Finish the checks of every batch whose units are all in (Checks.due): second opinions
-        the coordinator computes itself, then the critical units."""
+        the coordinator computes itself, then the critical units.  Whether it computed any (a
+        batch may have finished: its owner should look at once)."""
         self.now = now
+        did = False
         for what, b, start, count in self.checks.due(self.view, now):
+            did = True
             if what == CRITICAL:
                 self._critical(b)
             else:
@@ -214,7 +217,8 @@ class Results:
                     self._apply(b, start, settle(b.accepted[start], truth,
                                                  f"units {start}..{start + count - 1} of batch {b.id}"))
             if b.error is not None:
-                return
+                return did
+        return did
 
     def _critical(self, b: Batch) -> None:
         """Confirm `b`'s critical units, all in one computation (the workers wait for it)."""

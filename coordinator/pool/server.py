@@ -230,7 +230,8 @@ class PoolServer:
         n = self.queue.expire(now)
         if n:
             self.throttled("lease_expired", items=n)
-        self.queue.settle(now)
+        if self.queue.settle(now):
+            timeout = 0.0  # checks were computed here: a batch may be finished, its owner looks at once
         self.parked.serve(time.monotonic())
         self.newcomers.release(self._reply)
         try:
