@@ -238,6 +238,7 @@ def test_a_job_that_answers_no_delivery_is_gone_its_items_and_results_dropped(mo
     serving.held = {dead: Result(dead[0], 0, 1, bytes(16), "ok", body=b"x")}
     assert serving.deliver(serving.held.pop(dead), *dead) == ([], [], 0)
     assert not serving.hand.holds(dead) and serving.hand.holds(live) and dead in serving.hand.dead
-    assert serving.hand.awaited() is None  # and no wait for it
+    serving.hand.charge(live[1], 1.0)  # the live job had more of the worker: a wait for the gone one would be due
+    assert serving.hand.awaited() is None  # but it is gone: no wait for it
     serving.hand.add([(Item(dead[0], 5, 1, bytes(16), "ga", b""), dead[1])])
     assert dead not in serving.hand.dead

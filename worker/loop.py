@@ -61,6 +61,16 @@ QUIET_S = 60.0  # refused or malformed replies are logged at most once a minute
 
 
 _refused = ThrottledLog(log, QUIET_S)
+REMEMBERED = 1000  # entries a worker keeps of each kind of memory about sessions (the oldest go first)
+
+
+def _remember(od: OrderedDict, key, value, most: int = REMEMBERED):
+    """od[key] = value, as the most recent entry, the oldest dropped past `most`; returns value."""
+    od[key] = value
+    od.move_to_end(key)
+    while len(od) > most:
+        od.popitem(last=False)
+    return value
 
 
 class JobLog:
@@ -230,9 +240,7 @@ class Sessions:
             return
         got = self.data.get(job)
         if got is None:
-            got = self.data[job] = []
-            while len(self.data) > self.most_jobs:
-                self.data.popitem(last=False)
+            got = _remember(self.data, job, [], self.most_jobs)
         if session in got or len(got) >= self.per_job:
             return
         got.append(session)
@@ -571,9 +579,7 @@ class Hand:
             q = self.by.get(sid)
             if q is None:
                 if sid not in self.used:
-                    self.used[sid] = [min((self.share(s, now) for s in self.by), default=0.0), now]
-                    while len(self.used) > 1000:
-                        self.used.popitem(last=False)
+                    _remember(self.used, sid, [min((self.share(s, now) for s in self.by), default=0.0), now])
                 q = self.by[sid] = deque()
             if len(q) >= self.most:
                 _refused(logging.WARNING, "dropped an item of job %s from session %s: %d of its items in hand already",
@@ -582,10 +588,7 @@ class Hand:
             fresh += not self.holds((item.job, sid))
             self.dead.pop((item.job, sid), None)  # it answers again
             q.append(item)
-            self.recent[(item.job, sid)] = now
-            self.recent.move_to_end((item.job, sid))
-            while len(self.recent) > 1000:
-                self.recent.popitem(last=False)
+            _remember(self.recent, (item.job, sid), now)
         return fresh
 
     def share(self, sid: str | None, now: float) -> float:
@@ -598,10 +601,7 @@ class Hand:
     def charge(self, sid: str | None, seconds: float) -> None:
         """`sid` took `seconds` of the worker (an item's turn, a delivery and its wait)."""
         now = self.clock()
-        self.used[sid] = [self.share(sid, now) + max(0.0, seconds), now]
-        self.used.move_to_end(sid)
-        while len(self.used) > 1000:
-            self.used.popitem(last=False)
+        _remember(self.used, sid, [self.share(sid, now) + max(0.0, seconds), now])
 
     def holds(self, pair: tuple) -> bool:
         return any(it.job == pair[0] for it in self.by.get(pair[1], ()))
@@ -609,9 +609,7 @@ class Hand:
     def drop(self, pair: tuple) -> int:
         """Drop the items of (job, session) `pair`, gone (`dead` until it gives an item again);
         returns how many."""
-        self.dead[pair] = None
-        while len(self.dead) > 1000:
-            self.dead.popitem(last=False)
+        _remember(self.dead, pair, None)
         self.recent.pop(pair, None)  # (no wait for it, no turn)
         job, sid = pair
         q = self.by.get(sid)
@@ -629,8 +627,7 @@ class Hand:
         had given an item (their work comes to the request that proves the identity)."""
         now = self.clock()
         for pair in pairs:
-            self.recent[pair] = now
-            self.recent.move_to_end(pair)
+            _remember(self.recent, pair, now)
 
     def _next(self) -> str | None:
         """The session whose turn it is (min keeps the first of equals: the least recently served)."""

@@ -74,7 +74,7 @@ def validate(args) -> RunCommand:
             raise UsageError("--resume takes the run's settings from RUN_DIR/settings.json; drop " + ", ".join(flags))
     if args.stop_after is not None and not 1 <= args.stop_after <= MAX_GENERATIONS:
         raise UsageError(f"--stop-after {args.stop_after} is outside its range 1..{MAX_GENERATIONS}")
-    if not 0.0 <= args.checkpoint_every <= MAX_CHECKPOINT_S:  # (NaN is not)
+    if not 0.0 <= args.checkpoint_every <= MAX_CHECKPOINT_S:  # (NaN fails it too)
         raise UsageError(f"--checkpoint-every {args.checkpoint_every} is outside its range 0..{MAX_CHECKPOINT_S:.0f}")
     spec, pool = settings_of(args)  # each flag is in its bounds already; with the file: one line
     return RunCommand(spec, validate_transport(args, pool), Path(args.out), Path(args.resume) if args.resume else None,
